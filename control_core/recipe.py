@@ -1,0 +1,280 @@
+"""Recipe schema (ISA-88 flavoured master recipe), validation and set-point profile.
+
+A recipe says what the line should do: the yarn article, the initial roll radii, a profile of
+segments (tension and line-speed set points with linear ramps), alarm limits, monitor settings and
+optional controller bandwidth overrides. Field names and units are a public contract
+(DESIGN.md §3.4): tests, the REST API and MES integrators use them.
+
+Profile semantics: segment ``i`` starts at ``t_i = Σ_{j<i} duration_s``; over its first ``ramp_s``
+the tension and line-speed set points move linearly from the previous segment's values to its own,
+then hold. The line starts at rest with the yarn pre-tensioned to the first segment's tension.
+``rewind_taper_pct`` tapers tension with the rewinder radius the way industrial winders do::
+
+    T_sp = tension_n · (1 − taper/100 · (R_r − R_core) / (R_max − R_core))
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from control_core import params as P
+from control_core.errors import ConfigError
+
+Positive = Annotated[float, Field(gt=0)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Yarn(_Strict):
+    """Yarn article: what is wound, and how it behaves in the span."""
+
+    name: str = Field("polyester-150d", min_length=1, max_length=80)
+    thickness_m: float = Field(5e-4, ge=1e-5, le=5e-3, description="yarn thickness t [m]")
+    winding_width_m: float = Field(0.05, ge=1e-3, le=0.3, description="package winding width W [m]")
+    package_density_kg_m3: float = Field(1140.0, ge=50.0, le=3000.0,
+                                         description="density of the wound package [kg/m³]")
+    stiffness_n_per_m: float = Field(100.0, ge=1.0, le=10_000.0,
+                                     description="nominal span stiffness k_s = EA/L_s [N/m]")
+
+
+class Rolls(_Strict):
+    """Initial roll radii and the core radius [m]."""
+
+    unwinder_radius_m: float = Field(P.TABLE2_R_U_M, ge=0.005, le=P.MAX_ROLL_RADIUS_M)
+    rewinder_radius_m: float = Field(P.TABLE2_R_R_M, ge=0.005, le=P.MAX_ROLL_RADIUS_M)
+    core_radius_m: float = Field(P.CORE_RADIUS_M, ge=0.005, le=0.05)
+
+    @model_validator(mode="after")
+    def _radii_above_core(self) -> Rolls:
+        bad = [f"{n} = {getattr(self, n)} m: must be ≥ core_radius_m {self.core_radius_m} m and "
+               f"≤ maximum roll radius {P.MAX_ROLL_RADIUS_M} m"
+               for n in ("unwinder_radius_m", "rewinder_radius_m") if getattr(self, n) < self.core_radius_m]
+        if bad:
+            raise ValueError("; ".join(bad))
+        return self
+
+
+class Segment(_Strict):
+    """One profile segment: set points reached by a linear ramp, then held."""
+
+    duration_s: float = Field(gt=0, le=36_000.0)
+    tension_n: float = Field(ge=P.LOADCELL_MIN_N, le=P.LOADCELL_MAX_N,
+                             description="tension set point [N] (load cell range 0.1–50 N)")
+    line_speed_m_s: float = Field(ge=-5.0, le=5.0, description="line speed [m/s], negative = reverse")
+    ramp_s: float = Field(0.5, ge=0.0, le=600.0)
+    rewind_taper_pct: float = Field(0.0, ge=0.0, le=80.0)
+
+    @model_validator(mode="after")
+    def _ramp_within_duration(self) -> Segment:
+        if self.ramp_s > self.duration_s:
+            raise ValueError(f"ramp_s = {self.ramp_s} s: must be ≤ duration_s {self.duration_s} s")
+        return self
+
+
+class Limits(_Strict):
+    """Alarm and interlock limits."""
+
+    tension_high_n: float = Field(5.0, gt=0, le=P.LOADCELL_MAX_N)
+    web_break_tension_n: float = Field(0.05, ge=0.0, le=P.LOADCELL_MAX_N,
+                                       description="tension below this for web_break_delay_s = yarn break")
+    web_break_delay_s: float = Field(0.002, ge=0.0, le=5.0)
+    speed_error_max_rad_s: float = Field(20.0, gt=0, le=P.SPEED_LIMIT_RAD_S)
+
+
+class Monitor(_Strict):
+    """Fault-monitor settings: confidence of the σ band, persistence, model version."""
+
+    confidence: float = Field(0.9999, gt=0.5, lt=1.0, description="two-sided band confidence (z from it)")
+    consecutive_samples: int = Field(2, ge=1, le=1000)
+    model: str | None = Field(None, max_length=80, description="model id; None = the active model")
+    enabled: bool = True
+
+    @property
+    def z(self) -> float:
+        """``z_{1−α/2}`` for the two-sided band (PAPER-NOTES GPR monitor)."""
+        from statistics import NormalDist
+
+        return NormalDist().inv_cdf(0.5 + 0.5 * self.confidence)
+
+
+class Control(_Strict):
+    """Controller bandwidths [Hz] (PAPER-NOTES cascade controller) and the tension filter."""
+
+    tension_bandwidth_hz: float = Field(2.0, ge=0.1, le=10.0)
+    feedforward_bandwidth_hz: float = Field(40.0, ge=1.0, le=200.0)
+    dob_bandwidth_hz: float = Field(1.0, ge=0.0, le=10.0, description="0 disables the observer")
+    position_bandwidth_hz: float = Field(25.0, ge=5.0, le=80.0)
+    tension_filter: Literal["kalman3", "kalman1", "lowpass", "raw"] = "kalman3"
+
+    @model_validator(mode="after")
+    def _loops_separated(self) -> Control:
+        if self.position_bandwidth_hz < 10.0 * self.tension_bandwidth_hz:
+            raise ValueError(
+                f"position_bandwidth_hz = {self.position_bandwidth_hz} Hz: must be ≥ 10 × "
+                f"tension_bandwidth_hz = {10.0 * self.tension_bandwidth_hz} Hz")
+        return self
+
+
+class Recipe(_Strict):
+    """A master recipe (DESIGN.md §3.4)."""
+
+    name: str = Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+    description: str = Field("", max_length=2000)
+    yarn: Yarn = Yarn()
+    rolls: Rolls = Rolls()
+    profile: list[Segment] = Field(min_length=1, max_length=500)
+    limits: Limits = Limits()
+    monitor: Monitor = Monitor()
+    control: Control = Control()
+
+    @model_validator(mode="after")
+    def _feasible(self) -> Recipe:
+        problems = list(check_profile_feasible(self))
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    @property
+    def duration_s(self) -> float:
+        return math.fsum(s.duration_s for s in self.profile)
+
+    def plant_params(self, machine: P.PlantParams | None = None) -> P.PlantParams:
+        """The nominal plant for this recipe's yarn on ``machine`` (default: the nominal machine)."""
+        m = machine or P.PlantParams()
+        y = self.yarn
+        return m.with_yarn(thickness_m=y.thickness_m, winding_width_m=y.winding_width_m,
+                           density_kg_m3=y.package_density_kg_m3, stiffness_n_per_m=y.stiffness_n_per_m)
+
+
+def check_profile_feasible(r: Recipe) -> Iterable[str]:
+    """Machine limits along the run: speeds within 3000 rpm at the radius each roll has then, and
+    neither roll running out of yarn (unwinder to core) or past the maximum radius.
+
+    Radii follow ``R_u² = R_u0² − c·l``, ``R_r² = R_r0² + c·l`` with ``l`` the wound length and
+    ``c = t²/(π·W)``; set-point speeds are integrated segment by segment (ramps as trapezoids).
+    """
+    c = r.yarn.thickness_m**2 / (math.pi * r.yarn.winding_width_m)
+    core, rmax = r.rolls.core_radius_m, P.MAX_ROLL_RADIUS_M
+    ru2, rr2 = r.rolls.unwinder_radius_m**2, r.rolls.rewinder_radius_m**2
+    prev_v, length, t = 0.0, 0.0, 0.0
+    for i, s in enumerate(r.profile):
+        v = s.line_speed_m_s
+        seg_len = 0.5 * (prev_v + v) * s.ramp_s + v * (s.duration_s - s.ramp_s)
+        for frac_len in (0.0, seg_len):
+            l_now = length + frac_len
+            ru = math.sqrt(max(ru2 - c * l_now, 0.0))
+            rr = math.sqrt(max(rr2 + c * l_now, 0.0))
+            if ru < core:
+                yield (f"profile[{i}]: the unwinder runs out of yarn (radius falls below core_radius_m "
+                       f"{core} m) before t = {t + s.duration_s:.1f} s")
+                return
+            if rr > rmax or ru > rmax:
+                yield (f"profile[{i}]: a roll grows past the maximum roll radius {rmax} m "
+                       f"before t = {t + s.duration_s:.1f} s")
+                return
+            for roll, radius in (("unwinder", ru), ("rewinder", rr)):
+                omega = abs(v) / radius
+                if omega > P.SPEED_LIMIT_RAD_S:
+                    yield (f"profile[{i}].line_speed_m_s = {v} m/s: the {roll} would turn at {omega:.0f} rad/s "
+                           f"at radius {radius:.4f} m, above the 3000 rpm limit "
+                           f"(max {P.SPEED_LIMIT_RAD_S * radius:.2f} m/s there)")
+                    return
+        length += seg_len
+        prev_v, t = v, t + s.duration_s
+
+
+# --- set points --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ProfileTable:
+    """Piecewise-linear set-point breakpoints of a recipe, for O(1) lookup per tick.
+
+    ``t_s[i]`` … breakpoints; ``tension_n[i]``, ``speed_m_s[i]``, ``taper_pct[i]`` the values there.
+    ``settle_until_s`` marks, per segment, the end of its settling window (ramp + ``SETTLE_S``).
+    """
+
+    t_s: tuple[float, ...]
+    tension_n: tuple[float, ...]
+    speed_m_s: tuple[float, ...]
+    taper_pct: tuple[float, ...]
+    segment_start_s: tuple[float, ...]
+    settle_until_s: tuple[float, ...]
+
+
+SETTLE_S = 1.0
+"""Settling window after each segment's ramp: steady-state metrics exclude ``[t_i, t_i + ramp_s + 1 s)``.
+
+With a 2 Hz tension loop (time constant 80 ms) and a 25 Hz position loop, 1 s is > 12 time constants."""
+
+
+def profile_table(r: Recipe) -> ProfileTable:
+    ts, tn, sp, tp, starts, settle = [0.0], [r.profile[0].tension_n], [0.0], [r.profile[0].rewind_taper_pct], [], []
+    t = 0.0
+    for s in r.profile:
+        starts.append(t)
+        settle.append(t + s.ramp_s + SETTLE_S)
+        ts += [t + s.ramp_s, t + s.duration_s]
+        tn += [s.tension_n, s.tension_n]
+        sp += [s.line_speed_m_s, s.line_speed_m_s]
+        tp += [s.rewind_taper_pct, s.rewind_taper_pct]
+        t += s.duration_s
+    return ProfileTable(tuple(ts), tuple(tn), tuple(sp), tuple(tp), tuple(starts), tuple(settle))
+
+
+# --- loading and errors -------------------------------------------------------------------------
+def format_validation_error(exc: ValidationError) -> list[str]:
+    """One line per bad field: ``profile[0].tension_n = 60: Input should be ≤ 50``."""
+    out = []
+    for e in exc.errors():
+        loc = ""
+        for part in e["loc"]:
+            loc += f"[{part}]" if isinstance(part, int) else (f".{part}" if loc else str(part))
+        value = e.get("input")
+        shown = "" if isinstance(value, dict | list) or value is None else f" = {value!r}"
+        msg = e["msg"].removeprefix("Value error, ")
+        out.append(f"{loc or 'recipe'}{shown}: {msg}")
+    return out
+
+
+def parse_recipe(data: Any) -> Recipe:
+    """Validate a recipe mapping; raise ``ConfigError`` naming every bad field and its limit."""
+    try:
+        return Recipe.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError("invalid recipe: " + "; ".join(format_validation_error(exc))) from exc
+
+
+BUILTIN_NAMES = ("paper-fig9", "paper-fig8")
+
+
+def builtin_recipe(name: str) -> Recipe:
+    if name not in BUILTIN_NAMES:
+        raise ConfigError(f"unknown recipe {name!r}: built-in recipes are {', '.join(BUILTIN_NAMES)}")
+    text = resources.files("control_core").joinpath("recipes", f"{name}.json").read_text()
+    return parse_recipe(json.loads(text))
+
+
+def load_recipe(name_or_path: str) -> Recipe:
+    """A built-in recipe by name, or a recipe JSON file (as written by ``r2r recipe show --json``)."""
+    if name_or_path in BUILTIN_NAMES:
+        return builtin_recipe(name_or_path)
+    path = Path(name_or_path)
+    if path.suffix.lower() == ".json" or path.exists():
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"recipe file {name_or_path!r} does not exist") from None
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"recipe file {name_or_path!r} is not readable JSON: {exc}") from exc
+        return parse_recipe(data)
+    raise ConfigError(f"unknown recipe {name_or_path!r}: built-in recipes are {', '.join(BUILTIN_NAMES)}, "
+                      "or give a path to a .json file")
