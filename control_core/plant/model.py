@@ -310,16 +310,26 @@ class PlantSim:
 
 
 class SimulatedPlant(Plant):
-    """One simulated session behind the ``Plant`` interface (used by the runtime, sysid and tests)."""
+    """One simulated session behind the ``Plant`` interface (used by the runtime, sysid and tests).
+
+    ``threaded=False`` starts with no yarn in the span (as for axis identification on a real rig).
+    ``true_params`` and ``state`` expose the simulator's truth for tests and for ``r2r sysid``'s
+    ``true`` block; a controller must never read them.
+    """
 
     supports_fault_injection = True
 
     def __init__(self, nominal: P.PlantParams | None = None, *, seed: int = 0, mismatch: float = 0.0,
                  radius_u_m: float = P.TABLE2_R_U_M, radius_r_m: float = P.TABLE2_R_R_M,
                  tension0_n: float = 0.0, sensor: P.SensorParams | None = None,
-                 dt_s: float = P.CONTROL_DT_S, n_sub: int = 2) -> None:
+                 dt_s: float = P.CONTROL_DT_S, n_sub: int = 2, threaded: bool = True) -> None:
         self.sim = PlantSim([seed], nominal or P.PlantParams(), radius_u_m=radius_u_m, radius_r_m=radius_r_m,
-                            tension0_n=tension0_n, mismatch=mismatch, sensor=sensor, dt_s=dt_s, n_sub=n_sub)
+                            tension0_n=tension0_n if threaded else 0.0, mismatch=mismatch, sensor=sensor,
+                            dt_s=dt_s, n_sub=n_sub)
+        if not threaded:  # yarn not threaded through the span: the rolls are mechanically independent
+            self.sim.s.broken = 1.0
+            self.sim.s.span_n = 0.0
+            self.sim._measure()
         self.dt_s = dt_s
         self._cmd = (0.0, 0.0)
 
