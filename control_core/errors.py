@@ -29,3 +29,7 @@ class ExperimentError(R2RError, RuntimeError):
 
 class ArtifactError(R2RError, ValueError):
     """A stored model or identification file is of the wrong version, shape or content."""
+
+
+class SharedMemoryError(R2RError, OSError):
+    """A shared-memory segment is missing, of the wrong layout or version, closed, full or stuck."""

@@ -168,13 +168,15 @@ class SensorParams:
     quantised by a 16-bit ADC over ±10 V with 50 N full scale at 10 V (1.53 mN per LSB).
 
     * ``noise_std_n = 0.05``: the M3200's stated ±0.1 N read as a 2σ band.
-    * ``vibration_n = 0.03``: guide-roller pick-up of each package's eccentricity, at each roll's
-      rotation frequency (two sinusoids in the roll angles).
+    * ``vibration_n = 0.01``: guide-roller pick-up of each package's eccentricity, at each roll's
+      rotation frequency (one sinusoid in each roll angle, 0.02 N peak together). These sit inside
+      the 2 Hz tension loop's band (1–5 Hz at line speed), so whatever of them the filter passes
+      becomes real tension error.
     * ``hum_n = 0.02`` at ``hum_hz = 50``: mains pick-up on the analog line.
     """
 
     noise_std_n: float = 0.05
-    vibration_n: float = 0.03
+    vibration_n: float = 0.01
     hum_n: float = 0.02
     hum_hz: float = 50.0
     adc_bits: int = 16

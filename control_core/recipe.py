@@ -114,7 +114,7 @@ class Control(_Strict):
     feedforward_bandwidth_hz: float = Field(40.0, ge=1.0, le=200.0)
     dob_bandwidth_hz: float = Field(1.0, ge=0.0, le=10.0, description="0 disables the observer")
     position_bandwidth_hz: float = Field(25.0, ge=5.0, le=80.0)
-    tension_filter: Literal["kalman3", "kalman1", "lowpass", "raw"] = "kalman3"
+    tension_filter: Literal["kinematic", "kalman3", "kalman1", "lowpass", "raw"] = "kinematic"
 
     @model_validator(mode="after")
     def _loops_separated(self) -> Control:

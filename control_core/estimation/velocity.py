@@ -35,8 +35,15 @@ class AlphaBeta:
         beta = (1.0 - math.exp(-wb_t)) ** 2
         return cls(alpha, beta / dt_s, dt_s)
 
-    def step(self, theta: Any, omega: Any, theta_meas: Any) -> tuple[Any, Any]:
-        """One tracker update; returns ``(θ̂, ω̂)``."""
-        pred = theta + self.dt_s * omega
+    def step(self, theta: Any, omega: Any, theta_meas: Any, accel: Any = 0.0) -> tuple[Any, Any]:
+        """One tracker update; returns ``(θ̂, ω̂)``.
+
+        ``accel`` [rad/s²] is the model's acceleration over the last tick (``(τ − B·ω̂ ± T̂·R)/J``):
+        with it the prediction follows the commanded motion and the correction only has to remove
+        the model error, so a low bandwidth rejects count quantisation without lagging the motion.
+        """
+        dt = self.dt_s
+        pred = theta + dt * omega + (0.5 * dt * dt) * accel
+        w_pred = omega + dt * accel
         r = theta_meas - pred
-        return pred + self.alpha * r, omega + self.beta_over_dt * r
+        return pred + self.alpha * r, w_pred + self.beta_over_dt * r

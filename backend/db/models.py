@@ -1,0 +1,249 @@
+"""Typed SQLAlchemy models of everything the service stores.
+
+Telemetry is stored as chunked column blocks (``telemetry_blocks``), not a row per sample: at 1 kHz
+a row per sample is 3.6 M rows an hour with per-row overhead dominating; a block of a few hundred
+ticks compressed column-wise is small, written in one INSERT, and read back with one range scan.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from sqlalchemy import (
+    BigInteger,
+    Boolean,
+    CheckConstraint,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    String,
+    Text,
+    UniqueConstraint,
+    event,
+    inspect,
+)
+from sqlalchemy.engine import Connection
+from sqlalchemy.orm import Mapped, Mapper, mapped_column, relationship
+
+from backend.db.base import Base, utcnow
+from backend.roles import ROLE_VALUES
+
+RUN_STATES = ("running", "completed", "stopped", "tripped", "aborted")
+ALARM_PRIORITIES = ("low", "medium", "high", "critical")
+JOB_STATES = ("queued", "running", "completed", "failed", "cancelled")
+
+
+def _in(column: str, values: tuple[str, ...]) -> str:
+    return f"{column} IN ({', '.join(repr(v) for v in values)})"
+
+
+class User(Base):
+    __tablename__ = "users"
+    __table_args__ = (CheckConstraint(_in("role", ROLE_VALUES), name="role"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    username: Mapped[str] = mapped_column(String(80), unique=True)
+    password_hash: Mapped[str] = mapped_column(String(255))
+    role: Mapped[str] = mapped_column(String(16))
+    active: Mapped[bool] = mapped_column(Boolean, default=True)
+    token_version: Mapped[int] = mapped_column(Integer, default=0,
+                                               doc="bumped on password/role change: old tokens die")
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+    last_login_at: Mapped[dt.datetime | None]
+
+
+class ApiKey(Base):
+    __tablename__ = "api_keys"
+    __table_args__ = (CheckConstraint(_in("role", ROLE_VALUES), name="role"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(80))
+    prefix: Mapped[str] = mapped_column(String(16), unique=True, doc="public id part of the key")
+    key_hash: Mapped[str] = mapped_column(String(64), doc="sha256 hex of the whole key")
+    role: Mapped[str] = mapped_column(String(16))
+    created_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    last_used_at: Mapped[dt.datetime | None]
+    revoked_at: Mapped[dt.datetime | None]
+
+
+class Recipe(Base):
+    __tablename__ = "recipes"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(80), unique=True)
+    builtin: Mapped[bool] = mapped_column(Boolean, default=False, doc="shipped with the software; read-only")
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    created_by: Mapped[str] = mapped_column(String(80))
+    updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    versions: Mapped[list[RecipeVersion]] = relationship(
+        back_populates="recipe", order_by="RecipeVersion.version", lazy="raise")
+
+
+class RecipeVersion(Base):
+    """One immutable version of a master recipe; ``used`` is set once a run has started from it."""
+
+    __tablename__ = "recipe_versions"
+    __table_args__ = (UniqueConstraint("recipe_id", "version"), CheckConstraint("version >= 1", name="version"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    recipe_id: Mapped[int] = mapped_column(ForeignKey("recipes.id", ondelete="RESTRICT"))
+    version: Mapped[int] = mapped_column(Integer)
+    body: Mapped[dict[str, Any]] = mapped_column(doc="the recipe (control_core.recipe.Recipe) as JSON")
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    created_by: Mapped[str] = mapped_column(String(80))
+    used: Mapped[bool] = mapped_column(Boolean, default=False)
+    recipe: Mapped[Recipe] = relationship(back_populates="versions", lazy="raise")
+
+
+class Run(Base):
+    __tablename__ = "runs"
+    __table_args__ = (CheckConstraint(_in("state", RUN_STATES), name="state"),
+                      Index("ix_runs_started_at", "started_at"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    recipe_version_id: Mapped[int | None] = mapped_column(
+        ForeignKey("recipe_versions.id", ondelete="RESTRICT"))
+    recipe_name: Mapped[str] = mapped_column(String(80))
+    recipe_version: Mapped[int] = mapped_column(Integer)
+    recipe_snapshot: Mapped[dict[str, Any]] = mapped_column(doc="the recipe version as it ran")
+    state: Mapped[str] = mapped_column(String(16), default="running")
+    plant: Mapped[str] = mapped_column(String(16), default="sim")
+    started_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    ended_at: Mapped[dt.datetime | None]
+    started_by: Mapped[str | None] = mapped_column(String(80))
+    trip_cause: Mapped[str | None] = mapped_column(String(64), doc="stable alarm kind of the trip")
+    trip_detail: Mapped[dict[str, Any] | None]
+    summary: Mapped[dict[str, Any] | None] = mapped_column(doc="summary metrics (errors, trips) as JSON")
+
+
+class TelemetryBlock(Base):
+    """``n`` consecutive ticks from ``first_tick``; ``data`` holds the compressed columns."""
+
+    __tablename__ = "telemetry_blocks"
+    __table_args__ = (UniqueConstraint("run_id", "first_tick"), CheckConstraint("n > 0", name="n"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    first_tick: Mapped[int] = mapped_column(BigInteger)
+    n: Mapped[int] = mapped_column(Integer)
+    t0_s: Mapped[float] = mapped_column(Float, doc="run time of first_tick [s]")
+    codec: Mapped[str] = mapped_column(String(32), doc="how data is encoded, e.g. zlib+f64 columns")
+    columns: Mapped[list[Any]] = mapped_column(doc="column names, in the order they are packed")
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+class Alarm(Base):
+    """An alarm occurrence. ``shelved_*`` and ``suppressed`` leave room for the ISA-18.2 lifecycle."""
+
+    __tablename__ = "alarms"
+    __table_args__ = (CheckConstraint(_in("priority", ALARM_PRIORITIES), name="priority"),
+                      Index("ix_alarms_active_acknowledged", "active", "acknowledged"),
+                      Index("ix_alarms_raised_at", "raised_at"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    kind: Mapped[str] = mapped_column(String(64), doc="stable machine-readable kind, e.g. yarn_break")
+    message: Mapped[str] = mapped_column(Text, doc="what happened, in operator words")
+    priority: Mapped[str] = mapped_column(String(16))
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"))
+    values: Mapped[dict[str, Any] | None]
+    active: Mapped[bool] = mapped_column(Boolean, default=True)
+    acknowledged: Mapped[bool] = mapped_column(Boolean, default=False)
+    raised_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    cleared_at: Mapped[dt.datetime | None]
+    acked_at: Mapped[dt.datetime | None]
+    acked_by: Mapped[str | None] = mapped_column(String(80))
+    ack_comment: Mapped[str | None] = mapped_column(Text)
+    shelved_until: Mapped[dt.datetime | None]
+    shelved_by: Mapped[str | None] = mapped_column(String(80))
+    suppressed: Mapped[bool] = mapped_column(Boolean, default=False)
+
+
+class AuditEntry(Base):
+    """Append-only record of a state-changing request (SQLite triggers refuse UPDATE/DELETE)."""
+
+    __tablename__ = "audit"
+    __table_args__ = (Index("ix_audit_at", "at"), Index("ix_audit_actor", "actor"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    actor: Mapped[str | None] = mapped_column(String(80), doc="username or api-key name; None = anonymous")
+    actor_kind: Mapped[str] = mapped_column(String(16), doc="user | api_key | anonymous")
+    role: Mapped[str | None] = mapped_column(String(16))
+    client: Mapped[str | None] = mapped_column(String(64), doc="client address")
+    method: Mapped[str] = mapped_column(String(8))
+    path: Mapped[str] = mapped_column(String(400))
+    action: Mapped[str | None] = mapped_column(String(64))
+    old: Mapped[dict[str, Any] | None]
+    new: Mapped[dict[str, Any] | None]
+    result: Mapped[str] = mapped_column(String(16), doc="ok | denied | rejected | error")
+    status_code: Mapped[int] = mapped_column(Integer)
+    detail: Mapped[str | None] = mapped_column(Text)
+
+
+class Model(Base):
+    """A trained GPR fault-monitor version (filled by the training job later)."""
+
+    __tablename__ = "models"
+    __table_args__ = (UniqueConstraint("name", "version"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(80))
+    version: Mapped[int] = mapped_column(Integer)
+    kind: Mapped[str] = mapped_column(String(32), default="gpr")
+    active: Mapped[bool] = mapped_column(Boolean, default=False)
+    artifact_path: Mapped[str | None] = mapped_column(String(400))
+    metrics: Mapped[dict[str, Any] | None]
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    created_by: Mapped[str | None] = mapped_column(String(80))
+
+
+class Job(Base):
+    """A background job (GPR retraining, system identification)."""
+
+    __tablename__ = "jobs"
+    __table_args__ = (CheckConstraint(_in("state", JOB_STATES), name="state"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    kind: Mapped[str] = mapped_column(String(32))
+    state: Mapped[str] = mapped_column(String(16), default="queued")
+    progress: Mapped[float] = mapped_column(Float, default=0.0, doc="0…1")
+    params: Mapped[dict[str, Any] | None]
+    result: Mapped[dict[str, Any] | None]
+    error: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    started_at: Mapped[dt.datetime | None]
+    ended_at: Mapped[dt.datetime | None]
+    created_by: Mapped[str | None] = mapped_column(String(80))
+
+
+# --- ORM guards (the SQLite migration adds triggers for the audit table as well) ------------------
+class ImmutableRowError(RuntimeError):
+    """A write that would change a row the service promises never to change."""
+
+
+@event.listens_for(RecipeVersion, "before_update")
+def _version_immutable_once_used(mapper: Mapper[RecipeVersion], conn: Connection,
+                                 target: RecipeVersion) -> None:
+    state = inspect(target)
+    used_before = state.attrs.used.history.deleted or [target.used]
+    changed = [a for a in ("body", "version", "recipe_id") if state.attrs[a].history.has_changes()]
+    if used_before[0] and changed:
+        raise ImmutableRowError(f"recipe version {target.id} has been used by a run: {', '.join(changed)} "
+                                "cannot change")
+
+
+@event.listens_for(RecipeVersion, "before_delete")
+def _used_version_kept(mapper: Mapper[RecipeVersion], conn: Connection, target: RecipeVersion) -> None:
+    if target.used:
+        raise ImmutableRowError(f"recipe version {target.id} has been used by a run and cannot be deleted")
+
+
+@event.listens_for(AuditEntry, "before_update")
+@event.listens_for(AuditEntry, "before_delete")
+def _audit_append_only(mapper: Mapper[AuditEntry], conn: Connection, target: AuditEntry) -> None:
+    raise ImmutableRowError("the audit log is append-only")

@@ -1,0 +1,134 @@
+"""Master recipes and their versions (DESIGN.md §3.4).
+
+Every edit is a new version (``PUT`` never rewrites one), so a version a run used stays exactly as it
+ran. Built-in recipes (``control_core.recipe.BUILTIN_NAMES``) are seeded at start-up and read-only:
+``paper-fig9`` always means the paper's recipe, on every installation, as ``r2r simulate`` has it;
+clone one (GET, then POST under a new name) to change it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from backend.db.base import utcnow
+from backend.db.models import Recipe as RecipeRow
+from backend.db.models import RecipeVersion
+from backend.errors import ConflictError, FieldError, NotFoundError
+from control_core.recipe import BUILTIN_NAMES, Recipe, builtin_recipe
+
+SYSTEM_USER = "system"
+
+
+@dataclass(frozen=True)
+class StoredRecipe:
+    """One version of a recipe with its server-managed fields."""
+
+    row: RecipeRow
+    version: RecipeVersion
+
+    @property
+    def recipe(self) -> Recipe:
+        return Recipe.model_validate(self.version.body)
+
+
+def _body(recipe: Recipe) -> dict[str, Any]:
+    return recipe.model_dump(mode="json")
+
+
+def _row(session: Session, name: str) -> RecipeRow:
+    row = session.scalar(select(RecipeRow).where(RecipeRow.name == name))
+    if row is None:
+        raise NotFoundError(f"no recipe named {name!r}")
+    return row
+
+
+def _latest(session: Session, row: RecipeRow) -> RecipeVersion:
+    v = session.scalar(select(RecipeVersion).where(RecipeVersion.recipe_id == row.id)
+                       .order_by(RecipeVersion.version.desc()).limit(1))
+    if v is None:  # every recipe is created with version 1 in the same transaction
+        raise NotFoundError(f"recipe {row.name!r} has no versions")
+    return v
+
+
+def list_latest(session: Session) -> list[StoredRecipe]:
+    latest = (select(RecipeVersion.recipe_id, func.max(RecipeVersion.version).label("v"))
+              .group_by(RecipeVersion.recipe_id).subquery())
+    q = (select(RecipeRow, RecipeVersion)
+         .join(latest, latest.c.recipe_id == RecipeRow.id)
+         .join(RecipeVersion, (RecipeVersion.recipe_id == RecipeRow.id) & (RecipeVersion.version == latest.c.v))
+         .order_by(RecipeRow.name))
+    return [StoredRecipe(r, v) for r, v in session.execute(q).tuples()]
+
+
+def get_latest(session: Session, name: str) -> StoredRecipe:
+    row = _row(session, name)
+    return StoredRecipe(row, _latest(session, row))
+
+
+def get_version(session: Session, name: str, version: int) -> StoredRecipe:
+    row = _row(session, name)
+    v = session.scalar(select(RecipeVersion).where(RecipeVersion.recipe_id == row.id,
+                                                   RecipeVersion.version == version))
+    if v is None:
+        raise NotFoundError(f"recipe {name!r} has no version {version}")
+    return StoredRecipe(row, v)
+
+
+def list_versions(session: Session, name: str) -> list[RecipeVersion]:
+    row = _row(session, name)
+    return list(session.scalars(select(RecipeVersion).where(RecipeVersion.recipe_id == row.id)
+                                .order_by(RecipeVersion.version)))
+
+
+def create(session: Session, recipe: Recipe, by: str, *, builtin: bool = False) -> StoredRecipe:
+    if session.scalar(select(RecipeRow.id).where(RecipeRow.name == recipe.name)) is not None:
+        raise ConflictError(f"a recipe named {recipe.name!r} already exists: PUT /api/v1/recipes/"
+                            f"{recipe.name} makes a new version of it")
+    now = utcnow()
+    row = RecipeRow(name=recipe.name, builtin=builtin, created_by=by, created_at=now, updated_at=now)
+    version = RecipeVersion(recipe=row, version=1, body=_body(recipe), created_by=by, created_at=now)
+    session.add_all([row, version])
+    try:
+        session.commit()
+    except IntegrityError as exc:  # a concurrent POST of the same name won the race
+        session.rollback()
+        raise ConflictError(f"a recipe named {recipe.name!r} already exists") from exc
+    return StoredRecipe(row, version)
+
+
+def new_version(session: Session, name: str, recipe: Recipe, by: str) -> StoredRecipe:
+    """Store ``recipe`` as the next version of ``name`` (the body's name must be ``name``)."""
+    if recipe.name != name:
+        raise FieldError("name", f"must be {name!r}, the recipe in the path (a PUT cannot rename; "
+                         "POST a copy under the new name)", recipe.name)
+    row = _row(session, name)
+    if row.builtin:
+        raise ConflictError(f"{name!r} is a built-in recipe and read-only: clone it under a new name "
+                            "(GET it, change the name, POST it)")
+    latest = _latest(session, row)
+    now = utcnow()
+    version = RecipeVersion(recipe_id=row.id, version=latest.version + 1, body=_body(recipe),
+                            created_by=by, created_at=now)
+    row.updated_at = now
+    session.add(version)
+    try:
+        session.commit()
+    except IntegrityError as exc:  # two PUTs raced for the same version number
+        session.rollback()
+        raise ConflictError(f"recipe {name!r} changed while saving; fetch it and try again") from exc
+    return StoredRecipe(row, version)
+
+
+def seed_builtins(session: Session) -> list[str]:
+    """Create each built-in recipe that is not stored yet; returns the names created."""
+    created = []
+    for name in BUILTIN_NAMES:
+        if session.scalar(select(RecipeRow.id).where(RecipeRow.name == name)) is None:
+            create(session, builtin_recipe(name), SYSTEM_USER, builtin=True)
+            created.append(name)
+    return created

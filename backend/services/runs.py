@@ -1,0 +1,44 @@
+"""Runs as stored: listing, lookup, and the start-up sweep of runs a crash left ``running``."""
+
+from __future__ import annotations
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from backend.db.base import utcnow
+from backend.db.models import Run
+from backend.errors import NotFoundError
+
+ABORTED_ON_RESTART = "service_restart"
+
+
+def list_runs(session: Session, *, state: str | None, limit: int, offset: int) -> tuple[list[Run], int]:
+    q = select(Run)
+    if state is not None:
+        q = q.where(Run.state == state)
+    total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
+    rows = session.scalars(q.order_by(Run.id.desc()).limit(limit).offset(offset))
+    return list(rows), total
+
+
+def get_run(session: Session, run_id: int) -> Run:
+    run = session.get(Run, run_id)
+    if run is None:
+        raise NotFoundError(f"no run with id {run_id}")
+    return run
+
+
+def abort_stale_runs(session: Session) -> list[Run]:
+    """Mark every run still ``running`` as ``aborted``: at start-up no worker can be running one.
+
+    Called before the worker is started, so every such run was left behind by a process that died
+    (crash, kill -9, power loss). The telemetry recorded up to then is kept.
+    """
+    stale = list(session.scalars(select(Run).where(Run.state == "running").order_by(Run.id)))
+    now = utcnow()
+    for run in stale:
+        run.state = "aborted"
+        run.ended_at = now
+        run.trip_cause = run.trip_cause or ABORTED_ON_RESTART
+    session.commit()
+    return stale

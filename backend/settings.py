@@ -1,0 +1,110 @@
+"""Service settings: one pydantic-settings class, read from ``R2R_*`` environment variables.
+
+Built by the CLI (``r2r serve``) or a test and passed down to :func:`backend.app.create_app`;
+nothing here runs at import time. Outside ``development`` an empty or well-known secret key is
+refused, so a production service never signs tokens with a guessable key. In ``development`` with no
+key set, :func:`resolve_secret_key` generates one once and keeps it in a 0600 file in the data dir,
+so tokens survive a restart.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+log = logging.getLogger(__name__)
+
+INSECURE_SECRETS = frozenset({"", "changethis", "changeme", "secret", "dev", "development", "r2r"})
+"""Secret values refused outside development (the empty string is the default)."""
+
+MIN_SECRET_LEN = 32
+SECRET_FILE = "secret_key"
+
+
+class Settings(BaseSettings):
+    """Everything the service reads from its environment (prefix ``R2R_``)."""
+
+    model_config = SettingsConfigDict(env_prefix="R2R_", extra="ignore", frozen=True)
+
+    env: Literal["development", "production"] = "development"
+    data_dir: Path = Field(Path("./data"), description="database, secret and bootstrap files live here")
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    db_url: str | None = Field(None, description="any SQLAlchemy URL; default sqlite:///<data_dir>/r2r.db")
+    plant: Literal["sim", "quanser"] = "sim"
+
+    secret_key: SecretStr = SecretStr("")
+    admin_password: SecretStr | None = None
+    token_ttl_s: int = Field(3600, ge=60, le=30 * 86400, description="bearer token lifetime [s]")
+    session_ttl_s: int = Field(8 * 3600, ge=60, le=30 * 86400, description="browser session lifetime [s]")
+    cookie_secure: bool = Field(False, description="mark session cookies Secure (needs HTTPS)")
+
+    login_rate_limit: int = Field(5, ge=1, le=1000, description="failed logins allowed per window")
+    login_rate_window_s: float = Field(60.0, gt=0, le=86400)
+
+    ws_allowed_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="extra Origins allowed on the WebSocket (comma-separated)")
+
+    @field_validator("ws_allowed_origins", mode="before")
+    @classmethod
+    def _split_origins(cls, v: object) -> object:
+        if isinstance(v, str):
+            return [o.strip().rstrip("/") for o in v.split(",") if o.strip()]
+        return v
+
+    @model_validator(mode="after")
+    def _refuse_unsafe_secrets(self) -> Settings:
+        if self.env == "development":
+            return self
+        key = self.secret_key.get_secret_value()
+        if key.strip().lower() in INSECURE_SECRETS or len(key) < MIN_SECRET_LEN:
+            raise ValueError(
+                f"R2R_SECRET_KEY is {'not set' if not key else 'a default or too short value'}: with "
+                f"R2R_ENV={self.env} it must be a random value of at least {MIN_SECRET_LEN} characters, "
+                "e.g. from: python -c 'import secrets; print(secrets.token_urlsafe(32))'")
+        if self.admin_password is not None and \
+                self.admin_password.get_secret_value().strip().lower() in INSECURE_SECRETS:
+            raise ValueError(f"R2R_ADMIN_PASSWORD is a default value: refused with R2R_ENV={self.env}")
+        return self
+
+    @property
+    def database_url(self) -> str:
+        """The configured URL, or the SQLite file in the data dir."""
+        if self.db_url:
+            return self.db_url
+        return f"sqlite:///{self.data_dir.resolve() / 'r2r.db'}"
+
+
+def write_private_file(path: Path, text: str) -> None:
+    """Create ``path`` with mode 0600 (never world- or group-readable, even briefly)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+
+
+def resolve_secret_key(settings: Settings) -> str:
+    """The token-signing key: the configured one, or (development only) a generated one kept in
+    ``<data_dir>/secret_key`` (mode 0600) and reused on every later start."""
+    key = settings.secret_key.get_secret_value()
+    if key:
+        if settings.env == "development" and len(key) < MIN_SECRET_LEN:
+            log.warning("R2R_SECRET_KEY is shorter than %d characters; refused outside development",
+                        MIN_SECRET_LEN)
+        return key
+    path = settings.data_dir / SECRET_FILE
+    if path.exists():
+        stored = path.read_text().strip()
+        if stored:
+            return stored
+        path.unlink()
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    key = secrets.token_urlsafe(48)
+    write_private_file(path, key + "\n")
+    log.info("generated a development secret key in %s", path)
+    return key
