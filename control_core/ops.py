@@ -9,7 +9,7 @@ in the same order; only ``sin``/``exp`` may differ by an ulp between libm and nu
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 
@@ -20,6 +20,7 @@ class FloatOps:
     sqrt = staticmethod(math.sqrt)
     sin = staticmethod(math.sin)
     exp = staticmethod(math.exp)
+    copysign = staticmethod(math.copysign)
 
     @staticmethod
     def where(cond: Any, a: Any, b: Any) -> Any:
@@ -62,14 +63,12 @@ class ArrayOps:
     clip = staticmethod(np.clip)
     floor = staticmethod(np.floor)
     fabs = staticmethod(np.abs)
+    copysign = staticmethod(np.copysign)
 
     @staticmethod
     def copy(x: Any) -> Any:
         return np.array(x, dtype=float, copy=True)
 
 
-Ops = type[FloatOps] | type[ArrayOps]
-
-
-FloatOps.copysign = staticmethod(math.copysign)  # type: ignore[attr-defined]
-ArrayOps.copysign = staticmethod(np.copysign)  # type: ignore[attr-defined]
+Ops: TypeAlias = Any
+"""``FloatOps`` or ``ArrayOps`` (duck-typed: the numerical cores call the same names on both)."""

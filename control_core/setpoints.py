@@ -49,7 +49,4 @@ class SetpointGenerator:
     def settling(self, t_s: float) -> bool:
         """Whether ``t_s`` lies in a settling window (excluded from steady-state metrics)."""
         tb = self.table
-        for start, until in zip(tb.segment_start_s, tb.settle_until_s, strict=True):
-            if start <= t_s < until:
-                return True
-        return False
+        return any(start <= t_s < until for start, until in zip(tb.segment_start_s, tb.settle_until_s, strict=True))

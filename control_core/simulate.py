@@ -70,7 +70,7 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
     for f in faults:
         if f.at_s > dur:
             raise ConfigError(f"fault {f.kind.value}@{f.at_s}: the time is after the end of the run ({dur} s)")
-    n_ticks = int(round(dur / dt))
+    n_ticks = round(dur / dt)
     nom = nominal or recipe.plant_params()
     rolls = recipe.rolls
     nom = _with_core(nom, rolls.core_radius_m)

@@ -29,7 +29,8 @@ def _show(args: argparse.Namespace) -> int:
     print(f"  yarn {r.yarn.name}, rolls u={r.rolls.unwinder_radius_m} m r={r.rolls.rewinder_radius_m} m "
           f"core={r.rolls.core_radius_m} m, {len(r.profile)} segments, {r.duration_s} s")
     for i, s in enumerate(r.profile):
-        print(f"  [{i}] {s.duration_s:6.1f} s  T={s.tension_n:5.2f} N  v={s.line_speed_m_s:+5.2f} m/s  ramp {s.ramp_s} s")
+        print(f"  [{i}] {s.duration_s:6.1f} s  T={s.tension_n:5.2f} N  "
+              f"v={s.line_speed_m_s:+5.2f} m/s  ramp {s.ramp_s} s")
     return 0
 
 

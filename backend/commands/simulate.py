@@ -63,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  speed    unwinder max |e| {v['unwinder_max_abs_error_rad_s']:.2f} rad/s, "
               f"rewinder {v['rewinder_max_abs_error_rad_s']:.2f} rad/s")
         tr = s["trip"]
-        print(f"  trip     {'at ' + str(tr['at_s']) + ' s (' + str(tr['fault_kind']) + ')' if tr['tripped'] else 'none'}")
+        trip = f"at {tr['at_s']} s ({tr['fault_kind']}, channel {tr['channel']})" if tr["tripped"] else "none"
+        print(f"  trip     {trip}")
         for f in s["faults"]:
             print(f"  fault    {f['kind']} at {f['injected_at_s']} s -> detected {f['detected_at_s']} "
                   f"({f['delay_ticks']} ticks) as {f['isolated_as']}")

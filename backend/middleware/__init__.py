@@ -1,0 +1,1 @@
+"""Pure ASGI middleware: request metrics and the audit log."""

@@ -44,7 +44,6 @@ from control_core import params as P
 from control_core.estimation.kalman import KalmanTuning, KinematicTuning
 from control_core.recipe import Control
 
-
 CORRECTION_LOWPASS_HZ = 15.0
 """Low-pass on the tension correction ahead of the position loop (PAPER-NOTES: "θ_c is low-pass
 filtered first"): 7° of phase at the 2 Hz crossover, −11 dB at the 50 Hz hum."""
@@ -133,7 +132,7 @@ def outer_loop_discrete(d: CascadeDesign, op: OperatingPoint) -> dict[str, signa
     ki = kp * a
     c_fb = signal.dlti([kp + ki * d.dt_s, -kp], [1.0, -1.0], dt=d.dt_s)
     num, den, _ = signal.cont2discrete(([k_r], [1.0, a]), d.dt_s, method="zoh")
-    plant = signal.dlti(np.ravel(num), den, dt=d.dt_s)
+    plant = signal.dlti(np.trim_zeros(np.ravel(num), "f"), den, dt=d.dt_s)
     return {"C_fb": c_fb, "plant": plant}
 
 

@@ -154,8 +154,8 @@ def integrate_tick(s: State, c: Resolved, tau_u_cmd: Any, tau_r_cmd: Any, brake_
         j_r = c.j_core_r + c.material * (rr2 * rr2 - c.core_r4)
         wu = wu + h * (tau_u - c.b_u * wu + tension * ru) / j_u
         wr = wr + h * (tau_r - c.b_r * wr - tension * rr) / j_r
-        wu = ops.copysign(ops.maximum(ops.fabs(wu) - h * stick_u / j_u, 0.0), wu)  # type: ignore[attr-defined]
-        wr = ops.copysign(ops.maximum(ops.fabs(wr) - h * stick_r / j_r, 0.0), wr)  # type: ignore[attr-defined]
+        wu = ops.copysign(ops.maximum(ops.fabs(wu) - h * stick_u / j_u, 0.0), wu)
+        wr = ops.copysign(ops.maximum(ops.fabs(wr) - h * stick_r / j_r, 0.0), wr)
         vu = ru * wu
         vr = rr * wr
         v_take = ops.maximum(vr, 0.0) + ops.maximum(-vu, 0.0)

@@ -59,7 +59,6 @@ SDK_MISSING_MESSAGE = (
 )
 #: samples for ``task_start`` when the SDK predates ``HIL.INFINITE`` (24.8 days at 1 kHz)
 FALLBACK_TASK_SAMPLES = 2**31 - 1
-_AXES = ("u", "r")
 
 
 class HilCard(Protocol):
@@ -94,11 +93,16 @@ class HilCard(Protocol):
 class HilSdk:
     """What the adapter takes from ``quanser.hardware`` (a fake in tests).
 
-    Attributes:
-        card_factory: makes an unopened card object (``HIL``).
-        error_type: the SDK's exception (``HILError``, with ``error_code`` and ``get_error_message()``).
-        quadrature_x4: ``EncoderQuadratureMode.X4`` (4).
-        infinite_samples: ``HIL.INFINITE``, the ``task_start`` sample count that runs until stopped.
+    Attributes
+    ----------
+    card_factory : callable
+        Makes an unopened card object (``HIL``).
+    error_type : type
+        The SDK's exception (``HILError``: ``error_code``, ``get_error_message()``).
+    quadrature_x4 : int
+        ``EncoderQuadratureMode.X4`` (4).
+    infinite_samples : int
+        ``HIL.INFINITE``: the ``task_start`` sample count that runs until ``task_stop``.
     """
 
     card_factory: Callable[[], HilCard]
@@ -108,7 +112,18 @@ class HilSdk:
 
 
 def load_quanser_sdk() -> HilSdk:
-    """Import ``quanser.hardware`` now; raise ``PlantIOError`` saying what is missing."""
+    """Import ``quanser.hardware`` now (never at module import).
+
+    Returns
+    -------
+    HilSdk
+        ``HIL``, ``HILError``, ``EncoderQuadratureMode.X4`` and ``HIL.INFINITE`` of the installed SDK.
+
+    Raises
+    ------
+    PlantIOError
+        The SDK is not installed (``SDK_MISSING_MESSAGE``) or its native library cannot be loaded.
+    """
     try:
         from quanser.hardware import HIL, EncoderQuadratureMode, HILError
     except ImportError as exc:
@@ -123,34 +138,63 @@ def load_quanser_sdk() -> HilSdk:
 # --- pure conversions --------------------------------------------------------------------------
 
 def unwrap_delta(raw: int, prev_raw: int, counter_bits: int) -> int:
-    """Signed change of a ``counter_bits``-wide hardware counter between two readings [counts].
+    """Signed change of a ``counter_bits``-wide hardware counter between two readings.
 
-    ``Δ = ((raw − prev + 2^(b−1)) mod 2^b) − 2^(b−1)``, correct while the true change per reading is
-    below half the counter range (2^23 counts for 24 bits ≫ 500 counts/ms at 3000 rpm). Works for
-    raw values given sign-extended or unsigned: only their low ``b`` bits matter.
+    ``Δ = ((raw − prev + 2^(b−1)) mod 2^b) − 2^(b−1)``: exact while the true change per reading is
+    below half the counter range (2^23 counts for 24 bits, against 500 counts/ms at 3000 rpm). Only
+    the low ``b`` bits of the readings matter, so sign-extended and unsigned views give the same Δ.
+
+    Parameters
+    ----------
+    raw, prev_raw : int
+        This and the previous counter reading [counts].
+    counter_bits : int
+        Width of the hardware counter (24 on the QPIDe, 32 for a full int32).
+
+    Returns
+    -------
+    int
+        The change in counts, in ``[−2^(b−1), 2^(b−1))``; summed, a running count with no wrap.
     """
     half = 1 << (counter_bits - 1)
     return (raw - prev_raw + half) % (1 << counter_bits) - half
 
 
 def counts_to_rad(counts: int, counts_per_rev: int = ENCODER_COUNTS_PER_REV) -> float:
-    """Roll angle ``θ = 2π·counts / counts_per_rev`` [rad] (10,000 counts/rev in X4)."""
+    """Roll angle ``θ = 2π·counts / counts_per_rev`` [rad] from encoder counts (10,000/rev in X4)."""
     return 2.0 * math.pi * counts / counts_per_rev
 
 
 def torque_to_volts(tau_n_m: float, volts_per_n_m: float, sign: int, limit_v: float) -> float:
-    """Drive command voltage ``V = clamp(sign·k·τ, −V_lim, +V_lim)`` [V] for a torque [N·m]."""
+    """Drive command voltage for a torque: ``V = clamp(sign·k·τ, −V_lim, +V_lim)``.
+
+    Parameters
+    ----------
+    tau_n_m : float
+        Torque command [N·m].
+    volts_per_n_m : float
+        Drive torque-mode calibration ``k`` [V/(N·m)] (±10 V ↔ ±0.96 N·m: 10.4167).
+    sign : int
+        +1 or −1: wiring sign of the axis.
+    limit_v : float
+        Output clamp ``V_lim`` [V].
+
+    Returns
+    -------
+    float
+        Command voltage [V].
+    """
     v = sign * volts_per_n_m * tau_n_m
     return limit_v if v > limit_v else -limit_v if v < -limit_v else v
 
 
 def volts_to_torque(v: float, volts_per_n_m: float, sign: int) -> float:
-    """Torque the drive makes from a command voltage, ``τ = sign·V/k`` [N·m]."""
+    """Torque the drive makes from a command voltage, ``τ = sign·V/k`` [N·m] (inverse of the above)."""
     return sign * v / volts_per_n_m
 
 
 def two_point_line(v1: float, n1: float, v2: float, n2: float) -> tuple[float, float]:
-    """Gain and offset ``(a, b)`` of ``N = a·V + b`` through the points (V₁, N₁), (V₂, N₂)."""
+    """Two-point calibration: ``(a, b)`` of ``N = a·V + b`` through (V₁, N₁), (V₂, N₂) [N/V, N]."""
     a = (n2 - n1) / (v2 - v1)
     return a, n1 - a * v1
 
@@ -159,27 +203,44 @@ def two_point_line(v1: float, n1: float, v2: float, n2: float) -> tuple[float, f
 
 @dataclass(frozen=True)
 class QuanserConfig:
-    """Machine settings of the QPIDe card and its wiring (SI units, volts at the card).
+    """Machine settings of the QPIDe card and its wiring (SI units; volts at the card's terminals).
 
-    Attributes:
-        board_type, board_id: HIL card type and identifier ("qpid_e", "0").
-        encoder_channel_u, encoder_channel_r: encoder inputs of the unwinder and rewinder.
-        analog_out_channel_u, analog_out_channel_r: analog outputs to the two torque-mode drives.
-        loadcell_channel: analog input of the load-cell amplifier.
-        sample_rate_hz: hardware-clocked sample rate; ``dt_s = 1/sample_rate_hz`` [Hz].
-        clock: HIL clock timing the reader task (0 = HARDWARE_CLOCK_0).
-        task_buffer_samples: reader task buffer; a loop later than this many samples errors out.
-        volts_per_n_m_u, volts_per_n_m_r: drive torque-mode calibration, ``V = k·τ`` [V/(N·m)];
-            ±10 V ↔ ±0.96 N·m gives 10.4167.
-        drive_sign_u, drive_sign_r: +1 or −1, so a positive torque drives the line forward.
-        encoder_sign_u, encoder_sign_r: +1 or −1, so forward motion counts up.
-        loadcell_v1, loadcell_n1, loadcell_v2, loadcell_n2: two-point calibration, amplifier volts
-            at two known loads [V, N]; ``N = a·V + b`` through both points.
-        output_limit_v: clamp of the drive command voltages (≤ 10 V, the card's range) [V].
-        analog_output_range_v: if set, program the outputs to ±this range at open [V].
-        watchdog_timeout_s: card watchdog timeout; outputs go to 0 V when not reloaded in time [s].
-        counts_per_rev: encoder counts per revolution in X4.
-        encoder_counter_bits: width of the card's encoder counters (24 on the QPIDe).
+    Validated on construction: a bad value raises ``ConfigError`` naming the field, value and limit.
+
+    Attributes
+    ----------
+    board_type, board_id : str
+        HIL card type and identifier ("qpid_e", "0").
+    encoder_channel_u, encoder_channel_r : int
+        Encoder inputs of the unwinder and the rewinder.
+    analog_out_channel_u, analog_out_channel_r : int
+        Analog outputs wired to the two torque-mode drives.
+    loadcell_channel : int
+        Analog input of the load-cell amplifier.
+    sample_rate_hz : float
+        Hardware-clocked sample rate [Hz]; ``dt_s = 1/sample_rate_hz``.
+    clock : int
+        HIL clock of the reader task (0 = HARDWARE_CLOCK_0; on the QPIDe clock 1 is the watchdog).
+    task_buffer_samples : int
+        Reader task buffer [samples]; a loop this many samples late gets a buffer-overflow error.
+    volts_per_n_m_u, volts_per_n_m_r : float
+        Drive torque-mode calibration ``V = k·τ`` [V/(N·m)]; ±10 V ↔ ±0.96 N·m gives 10.4167.
+    drive_sign_u, drive_sign_r : int
+        +1 or −1, so that a positive torque drives the line forward.
+    encoder_sign_u, encoder_sign_r : int
+        +1 or −1, so that forward motion counts up.
+    loadcell_v1, loadcell_n1, loadcell_v2, loadcell_n2 : float
+        Two-point calibration: amplifier output [V] at two known loads [N]; ``N = a·V + b``.
+    output_limit_v : float
+        Clamp of the drive command voltages [V] (≤ 10 V, the card's range).
+    analog_output_range_v : float or None
+        If set, the outputs are programmed to ±this range at open [V]; else the card default.
+    watchdog_timeout_s : float
+        Card watchdog timeout [s]: both outputs go to 0 V when not reloaded within it.
+    counts_per_rev : int
+        Encoder counts per revolution in X4 (2500 ppr × 4).
+    encoder_counter_bits : int
+        Width of the card's encoder counters (24 on the QPIDe).
     """
 
     board_type: str = "qpid_e"
@@ -293,14 +354,31 @@ def _describe(exc: BaseException) -> str:
 class QuanserPlant(Plant):
     """The line on a QPIDe card: open, armed and sampling from construction until ``close``.
 
-    The first ``sense`` must follow construction within ``watchdog_timeout_s`` and the loop must then
-    keep calling ``actuate`` (or ``zero_outputs``) every sample: both reload the card watchdog.
+    The first ``sense`` must follow construction within ``watchdog_timeout_s``, and the loop must then
+    call ``actuate`` (or ``zero_outputs``) every sample: both reload the card watchdog.
 
-    Attributes:
-        config: the machine settings.
-        dt_s: sample period of the card's clock [s].
-        watchdog_hardware: True when the card watchdog is armed with 0 V expiration states.
-        watchdog_message: one line for the start-up log saying whether, and how, it is armed.
+    Parameters
+    ----------
+    config : QuanserConfig, optional
+        Machine settings (defaults: the QPIDe of DESIGN.md at 1 kHz).
+    sdk : HilSdk, optional
+        The HIL API; ``load_quanser_sdk()`` when omitted, a fake in tests.
+
+    Attributes
+    ----------
+    config : QuanserConfig
+        The machine settings.
+    dt_s : float
+        Sample period of the card's clock [s].
+    watchdog_hardware : bool
+        True when the card watchdog is armed with 0 V expiration states on both drive outputs.
+    watchdog_message : str
+        One line for the start-up log: whether the card watchdog is armed, and if not, why.
+
+    Raises
+    ------
+    PlantIOError
+        The SDK is missing, or a HIL call failed while opening (the card is then closed again).
     """
 
     supports_fault_injection = False
@@ -380,7 +458,7 @@ class QuanserPlant(Plant):
                 f"({_describe(exc)}); relying on the software watchdog alone")
             return
         try:
-            card.watchdog_start(cfg.watchdog_timeout_s)
+            card.watchdog_start(float(cfg.watchdog_timeout_s))
         except self._hil_error as exc:
             self.watchdog_message = (f"card watchdog NOT armed: {self._name} refused watchdog_start "
                                      f"({_describe(exc)}); relying on the software watchdog alone")
@@ -399,30 +477,8 @@ class QuanserPlant(Plant):
         if self._closed:
             return
         self._closed = True
-        card, task = self._card, self._task
-        zeroed = [False]
-
-        def zero() -> None:
-            assert card is not None
-            self._write_zero_at_close(card)
-            zeroed[0] = True
-
-        def stop_watchdog() -> None:
-            assert card is not None
-            if zeroed[0]:  # otherwise leave it to expire and set the outputs to 0 V
-                card.watchdog_stop()
-                self._watchdog_running = False
-
-        steps: list[tuple[str, Callable[[], object]]] = []
-        if card is not None and self._card_open:
-            steps.append(("write_analog 0 V", zero))
-            if self._watchdog_running:
-                steps.append(("watchdog_stop", stop_watchdog))
-            if self._task_started:
-                steps.append(("task_stop", lambda: card.task_stop(task)))
-            if task is not None:
-                steps.append(("task_delete", lambda: card.task_delete(task)))
-            steps.append(("close", card.close))
+        card, zeroed = self._card, [False]
+        steps = self._shutdown_steps(card, zeroed) if card is not None and self._card_open else []
         failures: list[tuple[str, BaseException]] = []
         _run_all(steps, failures)
         self._card, self._task, self._card_open, self._task_started = None, None, False, False
@@ -437,6 +493,29 @@ class QuanserPlant(Plant):
             interrupt.add_note(f"{self._name}: interrupted while closing: {text}")
             raise interrupt
         raise PlantIOError(f"{self._name}: closing failed: {text}") from failures[0][1]
+
+    def _shutdown_steps(self, card: HilCard, zeroed: list[bool]) -> list[tuple[str, Callable[[], object]]]:
+        """The steps of ``close`` in order; ``zero`` sets ``zeroed[0]`` when 0 V was written."""
+        task = self._task
+
+        def zero() -> None:
+            self._write_zero_at_close(card)
+            zeroed[0] = True
+
+        def stop_watchdog() -> None:
+            if zeroed[0]:  # otherwise leave it running: on expiry the card sets the outputs to 0 V
+                card.watchdog_stop()
+                self._watchdog_running = False
+
+        steps: list[tuple[str, Callable[[], object]]] = [("write_analog 0 V", zero)]
+        if self._watchdog_running:
+            steps.append(("watchdog_stop", stop_watchdog))
+        if self._task_started:
+            steps.append(("task_stop", lambda: card.task_stop(task)))
+        if task is not None:
+            steps.append(("task_delete", lambda: card.task_delete(task)))
+        steps.append(("close", card.close))
+        return steps
 
     def _write_zero_at_close(self, card: HilCard) -> None:
         try:

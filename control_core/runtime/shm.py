@@ -109,7 +109,9 @@ def _create_segment(name: str, size: int) -> SharedMemory:
             f"shared-memory segment {name!r} already exists (left by a killed worker? call cleanup())"
         ) from exc
     except OSError as exc:
-        raise SharedMemoryError(f"cannot create shared-memory segment {name!r} of {size} bytes: {exc}") from exc
+        raise SharedMemoryError(
+            f"cannot create shared-memory segment {name!r} of {size} bytes: {exc}"
+        ) from exc
 
 
 _ATTACH_LOCK: Final = threading.Lock()
@@ -133,7 +135,7 @@ def _attach_segment(name: str) -> SharedMemory:
         except OSError as exc:
             raise SharedMemoryError(f"cannot attach shared-memory segment {name!r}: {exc}") from exc
         finally:
-            resource_tracker.register = original  # type: ignore[assignment]
+            resource_tracker.register = original
 
 
 def cleanup(names: Iterable[str]) -> list[str]:
@@ -217,7 +219,9 @@ def _check_header(name: str, header: np.ndarray, magic: int) -> None:
     if int(header[_H_MAGIC]) != magic:
         raise SharedMemoryError(f"segment {name!r} is not initialised or is not the expected kind")
     if int(header[_H_VERSION]) != _VERSION:
-        raise SharedMemoryError(f"segment {name!r} has layout version {int(header[_H_VERSION])}, need {_VERSION}")
+        raise SharedMemoryError(
+            f"segment {name!r} has layout version {int(header[_H_VERSION])}, this build reads {_VERSION}"
+        )
 
 
 # --- telemetry ring -----------------------------------------------------------------------------
@@ -285,7 +289,9 @@ class TelemetryRing(_RingBase):
     def create(cls, name: str, capacity: int) -> TelemetryRing:
         """Create the segment ``name`` with ``capacity`` slots (2 ≤ capacity ≤ 2**24)."""
         if not 2 <= capacity <= MAX_CAPACITY:
-            raise ConfigError(f"ring capacity={capacity} is out of range: need 2 <= capacity <= {MAX_CAPACITY}")
+            raise ConfigError(
+                f"ring capacity={capacity} is out of range: need 2 <= capacity <= {MAX_CAPACITY}"
+            )
         shm = _create_segment(name, HEADER_BYTES + capacity * SLOT_DTYPE.itemsize)
         header = _header(shm)
         header[_R_CAPACITY] = capacity
@@ -345,6 +351,8 @@ class RingReader(_RingBase):
         ``"latest"`` with the next record written (what a live display wants). Records written before
         attaching and already overwritten are not counted as skipped.
         """
+        if start not in ("oldest", "latest"):
+            raise ConfigError(f"start={start!r} must be 'oldest' or 'latest'")
         shm = _attach_segment(name)
         try:
             header = _header(shm)
@@ -363,8 +371,6 @@ class RingReader(_RingBase):
 
     def __init__(self, shm: SharedMemory, *, start: Literal["oldest", "latest"]) -> None:
         super().__init__(shm, owner=False)
-        if start not in ("oldest", "latest"):
-            raise ConfigError(f"start={start!r} must be 'oldest' or 'latest'")
         w = self.write_index
         self._cursor = w if start == "latest" else max(0, w - self._capacity)
         self._skipped_total = 0
@@ -575,7 +581,10 @@ class StatusBlock(_Segment):
         """
         changes: dict[str, object] = {}
         if state is not None:
-            changes["state"] = int(LineState(state))
+            try:
+                changes["state"] = int(LineState(state))
+            except ValueError as exc:
+                raise ConfigError(f"status state={state!r} is not a LineState code") from exc
         if tripped is not None:
             changes["tripped"] = int(bool(tripped))
         if first_out_code is not None:
@@ -646,22 +655,13 @@ class StatusBlock(_Segment):
                 break
             if time.monotonic() > deadline:
                 raise SharedMemoryError(f"status block {self._name!r} stuck mid-update (writer died?)")
+        fields = dict(zip(STATUS_DTYPE.names or (), record.item(), strict=True))  # NULs stripped
+        for key in ("cause_text", "recipe_id", "model_id"):
+            fields[key] = fields[key].decode("utf-8", "replace")
+        fields["state"] = LineState(fields["state"])
+        fields["tripped"] = bool(fields["tripped"])
         return StatusSnapshot(
-            state=LineState(int(record["state"])),
-            tripped=bool(record["tripped"]),
-            first_out_code=int(record["first_out_code"]),
-            cause_text=bytes(record["cause_text"]).decode("utf-8", "replace"),
-            recipe_id=bytes(record["recipe_id"]).decode("utf-8", "replace"),
-            recipe_version=int(record["recipe_version"]),
-            model_id=bytes(record["model_id"]).decode("utf-8", "replace"),
-            worker_pid=int(record["worker_pid"]),
-            compute_p50_us=float(record["compute_p50_us"]),
-            compute_p99_us=float(record["compute_p99_us"]),
-            compute_max_us=float(record["compute_max_us"]),
-            lateness_p99_us=float(record["lateness_p99_us"]),
-            lateness_max_us=float(record["lateness_max_us"]),
-            deadline_misses=int(record["deadline_misses"]),
-            consecutive_misses=int(record["consecutive_misses"]),
+            **fields,
             worker_heartbeat=int(v.header[_S_WORKER_HB]),
             supervisor_heartbeat=int(v.header[_S_SUPERVISOR_HB]),
             tick=int(v.header[_S_TICK]),
@@ -774,7 +774,8 @@ class CommandChannel(_Segment):
             raise ConfigError(f"command channel slots={slots} is out of range: need 1 <= slots <= 1024")
         if not 64 <= payload_bytes <= 1 << 20:
             raise ConfigError(
-                f"command channel payload_bytes={payload_bytes} is out of range: need 64 <= payload_bytes <= 1048576"
+                f"command channel payload_bytes={payload_bytes} is out of range: "
+                "need 64 <= payload_bytes <= 1048576"
             )
         slot_dtype = _command_slot_dtype(payload_bytes)
         shm = _create_segment(name, HEADER_BYTES + slots * slot_dtype.itemsize)
@@ -832,7 +833,8 @@ class CommandChannel(_Segment):
         try:
             kind = CommandKind(kind)
         except ValueError as exc:
-            raise ConfigError(f"command kind={kind!r} is unknown: use one of {[k.name for k in CommandKind]}") from exc
+            known = [k.name for k in CommandKind]
+            raise ConfigError(f"command kind={kind!r} is unknown: use one of {known}") from exc
         if payload is None:
             data = b""
         elif isinstance(payload, bytes):

@@ -1,0 +1,30 @@
+"""``/api/v1/audit``: the append-only record of state-changing requests (engineer and up)."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response
+
+from backend.deps import Engineer, SessionDep
+from backend.schemas.audit import AuditPublic
+from backend.services import audit
+
+router = APIRouter(prefix="/audit", tags=["audit"])
+
+
+def _utc(t: dt.datetime | None) -> dt.datetime | None:
+    """Times without a zone are taken as UTC."""
+    return None if t is None else (t.replace(tzinfo=dt.UTC) if t.tzinfo is None else t)
+
+
+@router.get("", summary="Newest first; filter by time [since, until) and actor (total in X-Total-Count)")
+def list_audit(_: Engineer, session: SessionDep, response: Response, since: dt.datetime | None = None,
+               until: dt.datetime | None = None, actor: str | None = None,
+               limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+               offset: Annotated[int, Query(ge=0)] = 0) -> list[AuditPublic]:
+    rows, total = audit.query(session, since=_utc(since), until=_utc(until), actor=actor, limit=limit,
+                              offset=offset)
+    response.headers["X-Total-Count"] = str(total)
+    return [AuditPublic.model_validate(e) for e in rows]

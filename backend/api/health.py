@@ -1,0 +1,44 @@
+"""``/api/v1/health`` (no auth): is the service, its database and its control worker alive."""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import APIRouter, Response, status
+from sqlalchemy import text
+from sqlalchemy.exc import SQLAlchemyError
+
+from backend import __version__
+from backend.db.migrate import current_revision, head_revision
+from backend.db.session import url_kind
+from backend.deps import PUBLIC, Ctx
+from backend.schemas.health import DbStatus, Health
+from backend.schemas.line import WorkerStatus
+
+router = APIRouter(tags=["health"])
+log = logging.getLogger(__name__)
+
+
+def _db(ctx: Ctx) -> DbStatus:
+    kind, head = url_kind(ctx.settings.database_url), head_revision()
+    try:
+        with ctx.engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+        revision = current_revision(ctx.engine)
+    except SQLAlchemyError as exc:
+        log.warning("health: database check failed: %s", exc)
+        return DbStatus(ok=False, url_kind=kind, revision=None, head=head, detail=type(exc).__name__)
+    ok = revision == head
+    return DbStatus(ok=ok, url_kind=kind, revision=revision, head=head,
+                    detail=None if ok else "database schema is not at the migration head")
+
+
+@router.get("/health", dependencies=[PUBLIC],
+            summary="ok: all well; degraded: serving, but the control worker is not running; error: no DB")
+def health(ctx: Ctx, response: Response) -> Health:
+    db = _db(ctx)
+    worker = WorkerStatus.model_validate(ctx.line.worker_health())
+    state = "error" if not db.ok else ("ok" if worker.alive else "degraded")
+    if state == "error":
+        response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
+    return Health(status=state, worker=worker, db=db, version=__version__)

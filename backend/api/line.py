@@ -1,0 +1,92 @@
+"""``/api/v1/line``: line state and commands, all through ``LineService``.
+
+A command the line state forbids → 409 with the reason, and nothing changes. E-stop needs only the
+lowest role: anyone who can see the line can stop it.
+"""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, status
+
+from backend.deps import AuditDep, Engineer, LineDep, Operator, SessionDep, Viewer
+from backend.schemas.line import (
+    CommandAccepted,
+    FaultRequest,
+    LineStatus,
+    SetpointRequest,
+    StartAccepted,
+    StartRequest,
+)
+from backend.services import recipes
+from backend.services.line import ResolvedRecipe, Setpoint
+
+router = APIRouter(prefix="/line", tags=["line"])
+CONFLICT = {409: {"description": "the line state forbids this command (detail says why)"}}
+
+
+def _status(line: LineDep) -> LineStatus:
+    return LineStatus.model_validate(line.state())
+
+
+def _accepted(line: LineDep) -> CommandAccepted:
+    return CommandAccepted(state=line.state().state)
+
+
+@router.get("")
+def get_line(_: Viewer, line: LineDep) -> LineStatus:
+    return _status(line)
+
+
+@router.post("/start", status_code=status.HTTP_202_ACCEPTED,
+             responses={**CONFLICT, 404: {"description": "no such recipe or version"}})
+def start(body: StartRequest, who: Operator, line: LineDep, session: SessionDep,
+          audit: AuditDep) -> StartAccepted:
+    stored = (recipes.get_latest(session, body.recipe) if body.version is None
+              else recipes.get_version(session, body.recipe, body.version))
+    resolved = ResolvedRecipe(name=stored.row.name, version=stored.version.version,
+                              version_id=stored.version.id, recipe=stored.recipe)
+    audit.changed("line.start", {"state": line.state().state},
+                  {"recipe": resolved.name, "version": resolved.version})
+    run_id = line.start(resolved, who.name)
+    audit.new = {**(audit.new or {}), "run_id": run_id}
+    return StartAccepted(run_id=run_id)
+
+
+@router.post("/stop", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT)
+def stop(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
+    audit.changed("line.stop", {"state": line.state().state})
+    line.stop()
+    return _accepted(line)
+
+
+@router.post("/estop", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
+             summary="Emergency stop (any role)")
+def estop(_: Viewer, line: LineDep, audit: AuditDep) -> CommandAccepted:
+    audit.changed("line.estop", {"state": line.state().state})
+    line.estop()
+    return _accepted(line)
+
+
+@router.post("/reset", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
+             summary="Clear a latched trip (its alarms must be acknowledged first)")
+def reset(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
+    audit.changed("line.reset", {"state": line.state().state})
+    line.reset()
+    return _accepted(line)
+
+
+@router.post("/setpoint", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT)
+def setpoint(body: SetpointRequest, _: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
+    audit.changed("line.setpoint", {"setpoints": line.state().setpoints},
+                  {"setpoints": body.model_dump(exclude_none=True)})
+    line.set_setpoint(Setpoint(tension_n=body.tension_n, line_speed_m_s=body.line_speed_m_s))
+    return _accepted(line)
+
+
+@router.post("/faults", status_code=status.HTTP_202_ACCEPTED,
+             responses={409: {"description": "no simulated plant running (or real hardware)"}},
+             summary="Inject a fault on the simulated plant")
+def inject_fault(body: FaultRequest, _: Engineer, line: LineDep, audit: AuditDep) -> CommandAccepted:
+    audit.changed("line.fault", None, {"kind": body.kind.value})
+    line.inject_fault(body.kind)
+    return _accepted(line)

@@ -1,0 +1,38 @@
+"""Everything one app instance holds, built by ``create_app`` and reached through ``backend.deps``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.services.auth import Authenticator
+from backend.services.line import LineService
+from backend.services.metrics import HttpMetrics, Registry
+from backend.services.passwords import Passwords
+from backend.services.ratelimit import SlidingWindowLimiter
+from backend.settings import Settings
+
+
+@dataclass
+class AppContext:
+    settings: Settings
+    engine: Engine
+    sessions: sessionmaker[Session]
+    passwords: Passwords
+    login_limiter: SlidingWindowLimiter
+    line: LineService
+    registry: Registry
+    http_metrics: HttpMetrics
+    _auth: Authenticator | None = field(default=None, repr=False)
+
+    @property
+    def auth(self) -> Authenticator:
+        if self._auth is None:
+            raise RuntimeError("the app has not started: the signing key is resolved in its lifespan")
+        return self._auth
+
+    @auth.setter
+    def auth(self, value: Authenticator) -> None:
+        self._auth = value

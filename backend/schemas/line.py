@@ -1,0 +1,59 @@
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from backend.schemas.common import Public, Strict
+from control_core import params as P
+from control_core.plant.faults import FaultKind
+
+
+class WorkerStatus(Public):
+    alive: bool
+    pid: int | None
+    tick: int | None
+    lateness_us_p99: float | None
+    detail: str | None = None
+
+
+class LineStatus(Public):
+    state: Literal["idle", "starting", "running", "stopping", "tripped", "estopped"]
+    run_id: int | None
+    plant: Literal["sim", "quanser"]
+    recipe: str | None
+    recipe_version: int | None
+    trip_cause: str | None
+    setpoints: dict[str, float]
+    worker: WorkerStatus
+    detail: str | None
+
+
+class StartRequest(Strict):
+    recipe: str = Field(min_length=1, max_length=80, description="recipe name")
+    version: int | None = Field(None, ge=1, description="recipe version; default the latest")
+
+
+class StartAccepted(Public):
+    run_id: int
+
+
+class SetpointRequest(Strict):
+    tension_n: float | None = Field(None, ge=P.LOADCELL_MIN_N, le=P.LOADCELL_MAX_N,
+                                    description="tension set point [N]; also within the recipe's limits")
+    line_speed_m_s: float | None = Field(None, ge=-5.0, le=5.0, description="line speed [m/s]")
+
+    @model_validator(mode="after")
+    def _something(self) -> SetpointRequest:
+        if self.tension_n is None and self.line_speed_m_s is None:
+            raise ValueError("give tension_n and/or line_speed_m_s")
+        return self
+
+
+class FaultRequest(Strict):
+    kind: FaultKind = Field(description="fault to inject on the simulated plant")
+
+
+class CommandAccepted(Public):
+    accepted: bool = True
+    state: str

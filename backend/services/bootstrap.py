@@ -1,0 +1,58 @@
+"""First-start set-up: the admin account, built-in recipes, and runs a crash left behind."""
+
+from __future__ import annotations
+
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+
+from sqlalchemy.orm import Session
+
+from backend.roles import Role
+from backend.services import alarms, recipes, runs, users
+from backend.services.passwords import Passwords
+from backend.settings import Settings, write_private_file
+
+ADMIN_USERNAME = "admin"
+ADMIN_PASSWORD_FILE = "admin-password.txt"
+
+
+@dataclass(frozen=True)
+class AdminBootstrap:
+    username: str
+    generated_password: str | None  # set when no R2R_ADMIN_PASSWORD was given
+    password_file: Path | None
+
+
+def bootstrap_admin(session: Session, settings: Settings, passwords: Passwords) -> AdminBootstrap | None:
+    """With no users at all, create ``admin``: with R2R_ADMIN_PASSWORD if set, else with a random
+    password written to ``<data_dir>/admin-password.txt`` (mode 0600). ``None`` if users exist."""
+    if users.count_users(session) > 0:
+        return None
+    if settings.admin_password is not None and settings.admin_password.get_secret_value():
+        users.create_user(session, passwords, ADMIN_USERNAME, settings.admin_password.get_secret_value(),
+                          Role.ADMIN)
+        return AdminBootstrap(ADMIN_USERNAME, None, None)
+    password = secrets.token_urlsafe(15)
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    path = settings.data_dir / ADMIN_PASSWORD_FILE
+    path.unlink(missing_ok=True)  # a stale file from a deleted database would name the wrong password
+    write_private_file(path, f"username: {ADMIN_USERNAME}\npassword: {password}\n")
+    users.create_user(session, passwords, ADMIN_USERNAME, password, Role.ADMIN)
+    return AdminBootstrap(ADMIN_USERNAME, password, path)
+
+
+def recover_runs(session: Session) -> list[int]:
+    """Mark runs left ``running`` as ``aborted`` and raise one alarm per run; returns their ids."""
+    stale = runs.abort_stale_runs(session)
+    for run in stale:
+        alarms.raise_alarm(
+            session, "run_aborted_on_restart",
+            f"Run {run.id} ({run.recipe_name} v{run.recipe_version}) was still running when the service "
+            "stopped unexpectedly; it has been marked aborted. Its telemetry up to then is kept.",
+            "medium", values={"run_id": run.id}, run_id=run.id)
+    return [r.id for r in stale]
+
+
+def seed(session: Session) -> list[str]:
+    return recipes.seed_builtins(session)

@@ -1,0 +1,120 @@
+"""The line: one interface the line endpoints call, whatever runs the plant.
+
+The control worker (``control_core.runtime``) owns the line state; the backend only reads it and
+queues commands. :class:`LineService` is that boundary. Until the worker is integrated the app uses
+:class:`NoWorkerLineService`, which says so honestly: state ``idle`` with no worker, and every
+command refused with 409 ``control worker not running``. No run is ever created by it.
+
+States the worker will report (documented in docs/API.md): ``idle``, ``starting``, ``running``,
+``stopping``, ``tripped`` (latched until reset), ``estopped``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+from control_core.errors import InterlockError
+from control_core.plant.faults import FaultKind
+from control_core.recipe import Recipe
+
+LineStateName = Literal["idle", "starting", "running", "stopping", "tripped", "estopped"]
+WORKER_NOT_RUNNING = "control worker not running"
+
+
+@dataclass(frozen=True)
+class ResolvedRecipe:
+    """The recipe version a start command names, as stored."""
+
+    name: str
+    version: int
+    version_id: int
+    recipe: Recipe
+
+
+@dataclass(frozen=True)
+class WorkerHealth:
+    alive: bool
+    pid: int | None = None
+    tick: int | None = None
+    lateness_us_p99: float | None = None
+    detail: str | None = None
+
+
+@dataclass(frozen=True)
+class LineSnapshot:
+    state: LineStateName
+    run_id: int | None
+    plant: Literal["sim", "quanser"]
+    worker: WorkerHealth
+    recipe: str | None = None
+    recipe_version: int | None = None
+    trip_cause: str | None = None
+    setpoints: dict[str, float] = field(default_factory=dict)
+    detail: str | None = None
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    tension_n: float | None = None
+    line_speed_m_s: float | None = None
+
+
+class LineService(Protocol):
+    """What the API may ask of the line. Commands raise ``InterlockError`` (→ 409) with the reason
+    when the line state forbids them, and change nothing in that case."""
+
+    def state(self) -> LineSnapshot: ...
+
+    def worker_health(self) -> WorkerHealth: ...
+
+    def start(self, recipe: ResolvedRecipe, started_by: str) -> int:
+        """Start a run of ``recipe``; returns the new run id."""
+        ...
+
+    def stop(self) -> None: ...
+
+    def estop(self) -> None: ...
+
+    def reset(self) -> None: ...
+
+    def set_setpoint(self, setpoint: Setpoint) -> None: ...
+
+    def inject_fault(self, kind: FaultKind) -> None: ...
+
+
+class NoWorkerLineService:
+    """The line when no control worker is running: idle, and every command refused."""
+
+    def __init__(self, plant: Literal["sim", "quanser"] = "sim") -> None:
+        self.plant = plant
+
+    def worker_health(self) -> WorkerHealth:
+        return WorkerHealth(alive=False, detail=WORKER_NOT_RUNNING)
+
+    def state(self) -> LineSnapshot:
+        return LineSnapshot(state="idle", run_id=None, plant=self.plant, worker=self.worker_health(),
+                            detail=WORKER_NOT_RUNNING)
+
+    def _refuse(self, what: str) -> InterlockError:
+        return InterlockError(f"{what} refused: {WORKER_NOT_RUNNING}")
+
+    def start(self, recipe: ResolvedRecipe, started_by: str) -> int:
+        raise self._refuse(f"start of {recipe.name} v{recipe.version}")
+
+    def stop(self) -> None:
+        raise self._refuse("stop")
+
+    def estop(self) -> None:
+        raise InterlockError(f"e-stop refused: {WORKER_NOT_RUNNING} (no drive is powered by this service)")
+
+    def reset(self) -> None:
+        raise self._refuse("reset")
+
+    def set_setpoint(self, setpoint: Setpoint) -> None:
+        raise self._refuse("setpoint change")
+
+    def inject_fault(self, kind: FaultKind) -> None:
+        if self.plant != "sim":
+            raise InterlockError(f"fault injection ({kind.value}) is only possible on the simulated plant")
+        raise self._refuse(f"fault injection ({kind.value})")

@@ -1,0 +1,91 @@
+"""Recipe schema: field names, validation messages naming field and limit, feasibility along the run."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from control_core.errors import ConfigError
+from control_core.recipe import BUILTIN_NAMES, builtin_recipe, load_recipe, parse_recipe
+
+
+@pytest.mark.parametrize("name", BUILTIN_NAMES)
+def test_builtin_round_trips_through_json(name: str, tmp_path) -> None:
+    r = builtin_recipe(name)
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps(r.model_dump(mode="json")))
+    assert load_recipe(str(path)) == r
+
+
+def test_fig9_is_the_papers_profile() -> None:
+    r = builtin_recipe("paper-fig9")
+    levels = [s.tension_n for s in r.profile]
+    assert max(levels) == 1.5
+    assert levels[:6] == [0.25, 0.5, 0.75, 1.0, 1.25, 1.5]
+    assert levels[6:] == [1.25, 1.0, 0.75, 0.5, 0.25]
+    speeds = [s.line_speed_m_s for s in r.profile]
+    assert sum(1 for a, b in itertools.pairwise(speeds) if a * b < 0) == 1  # one reversal
+    assert len({abs(v) for v in speeds}) >= 2  # a speed change
+
+
+def _bad(**changes: object) -> str:
+    d = builtin_recipe("paper-fig9").model_dump()
+    for path, value in changes.items():
+        cur = d
+        parts = path.split("__")
+        for p in parts[:-1]:
+            cur = cur[int(p)] if p.isdigit() else cur[p]
+        cur[parts[-1]] = value
+    with pytest.raises(ConfigError) as exc:
+        parse_recipe(d)
+    return str(exc.value)
+
+
+def test_every_bad_field_is_named_with_its_limit() -> None:
+    msg = _bad(profile__0__tension_n=60.0, rolls__unwinder_radius_m=0.5, monitor__confidence=1.5)
+    assert "profile[0].tension_n = 60.0" in msg and "50" in msg
+    assert "rolls.unwinder_radius_m = 0.5" in msg and "0.09" in msg
+    assert "monitor.confidence = 1.5" in msg
+
+
+def test_unknown_field_is_refused() -> None:
+    assert "profile[0].tension" in _bad(profile__0__tension=1.0)
+
+
+def test_speed_limit_uses_the_radius_the_roll_has_then() -> None:
+    msg = _bad(profile__1__line_speed_m_s=5.0, rolls__rewinder_radius_m=0.012, rolls__core_radius_m=0.01)
+    assert "3000 rpm" in msg and "profile[1].line_speed_m_s = 5.0" in msg
+
+
+def test_unwinder_running_out_of_yarn_is_refused() -> None:
+    d = builtin_recipe("paper-fig8").model_dump()
+    d["yarn"].update(thickness_m=2e-3, winding_width_m=2e-3)
+    d["profile"] = [{"duration_s": 600.0, "tension_n": 1.0, "line_speed_m_s": 1.0, "ramp_s": 1.0}]
+    with pytest.raises(ConfigError, match="runs out of yarn"):
+        parse_recipe(d)
+
+
+def test_loops_must_be_separated() -> None:
+    assert "10 × tension_bandwidth_hz" in _bad(control__tension_bandwidth_hz=5.0, control__position_bandwidth_hz=25.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(tension=st.floats(-100, 100, allow_nan=False), speed=st.floats(-10, 10, allow_nan=False),
+       ramp=st.floats(-5, 20, allow_nan=False))
+def test_validation_accepts_exactly_the_documented_ranges(tension: float, speed: float, ramp: float) -> None:
+    d = builtin_recipe("paper-fig8").model_dump()
+    d["profile"][0].update(tension_n=tension, line_speed_m_s=speed, ramp_s=ramp)
+    ok = 0.1 <= tension <= 50 and 0 <= ramp <= d["profile"][0]["duration_s"] and abs(speed) <= 2.0
+    try:
+        parse_recipe(d)
+        accepted = True
+    except ConfigError:
+        accepted = False
+    if ok:  # within limits at every radius of this recipe (3000 rpm at 0.02 m is 6.3 m/s)
+        assert accepted
+    if not (0.1 <= tension <= 50) or ramp < 0 or ramp > d["profile"][0]["duration_s"]:
+        assert not accepted
