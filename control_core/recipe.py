@@ -156,14 +156,32 @@ class Recipe(_Strict):
                            density_kg_m3=y.package_density_kg_m3, stiffness_n_per_m=y.stiffness_n_per_m)
 
 
+TORQUE_BUDGET = 0.7
+"""Share of the drive torque a recipe may plan to use: the rest is the controller's headroom."""
+
+
+def _inertia(nominal: P.PlantParams, roll: str, radius: float) -> float:
+    return nominal.inertia_u_kg_m2(radius) if roll == "unwinder" else nominal.inertia_r_kg_m2(radius)
+
+
+def _torque_needed_n_m(nominal: P.PlantParams, roll: str, radius: float, accel_m_s2: float, speed_m_s: float,
+                       tension_n: float) -> float:
+    """``|J(R)·a/R| + B·|v|/R + τc + T·R`` — the worst-case torque of a ramp on one roll [N·m]."""
+    b = nominal.b_u_n_m_s if roll == "unwinder" else nominal.b_r_n_m_s
+    c = nominal.coulomb_u_n_m if roll == "unwinder" else nominal.coulomb_r_n_m
+    return _inertia(nominal, roll, radius) * accel_m_s2 / radius + b * speed_m_s / radius + c + tension_n * radius
+
+
 def check_profile_feasible(r: Recipe) -> Iterable[str]:
-    """Machine limits along the run: speeds within 3000 rpm at the radius each roll has then, and
-    neither roll running out of yarn (unwinder to core) or past the maximum radius.
+    """Machine limits along the run: speeds within 3000 rpm at the radius each roll has then, ramps
+    the drives can follow within ``TORQUE_BUDGET`` of their torque, and neither roll running out of
+    yarn (unwinder to core) or past the maximum radius.
 
     Radii follow ``R_u² = R_u0² − c·l``, ``R_r² = R_r0² + c·l`` with ``l`` the wound length and
     ``c = t²/(π·W)``; set-point speeds are integrated segment by segment (ramps as trapezoids).
     """
-    c = r.yarn.thickness_m**2 / (math.pi * r.yarn.winding_width_m)
+    nominal = r.plant_params()
+    c = nominal.wound_area_rate_m
     core, rmax = r.rolls.core_radius_m, P.MAX_ROLL_RADIUS_M
     ru2, rr2 = r.rolls.unwinder_radius_m**2, r.rolls.rewinder_radius_m**2
     prev_v, length, t = 0.0, 0.0, 0.0
@@ -188,6 +206,17 @@ def check_profile_feasible(r: Recipe) -> Iterable[str]:
                     yield (f"profile[{i}].line_speed_m_s = {v} m/s: the {roll} would turn at {omega:.0f} rad/s "
                            f"at radius {radius:.4f} m, above the 3000 rpm limit "
                            f"(max {P.SPEED_LIMIT_RAD_S * radius:.2f} m/s there)")
+                    return
+                accel = abs(v - prev_v) / s.ramp_s if s.ramp_s > 0 else (math.inf if v != prev_v else 0.0)
+                need = _torque_needed_n_m(nominal, roll, radius, accel, max(abs(v), abs(prev_v)), s.tension_n)
+                if need > TORQUE_BUDGET * P.TORQUE_LIMIT_N_M:
+                    min_ramp = abs(v - prev_v) * _inertia(nominal, roll, radius) / radius / max(
+                        TORQUE_BUDGET * P.TORQUE_LIMIT_N_M - (need - _inertia(nominal, roll, radius) * accel / radius
+                                                              if math.isfinite(accel) else 0.0), 1e-6)
+                    yield (f"profile[{i}].ramp_s = {s.ramp_s} s: changing the line speed from {prev_v} to {v} m/s "
+                           f"needs {need:.2f} N·m on the {roll} at radius {radius:.4f} m, above "
+                           f"{TORQUE_BUDGET:.0%} of the {P.TORQUE_LIMIT_N_M} N·m drive limit "
+                           f"(use ramp_s ≥ {min_ramp:.2f} s)")
                     return
         length += seg_len
         prev_v, t = v, t + s.duration_s
