@@ -207,16 +207,22 @@ def check_profile_feasible(r: Recipe) -> Iterable[str]:
                            f"at radius {radius:.4f} m, above the 3000 rpm limit "
                            f"(max {P.SPEED_LIMIT_RAD_S * radius:.2f} m/s there)")
                     return
-                accel = abs(v - prev_v) / s.ramp_s if s.ramp_s > 0 else (math.inf if v != prev_v else 0.0)
-                need = _torque_needed_n_m(nominal, roll, radius, accel, max(abs(v), abs(prev_v)), s.tension_n)
-                if need > TORQUE_BUDGET * P.TORQUE_LIMIT_N_M:
-                    min_ramp = abs(v - prev_v) * _inertia(nominal, roll, radius) / radius / max(
-                        TORQUE_BUDGET * P.TORQUE_LIMIT_N_M - (need - _inertia(nominal, roll, radius) * accel / radius
-                                                              if math.isfinite(accel) else 0.0), 1e-6)
+            budget = TORQUE_BUDGET * P.TORQUE_LIMIT_N_M
+            for roll, radius in (("unwinder", ru), ("rewinder", rr)):
+                steady = _torque_needed_n_m(nominal, roll, radius, 0.0, max(abs(v), abs(prev_v)), s.tension_n)
+                if steady > budget:
+                    yield (f"profile[{i}].line_speed_m_s = {v} m/s: at radius {radius:.4f} m the {roll} needs "
+                           f"{steady:.2f} N·m for friction and tension alone, above {TORQUE_BUDGET:.0%} of the "
+                           f"{P.TORQUE_LIMIT_N_M} N·m drive limit")
+                    return
+                if v == prev_v:
+                    continue
+                j_over_r = _inertia(nominal, roll, radius) / radius
+                min_ramp = abs(v - prev_v) * j_over_r / (budget - steady)
+                if s.ramp_s < min_ramp:
                     yield (f"profile[{i}].ramp_s = {s.ramp_s} s: changing the line speed from {prev_v} to {v} m/s "
-                           f"needs {need:.2f} N·m on the {roll} at radius {radius:.4f} m, above "
-                           f"{TORQUE_BUDGET:.0%} of the {P.TORQUE_LIMIT_N_M} N·m drive limit "
-                           f"(use ramp_s ≥ {min_ramp:.2f} s)")
+                           f"needs more than {TORQUE_BUDGET:.0%} of the {P.TORQUE_LIMIT_N_M} N·m drive limit on "
+                           f"the {roll} at radius {radius:.4f} m (use ramp_s ≥ {min_ramp:.2f} s)")
                     return
         length += seg_len
         prev_v, t = v, t + s.duration_s

@@ -57,8 +57,13 @@ def test_unknown_field_is_refused() -> None:
 
 
 def test_speed_limit_uses_the_radius_the_roll_has_then() -> None:
-    msg = _bad(profile__1__line_speed_m_s=5.0, rolls__rewinder_radius_m=0.012, rolls__core_radius_m=0.01)
-    assert "3000 rpm" in msg and "profile[1].line_speed_m_s = 5.0" in msg
+    msg = _bad(profile__0__line_speed_m_s=5.0, rolls__rewinder_radius_m=0.012, rolls__core_radius_m=0.01)
+    assert "3000 rpm" in msg and "profile[0].line_speed_m_s = 5.0" in msg
+
+
+def test_speed_the_drive_cannot_hold_against_friction_is_refused() -> None:
+    msg = _bad(profile__0__line_speed_m_s=1.0, rolls__rewinder_radius_m=0.012, rolls__core_radius_m=0.01)
+    assert "profile[0].line_speed_m_s = 1.0" in msg and "friction and tension alone" in msg
 
 
 def test_unwinder_running_out_of_yarn_is_refused() -> None:
@@ -79,13 +84,14 @@ def test_loops_must_be_separated() -> None:
 def test_validation_accepts_exactly_the_documented_ranges(tension: float, speed: float, ramp: float) -> None:
     d = builtin_recipe("paper-fig8").model_dump()
     d["profile"][0].update(tension_n=tension, line_speed_m_s=speed, ramp_s=ramp)
-    ok = 0.1 <= tension <= 50 and 0 <= ramp <= d["profile"][0]["duration_s"] and abs(speed) <= 2.0
+    in_ranges = 0.1 <= tension <= 50 and 0 <= ramp <= d["profile"][0]["duration_s"] and abs(speed) <= 5
     try:
         parse_recipe(d)
         accepted = True
-    except ConfigError:
+    except ConfigError as exc:
         accepted = False
-    if ok:  # within limits at every radius of this recipe (3000 rpm at 0.02 m is 6.3 m/s)
-        assert accepted
-    if not (0.1 <= tension <= 50) or ramp < 0 or ramp > d["profile"][0]["duration_s"]:
+        assert "profile[0]" in str(exc)
+    if not in_ranges:
         assert not accepted
+    elif tension <= 1.5 and abs(speed) <= 0.8 and ramp >= 1.0:  # well inside the machine's reach
+        assert accepted
