@@ -29,6 +29,9 @@ from control_core.control.cascade import CascadeController
 from control_core.control.design import design_cascade
 from control_core.errors import ConfigError
 from control_core.ops import FloatOps
+from control_core.monitor.detector import CHANNEL, Cause, DetectorSettings
+from control_core.monitor.online import OnlineMonitor
+from control_core.monitor.predictor import StackedPredictor
 from control_core.plant.faults import FaultSpec
 from control_core.plant.model import SimulatedPlant
 from control_core.recipe import Recipe
@@ -50,7 +53,8 @@ class SimulationResult:
 
 def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int = 0, mismatch: float = 0.0,
                    faults: Sequence[FaultSpec] = (), tension_filter: str | None = None,
-                   nominal: P.PlantParams | None = None, keep_trace: bool = False) -> SimulationResult:
+                   nominal: P.PlantParams | None = None, keep_trace: bool = False,
+                   predictor: StackedPredictor | None = None) -> SimulationResult:
     """Run one headless closed-loop session and measure it.
 
     Args:
@@ -62,6 +66,7 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
         faults: faults to inject (``KIND@T``).
         tension_filter: override of ``recipe.control.tension_filter`` ("raw" = ``--no-kalman``).
         keep_trace: keep per-tick arrays (for plots and tests).
+        predictor: the GPR monitor's stacked predictor (``None``: the rule-based checks only).
     """
     dt = P.CONTROL_DT_S
     dur = recipe.duration_s if duration_s is None else duration_s
@@ -83,16 +88,33 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
     ctl = CascadeController(design, radius_u0_m=rolls.unwinder_radius_m, radius_r0_m=rolls.rewinder_radius_m,
                             tension0_n=t0_n, ops=FloatOps)
     sp = SetpointGenerator(recipe)
+    mon = OnlineMonitor(predictor, detector_settings(recipe, predictor), FloatOps, dt_s=dt) \
+        if recipe.monitor.enabled else None
     tr = {k: np.empty(n_ticks) for k in TRACE_FIELDS}
     steady = np.zeros(n_ticks, dtype=bool)
     st = plant.state
     sim = plant.sim
+    enabled = 1.0
+    trip_tick = -1
+    inv_len = 1.0 / nom.span_length_m
     wall0 = time.perf_counter()
     for k in range(n_ticks):
         t = k * dt
         sample_u, sample_r, y = st.counts_u, st.counts_r, st.loadcell_n
         t_sp, v_sp, a_sp = sp.at(t, ctl.radius_r)
-        tau_u, tau_r = ctl.step(sample_u, sample_r, y, t_sp, v_sp, a_sp, 1.0)
+        tau_u, tau_r = ctl.step(sample_u, sample_r, y, t_sp, v_sp, a_sp, enabled)
+        if mon is not None:
+            values = {"tension_meas_n": y, "omega_u_rad_s": ctl.omega_u, "omega_r_rad_s": ctl.omega_r,
+                      "tension_ref_n": t_sp, "line_speed_ref_m_s": v_sp, "omega_u_ref_rad_s": ctl.omega_ref_u,
+                      "omega_r_ref_rad_s": ctl.omega_ref_r, "tau_u_n_m": tau_u, "tau_r_n_m": tau_r,
+                      "radius_u_m": ctl.radius_u, "radius_r_m": ctl.radius_r}
+            if mon.step(k, values, counts_u=sample_u, counts_r=sample_r, transport_a=abs(v_sp) * inv_len,
+                        rate_est_n_s=ctl.rate_estimate()):
+                # safety gate: a latched trip zeroes both torque commands on the tick it is declared
+                if trip_tick < 0:
+                    trip_tick = k
+                tau_u = tau_r = 0.0
+                enabled = 0.0
         sim.step(tau_u, tau_r)
         # record the state the commands produced, against the references they were computed for
         tr["t_s"][k] = t
@@ -119,6 +141,8 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
     tr["steady"] = steady.astype(float)
     tr["tension_true_n"] *= 1.0 - st.broken if not faults else 1.0
     summary = _summary(recipe, tr, steady, dur, dt, n_ticks, seed, wall, faults)
+    if mon is not None:
+        _fill_trip(summary, mon, trip_tick, dt, faults, tr)
     return SimulationResult(summary=summary, trace=tr if keep_trace else {})
 
 
@@ -184,3 +208,31 @@ def _overshoot_pct(tr: dict[str, np.ndarray], healthy: np.ndarray) -> float:
         excess = (t_true[window] - after) * math.copysign(1.0, step)
         worst = max(worst, float(np.max(excess)) / abs(step) * 100.0)
     return max(worst, 0.0)
+
+
+def detector_settings(recipe: Recipe, predictor: StackedPredictor | None) -> DetectorSettings:
+    """Detector settings from the recipe's monitor and limits (z from the confidence)."""
+    m, lim = recipe.monitor, recipe.limits
+    return DetectorSettings(z=m.z, consecutive=m.consecutive_samples, web_break_tension_n=lim.web_break_tension_n,
+                            web_break_ticks=max(1, int(round(lim.web_break_delay_s / P.CONTROL_DT_S))),
+                            gpr_enabled=predictor is not None)
+
+
+def _fill_trip(summary: dict[str, Any], mon: OnlineMonitor, trip_tick: int, dt: float,
+               faults: Sequence[FaultSpec], tr: dict[str, np.ndarray]) -> None:
+    det = mon.detector
+    if trip_tick < 0:
+        return
+    at_s = trip_tick * dt
+    cause = Cause(int(det.cause))
+    kind = det.isolation()
+    tau_zero = np.flatnonzero((tr["tau_u_n_m"][trip_tick:] == 0.0) & (tr["tau_r_n_m"][trip_tick:] == 0.0))
+    summary["trip"] = {"tripped": True, "at_s": round(at_s, 6), "channel": CHANNEL[cause], "cause": cause.name.lower(),
+                       "fault_kind": kind, "torque_zero_after_ticks": int(tau_zero[0]) if tau_zero.size else None}
+    first = min((f.at_s for f in faults), default=math.inf)
+    summary["false_alarms"] = 1 if at_s < first else 0
+    for f in summary["faults"]:
+        if at_s >= f["injected_at_s"] and at_s >= first:
+            f["detected_at_s"] = round(at_s, 6)
+            f["delay_ticks"] = int(round((at_s - f["injected_at_s"]) / dt))
+            f["isolated_as"] = kind

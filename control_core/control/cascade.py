@@ -88,6 +88,14 @@ class CascadeController:
         self.omega_ref_r = z + 0.0
         self.ratio_residual = z + 0.0
 
+    def rate_estimate(self) -> Any:
+        """The tension filter's model-error state ``d̂`` [N/s] (``None`` for filters without one)."""
+        if self.d.tension_filter == "kinematic":
+            return self.kk.x1
+        if self.d.tension_filter == "kalman3" and self.d.kalman_rate_state:
+            return self.kf.x3
+        return None
+
     def step(self, counts_u: Any, counts_r: Any, loadcell_n: Any, tension_sp_n: Any, speed_sp_m_s: Any,
              accel_sp_m_s2: Any, enabled: Any) -> tuple[Any, Any]:
         """One tick; returns the torque commands ``(τ_u, τ_r)`` [N·m] before the safety gate."""

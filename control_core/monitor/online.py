@@ -1,0 +1,67 @@
+"""The monitor as it runs in the tick: feature assembly → stacked GPR prediction → detector.
+
+Row convention (``control_core.monitor.features``): at tick ``k`` the monitor sees the measurements
+of ``k`` (raw load cell, encoder speeds), the references and radii the controller computed in ``k``,
+and the torque commands of ``k`` and ``k−1`` (``*_lag1``). It runs after the controller and before
+the safety gate, so a trip declared at ``k`` zeroes the torque of ``k``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from control_core.monitor.detector import Detector, DetectorSettings
+from control_core.monitor.features import LAG_SUFFIX, base_column
+from control_core.monitor.predictor import StackedPredictor
+from control_core.ops import ArrayOps, Ops
+
+
+class OnlineMonitor:
+    """GPR predictions (optional) + detector for one session (``ops=FloatOps``) or a batch."""
+
+    def __init__(self, predictor: StackedPredictor | None, settings: DetectorSettings, ops: Ops,
+                 zero: Any = 0.0, dt_s: float = 1e-3) -> None:
+        self.predictor = predictor
+        self.ops = ops
+        self.batched = ops is ArrayOps
+        self.detector = Detector(settings, ops, zero, dt_s)
+        self.names = predictor.input_names if predictor is not None else ()
+        self.bases = tuple(dict.fromkeys(base_column(n) for n in self.names))
+        self.prev: dict[str, Any] = {}
+        n = len(self.names)
+        self.x = np.zeros((len(np.atleast_1d(zero)), n)) if self.batched else np.zeros(n)
+        self.mean: Any = None
+        self.var: Any = None
+
+    def step(self, k: int, values: dict[str, Any], *, counts_u: Any, counts_r: Any, transport_a: Any,
+             rate_est_n_s: Any) -> Any:
+        """Run one tick; ``values`` holds the current dataset columns (see module docstring)."""
+        mean = var = meas = None
+        if self.predictor is not None:
+            if not self.prev:
+                self.prev = {b: values[b] for b in self.bases}
+            x = self.x
+            for j, name in enumerate(self.names):
+                v = self.prev[name[: -len(LAG_SUFFIX)]] if name.endswith(LAG_SUFFIX) else values[name]
+                if self.batched:
+                    x[:, j] = v
+                else:
+                    x[j] = v
+            if self.batched:
+                m, s2 = self.predictor.predict_batch(x)
+                mean, var = (m[:, 0], m[:, 1], m[:, 2]), (s2[:, 0], s2[:, 1], s2[:, 2])
+            else:
+                m, s2 = self.predictor.predict(x)
+                mean, var = (float(m[0]), float(m[1]), float(m[2])), (float(s2[0]), float(s2[1]), float(s2[2]))
+            meas = (values["tension_meas_n"], values["omega_u_rad_s"], values["omega_r_rad_s"])
+            for b in self.bases:
+                self.prev[b] = values[b]
+        self.mean, self.var = mean, var
+        return self.detector.step(
+            k, y_n=values["tension_meas_n"], counts_u=counts_u, counts_r=counts_r,
+            omega_u=values["omega_u_rad_s"], omega_r=values["omega_r_rad_s"],
+            omega_ref_u=values["omega_u_ref_rad_s"], omega_ref_r=values["omega_r_ref_rad_s"],
+            tension_ref_n=values["tension_ref_n"], speed_ref_m_s=values["line_speed_ref_m_s"],
+            transport_a=transport_a, rate_est_n_s=rate_est_n_s, mean=mean, var=var, meas=meas)
