@@ -25,6 +25,7 @@ class AppContext:
     line: LineService
     registry: Registry
     http_metrics: HttpMetrics
+    db_head: str | None = None
     _auth: Authenticator | None = field(default=None, repr=False)
 
     @property

@@ -94,7 +94,7 @@ class BatchRun:
                  mismatch: float = 0.0, control: Control | None = None, dt_s: float = P.CONTROL_DT_S) -> None:
         self.n = len(plans)
         self.dt_s = dt_s
-        self.n_ticks = int(round(duration_s / dt_s))
+        self.n_ticks = round(duration_s / dt_s)
         nom = nominal or P.PlantParams()
         ru = np.array([p.radius_u_m for p in plans])
         rr = np.array([p.radius_r_m for p in plans])

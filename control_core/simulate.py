@@ -28,10 +28,10 @@ from control_core import params as P
 from control_core.control.cascade import CascadeController
 from control_core.control.design import design_cascade
 from control_core.errors import ConfigError
-from control_core.ops import FloatOps
 from control_core.monitor.detector import CHANNEL, Cause, DetectorSettings
 from control_core.monitor.online import OnlineMonitor
 from control_core.monitor.predictor import StackedPredictor
+from control_core.ops import FloatOps
 from control_core.plant.faults import FaultSpec
 from control_core.plant.model import SimulatedPlant
 from control_core.recipe import Recipe
@@ -58,8 +58,9 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
     """Run one headless closed-loop session and measure it.
 
     Args:
-        recipe: what to run; its yarn defines the nominal plant unless ``nominal`` is given (e.g. from
-            an identification result).
+        recipe: what to run; its yarn defines the nominal plant around which the true plant is drawn.
+        nominal: the controller's model when it is not the recipe's nominal one — e.g. an
+            identification result (``IdentificationResult.apply_to``); the true plant is unchanged.
         duration_s: run length [s]; default the recipe's total duration (the last set points hold after).
         seed: seeds the true-parameter draw and every noise source.
         mismatch: ±fraction for the true plant parameters around the nominal ones.
@@ -76,11 +77,11 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
         if f.at_s > dur:
             raise ConfigError(f"fault {f.kind.value}@{f.at_s}: the time is after the end of the run ({dur} s)")
     n_ticks = round(dur / dt)
-    nom = nominal or recipe.plant_params()
     rolls = recipe.rolls
-    nom = _with_core(nom, rolls.core_radius_m)
+    truth_nominal = _with_core(recipe.plant_params(), rolls.core_radius_m)
+    nom = _with_core(nominal, rolls.core_radius_m) if nominal is not None else truth_nominal
     t0_n = recipe.profile[0].tension_n
-    plant = SimulatedPlant(nom, seed=seed, mismatch=mismatch, radius_u_m=rolls.unwinder_radius_m,
+    plant = SimulatedPlant(truth_nominal, seed=seed, mismatch=mismatch, radius_u_m=rolls.unwinder_radius_m,
                            radius_r_m=rolls.rewinder_radius_m, tension0_n=t0_n)
     for f in faults:
         plant.inject_fault(f)
@@ -214,7 +215,7 @@ def detector_settings(recipe: Recipe, predictor: StackedPredictor | None) -> Det
     """Detector settings from the recipe's monitor and limits (z from the confidence)."""
     m, lim = recipe.monitor, recipe.limits
     return DetectorSettings(z=m.z, consecutive=m.consecutive_samples, web_break_tension_n=lim.web_break_tension_n,
-                            web_break_ticks=max(1, int(round(lim.web_break_delay_s / P.CONTROL_DT_S))),
+                            web_break_ticks=max(1, round(lim.web_break_delay_s / P.CONTROL_DT_S)),
                             gpr_enabled=predictor is not None)
 
 
@@ -234,5 +235,5 @@ def _fill_trip(summary: dict[str, Any], mon: OnlineMonitor, trip_tick: int, dt: 
     for f in summary["faults"]:
         if at_s >= f["injected_at_s"] and at_s >= first:
             f["detected_at_s"] = round(at_s, 6)
-            f["delay_ticks"] = int(round((at_s - f["injected_at_s"]) / dt))
+            f["delay_ticks"] = round((at_s - f["injected_at_s"]) / dt)
             f["isolated_as"] = kind

@@ -6,11 +6,12 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Response
 
+from backend.api import API_PREFIX
 from backend.deps import AuditDep, Operator, SessionDep, Viewer
 from backend.schemas.alarms import AckRequest, AlarmPublic
 from backend.services import alarms
 
-router = APIRouter(prefix="/alarms", tags=["alarms"])
+router = APIRouter(prefix=f"{API_PREFIX}/alarms", tags=["alarms"])
 
 
 @router.get("", summary="active = active or unacknowledged; history = all, newest first")

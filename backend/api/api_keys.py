@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from fastapi import APIRouter, status
 
+from backend.api import API_PREFIX
 from backend.deps import Admin, AuditDep, SessionDep
 from backend.roles import Role
 from backend.schemas.api_keys import ApiKeyCreate, ApiKeyCreated, ApiKeyPublic
 from backend.services import api_keys
 
-router = APIRouter(prefix="/api-keys", tags=["api-keys"])
+router = APIRouter(prefix=f"{API_PREFIX}/api-keys", tags=["api-keys"])
 
 
 @router.get("")

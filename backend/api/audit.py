@@ -7,11 +7,12 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
 
+from backend.api import API_PREFIX
 from backend.deps import Engineer, SessionDep
 from backend.schemas.audit import AuditPublic
 from backend.services import audit
 
-router = APIRouter(prefix="/audit", tags=["audit"])
+router = APIRouter(prefix=f"{API_PREFIX}/audit", tags=["audit"])
 
 
 def _utc(t: dt.datetime | None) -> dt.datetime | None:

@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from fastapi.security import OAuth2PasswordRequestForm
 
+from backend.api import API_PREFIX
 from backend.db.models import User
 from backend.deps import (
     CSRF_COOKIE,
@@ -22,7 +23,7 @@ from backend.deps import (
 from backend.roles import Role
 from backend.schemas.auth import Me, SessionInfo, Token
 
-router = APIRouter(prefix="/auth", tags=["auth"])
+router = APIRouter(prefix=f"{API_PREFIX}/auth", tags=["auth"])
 LoginForm = Annotated[OAuth2PasswordRequestForm, Depends()]
 
 

@@ -9,18 +9,19 @@ from sqlalchemy import text
 from sqlalchemy.exc import SQLAlchemyError
 
 from backend import __version__
-from backend.db.migrate import current_revision, head_revision
+from backend.api import API_PREFIX
+from backend.db.migrate import current_revision
 from backend.db.session import url_kind
 from backend.deps import PUBLIC, Ctx
 from backend.schemas.health import DbStatus, Health
 from backend.schemas.line import WorkerStatus
 
-router = APIRouter(tags=["health"])
+router = APIRouter(prefix=API_PREFIX, tags=["health"])
 log = logging.getLogger(__name__)
 
 
 def _db(ctx: Ctx) -> DbStatus:
-    kind, head = url_kind(ctx.settings.database_url), head_revision()
+    kind, head = url_kind(ctx.settings.database_url), ctx.db_head
     try:
         with ctx.engine.connect() as conn:
             conn.execute(text("SELECT 1"))

@@ -5,11 +5,12 @@ from __future__ import annotations
 from fastapi import APIRouter
 from sqlalchemy import select
 
+from backend.api import API_PREFIX
 from backend.db.models import Job
 from backend.deps import SessionDep, Viewer
 from backend.schemas.catalog import JobPublic
 
-router = APIRouter(prefix="/jobs", tags=["jobs"])
+router = APIRouter(prefix=f"{API_PREFIX}/jobs", tags=["jobs"])
 
 
 @router.get("", summary="Background jobs, newest first")

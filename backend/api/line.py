@@ -6,8 +6,11 @@ lowest role: anyone who can see the line can stop it.
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import APIRouter, status
 
+from backend.api import API_PREFIX
 from backend.deps import AuditDep, Engineer, LineDep, Operator, SessionDep, Viewer
 from backend.schemas.line import (
     CommandAccepted,
@@ -20,8 +23,9 @@ from backend.schemas.line import (
 from backend.services import recipes
 from backend.services.line import ResolvedRecipe, Setpoint
 
-router = APIRouter(prefix="/line", tags=["line"])
-CONFLICT = {409: {"description": "the line state forbids this command (detail says why)"}}
+router = APIRouter(prefix=f"{API_PREFIX}/line", tags=["line"])
+CONFLICT: dict[int | str, dict[str, Any]] = {
+    409: {"description": "the line state forbids this command (detail says why)"}}
 
 
 def _status(line: LineDep) -> LineStatus:

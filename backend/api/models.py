@@ -5,11 +5,12 @@ from __future__ import annotations
 from fastapi import APIRouter
 from sqlalchemy import select
 
+from backend.api import API_PREFIX
 from backend.db.models import Model
 from backend.deps import SessionDep, Viewer
 from backend.schemas.catalog import ModelPublic
 
-router = APIRouter(prefix="/models", tags=["models"])
+router = APIRouter(prefix=f"{API_PREFIX}/models", tags=["models"])
 
 
 @router.get("", summary="Fault-monitor model versions")

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response, status
 
+from backend.api import API_PREFIX
 from backend.deps import AuditDep, Engineer, SessionDep, Viewer
 from backend.schemas.recipes import RecipeIn, RecipePublic, VersionSummary
 from backend.services import recipes
 
-router = APIRouter(prefix="/recipes", tags=["recipes"])
+router = APIRouter(prefix=f"{API_PREFIX}/recipes", tags=["recipes"])
 
 
 @router.get("")

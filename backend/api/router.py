@@ -1,16 +1,42 @@
-"""All ``/api/v1`` routers (``/metrics`` sits at the root, where Prometheus looks)."""
+"""Every router of the service, and the routes as FastAPI resolves them."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from collections.abc import Iterator
 
-from backend.api import alarms, api_keys, audit, auth, health, jobs, line, models, recipes, runs, users
+from fastapi import FastAPI
+from fastapi.routing import APIRoute
 
-API_PREFIX = "/api/v1"
+from backend.api import (
+    alarms,
+    api_keys,
+    audit,
+    auth,
+    health,
+    jobs,
+    line,
+    metrics,
+    models,
+    recipes,
+    runs,
+    users,
+)
+
+MODULES = (health, auth, users, api_keys, recipes, line, runs, alarms, audit, models, jobs, metrics)
 
 
-def api_router() -> APIRouter:
-    router = APIRouter(prefix=API_PREFIX)
-    for module in (health, auth, users, api_keys, recipes, line, runs, alarms, audit, models, jobs):
-        router.include_router(module.router)
-    return router
+def include_routers(app: FastAPI) -> None:
+    for module in MODULES:
+        app.include_router(module.router)
+
+
+def api_routes(app: FastAPI) -> Iterator[APIRoute]:
+    """Every ``APIRoute`` of ``app``, through included routers (each has its full path)."""
+    try:
+        from fastapi.routing import iter_route_contexts  # FastAPI ≥ 0.13x keeps included routers nested
+    except ImportError:  # older FastAPI copies routes into app.routes
+        yield from (r for r in app.routes if isinstance(r, APIRoute))
+        return
+    for context in iter_route_contexts(app.routes):
+        if isinstance(context.original_route, APIRoute):
+            yield context.original_route

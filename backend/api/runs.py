@@ -6,11 +6,12 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
 
+from backend.api import API_PREFIX
 from backend.deps import SessionDep, Viewer
 from backend.schemas.runs import RunPublic, RunState, RunSummary
 from backend.services import runs
 
-router = APIRouter(prefix="/runs", tags=["runs"])
+router = APIRouter(prefix=f"{API_PREFIX}/runs", tags=["runs"])
 
 
 @router.get("", summary="Runs, newest first (total count in X-Total-Count)")

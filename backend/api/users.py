@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response, status
 
+from backend.api import API_PREFIX
 from backend.deps import Admin, AuditDep, Ctx, SessionDep
 from backend.schemas.users import UserCreate, UserPublic, UserUpdate
 from backend.services import users
 
-router = APIRouter(prefix="/users", tags=["users"])
+router = APIRouter(prefix=f"{API_PREFIX}/users", tags=["users"])
 
 
 @router.get("")

@@ -8,6 +8,7 @@ import math
 import sys
 from typing import Any
 
+from control_core.monitor.store import resolve_model
 from control_core.plant.faults import parse_fault
 from control_core.recipe import load_recipe
 from control_core.simulate import run_simulation
@@ -28,6 +29,9 @@ def add_parser(sub: Any) -> None:
                    help="tension filter (default: the recipe's)")
     p.add_argument("--model", default=None, metavar="FILE", help="nominal model from an identification result "
                    "(`r2r sysid --save FILE`)")
+    p.add_argument("--monitor-model", default=None, metavar="NPZ",
+                   help="trained monitor (`r2r train`); default $R2R_MODEL or the shipped model")
+    p.add_argument("--no-monitor", action="store_true", help="run without the fault monitor")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", default=None, metavar="PNG", help="draw Figure 8/9-style panels to PNG")
     p.set_defaults(func=run)
@@ -46,8 +50,15 @@ def run(args: argparse.Namespace) -> int:
     faults = [parse_fault(f) for f in args.fault]
     filt = "raw" if args.no_kalman else args.filter
     nominal = _nominal_from(args.model, recipe)
+    if args.no_monitor:
+        recipe = recipe.model_copy(update={"monitor": recipe.monitor.model_copy(update={"enabled": False})})
+    artifact = None if args.no_monitor else resolve_model(args.monitor_model)
     res = run_simulation(recipe, duration_s=args.duration, seed=args.seed, mismatch=args.mismatch,
-                         faults=faults, tension_filter=filt, nominal=nominal, keep_trace=bool(args.plot))
+                         faults=faults, tension_filter=filt, nominal=nominal, keep_trace=bool(args.plot),
+                         predictor=artifact.predictor() if artifact is not None else None)
+    res.summary["monitor"] = {"model": artifact.dataset_hash[:12] if artifact is not None else None,
+                              "preset": artifact.features.preset if artifact is not None else None,
+                              "enabled": not args.no_monitor}
     if args.plot:
         from control_core.plot import plot_run
 

@@ -67,7 +67,7 @@ class AuditMiddleware:
 
         try:
             await self.app(scope, receive, audited_send)
-        except BaseException:
+        except Exception:
             status_code = 500
             await write()
             raise

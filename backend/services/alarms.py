@@ -50,9 +50,8 @@ def get_alarm(session: Session, alarm_id: int) -> Alarm:
 def acknowledge(session: Session, alarm_id: int, by: str, comment: str | None) -> Alarm:
     alarm = get_alarm(session, alarm_id)
     if alarm.acknowledged:
-        raise ConflictError(f"alarm {alarm_id} was already acknowledged by {alarm.acked_by} "
-                            f"at {alarm.acked_at:%Y-%m-%d %H:%M:%S} UTC" if alarm.acked_at else
-                            f"alarm {alarm_id} was already acknowledged")
+        when = f" at {alarm.acked_at:%Y-%m-%d %H:%M:%S} UTC" if alarm.acked_at else ""
+        raise ConflictError(f"alarm {alarm_id} was already acknowledged by {alarm.acked_by}{when}")
     alarm.acknowledged = True
     alarm.acked_by, alarm.acked_at, alarm.ack_comment = by, utcnow(), comment
     session.commit()

@@ -19,7 +19,7 @@ from backend.db.base import utcnow
 from backend.db.models import ApiKey, User
 from backend.roles import Role
 from backend.services.passwords import Passwords
-from backend.services.tokens import InvalidToken, TokenKind, TokenSigner
+from backend.services.tokens import InvalidTokenError, TokenKind, TokenSigner
 from backend.settings import Settings
 
 API_KEY_PREFIX = "r2r"
@@ -90,7 +90,7 @@ class Authenticator:
     def from_token(self, session: Session, token: str, kind: TokenKind) -> Principal | None:
         try:
             claims = self.signer.verify(token, kind)
-        except InvalidToken:
+        except InvalidTokenError:
             return None
         user = session.get(User, claims.user_id)
         if user is None or not user.active or user.token_version != claims.token_version:

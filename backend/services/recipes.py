@@ -62,7 +62,7 @@ def list_latest(session: Session) -> list[StoredRecipe]:
          .join(latest, latest.c.recipe_id == RecipeRow.id)
          .join(RecipeVersion, (RecipeVersion.recipe_id == RecipeRow.id) & (RecipeVersion.version == latest.c.v))
          .order_by(RecipeRow.name))
-    return [StoredRecipe(r, v) for r, v in session.execute(q).tuples()]
+    return [StoredRecipe(r, v) for r, v in session.execute(q)]
 
 
 def get_latest(session: Session, name: str) -> StoredRecipe:
@@ -125,10 +125,22 @@ def new_version(session: Session, name: str, recipe: Recipe, by: str) -> StoredR
 
 
 def seed_builtins(session: Session) -> list[str]:
-    """Create each built-in recipe that is not stored yet; returns the names created."""
-    created = []
+    """Store each built-in recipe as shipped: created if missing, and a new version (by ``system``)
+    if a software update changed it, so the service and ``r2r simulate`` agree on what ``paper-fig9``
+    is. Returns the names stored."""
+    stored = []
     for name in BUILTIN_NAMES:
-        if session.scalar(select(RecipeRow.id).where(RecipeRow.name == name)) is None:
-            create(session, builtin_recipe(name), SYSTEM_USER, builtin=True)
-            created.append(name)
-    return created
+        shipped = builtin_recipe(name)
+        row = session.scalar(select(RecipeRow).where(RecipeRow.name == name))
+        if row is None:
+            create(session, shipped, SYSTEM_USER, builtin=True)
+        elif _latest(session, row).body != _body(shipped):
+            now = utcnow()
+            session.add(RecipeVersion(recipe_id=row.id, version=_latest(session, row).version + 1,
+                                      body=_body(shipped), created_by=SYSTEM_USER, created_at=now))
+            row.updated_at = now
+            session.commit()
+        else:
+            continue
+        stored.append(name)
+    return stored

@@ -6,8 +6,9 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from backend.db.base import utcnow
-from backend.db.models import Run
+from backend.db.models import RecipeVersion, Run
 from backend.errors import NotFoundError
+from backend.services.line import ResolvedRecipe
 
 ABORTED_ON_RESTART = "service_restart"
 
@@ -25,6 +26,21 @@ def get_run(session: Session, run_id: int) -> Run:
     run = session.get(Run, run_id)
     if run is None:
         raise NotFoundError(f"no run with id {run_id}")
+    return run
+
+
+def create_run(session: Session, recipe: ResolvedRecipe, *, started_by: str, plant: str) -> Run:
+    """A new ``running`` run with a snapshot of its recipe version, which becomes immutable (``used``)
+    in the same transaction. For the worker-backed line service, when the worker accepts a start."""
+    version = session.get(RecipeVersion, recipe.version_id)
+    if version is None:
+        raise NotFoundError(f"no recipe version with id {recipe.version_id}")
+    version.used = True
+    run = Run(recipe_version_id=version.id, recipe_name=recipe.name, recipe_version=recipe.version,
+              recipe_snapshot=recipe.recipe.model_dump(mode="json"), state="running", plant=plant,
+              started_by=started_by)
+    session.add(run)
+    session.commit()
     return run
 
 

@@ -22,7 +22,7 @@ TokenKind = Literal["access", "session"]
 _HEADER = {"alg": "HS256", "typ": "JWT"}
 
 
-class InvalidToken(ValueError):
+class InvalidTokenError(ValueError):
     """Malformed, forged or expired token."""
 
 
@@ -70,22 +70,22 @@ class TokenSigner:
     def verify(self, token: str, kind: TokenKind) -> TokenClaims:
         parts = token.split(".")
         if len(parts) != 3:
-            raise InvalidToken("not a three-part token")
+            raise InvalidTokenError("not a three-part token")
         head, body, sig = parts
         if not hmac.compare_digest(sig, self._sign(f"{head}.{body}".encode())):
-            raise InvalidToken("bad signature")
+            raise InvalidTokenError("bad signature")
         try:
             header, payload = json.loads(_unb64(head)), json.loads(_unb64(body))
             if header != _HEADER:
-                raise InvalidToken("unsupported token header")
+                raise InvalidTokenError("unsupported token header")
             claims = TokenClaims(user_id=int(payload["sub"]), username=str(payload["name"]),
                                  role=Role(payload["role"]), token_version=int(payload["tv"]),
                                  kind=payload["typ"], issued_at=int(payload["iat"]),
                                  expires_at=int(payload["exp"]), csrf=payload.get("csrf"))
         except (ValueError, KeyError, TypeError) as exc:
-            raise InvalidToken(f"malformed claims: {exc}") from exc
+            raise InvalidTokenError(f"malformed claims: {exc}") from exc
         if claims.kind != kind:
-            raise InvalidToken(f"a {claims.kind} token where a {kind} token is needed")
+            raise InvalidTokenError(f"a {claims.kind} token where a {kind} token is needed")
         if claims.expires_at <= self._clock():
-            raise InvalidToken("expired")
+            raise InvalidTokenError("expired")
         return claims

@@ -48,14 +48,16 @@ def update_user(session: Session, passwords: Passwords, user: User, *, password:
         (role is not None and role != Role.ADMIN) or active is False)
     if losing_admin and _active_admins(session) <= 1:
         raise ConflictError(f"{user.username!r} is the last active admin: create another admin first")
+    changed = False
     if password is not None:
-        user.password_hash = passwords.hash(password)
-    if role is not None:
-        user.role = role.value
-    if active is not None:
-        user.active = active
-    user.token_version += 1
-    session.commit()
+        user.password_hash, changed = passwords.hash(password), True
+    if role is not None and role.value != user.role:
+        user.role, changed = role.value, True
+    if active is not None and active != user.active:
+        user.active, changed = active, True
+    if changed:
+        user.token_version += 1
+        session.commit()
     return user
 
 

@@ -137,17 +137,20 @@ def outer_loop_discrete(d: CascadeDesign, op: OperatingPoint) -> dict[str, signa
 
 
 def _margins(freq_rad_s: np.ndarray, loop: np.ndarray) -> dict[str, float]:
+    """Crossover, phase margin, gain margin (first −180° crossing above crossover) and closed-loop bandwidth."""
     mag = np.abs(loop)
-    phase = np.unwrap(np.angle(loop))
+    phase = np.degrees(np.unwrap(np.angle(loop)))
     out = {"crossover_hz": math.nan, "phase_margin_deg": math.nan, "gain_margin_db": math.inf}
     idx = np.flatnonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))
     if idx.size:
-        i = int(idx[0])
+        i = int(idx[-1])
         out["crossover_hz"] = float(freq_rad_s[i] / (2 * math.pi))
-        out["phase_margin_deg"] = float(180.0 + math.degrees(phase[i]))
-    pidx = np.flatnonzero((phase[:-1] > -math.pi) & (phase[1:] <= -math.pi))
-    if pidx.size:
-        out["gain_margin_db"] = float(-20 * math.log10(mag[int(pidx[0])]))
+        ph = phase[i] - 360.0 * math.ceil(phase[i] / 360.0)  # into (−360, 0]
+        phase = phase + (ph - phase[i])
+        out["phase_margin_deg"] = float(180.0 + ph)
+        above = np.flatnonzero((phase[i:-1] > -180.0) & (phase[i + 1:] <= -180.0))
+        if above.size:
+            out["gain_margin_db"] = float(-20 * math.log10(mag[i + int(above[0])]))
     closed = np.abs(loop / (1 + loop))
     below = np.flatnonzero(closed < 1 / math.sqrt(2))
     out["closed_loop_bandwidth_hz"] = float(freq_rad_s[below[0]] / (2 * math.pi)) if below.size else math.nan

@@ -12,7 +12,7 @@ Layout (``numpy.savez``, read with ``allow_pickle=False``):
   band coverage; :mod:`calibration`) and ``info`` (subset size, rows, timings, bound hits);
 * per model ``<name>.<array>`` (float64): ``x_mean``, ``x_scale`` (d,) input scaler [input units];
   ``length_scales`` (d,) standardised; ``Z`` (M, d) standardised inducing inputs; the tick constants
-  ``G`` (M, d), ``P`` (d,), ``h`` (M,), ``w`` (M,), ``A`` (M, M) of :class:`predictor.FoldedGP`;
+  ``G`` (M, d), ``P`` (d,), ``h`` (M,), ``w`` (M,), ``H`` (M, M) of :class:`predictor.FoldedGP`;
   optionally ``X_subset`` (n_s, d), ``y_subset`` (n_s,) — the standardised exact-fit subset, kept so
   that :func:`control_core.monitor.train.sklearn_reference` can rebuild the exact scikit-learn GP.
 
@@ -39,7 +39,6 @@ from control_core.monitor.predictor import FoldedGP, StackedPredictor
 
 FORMAT = "r2r-gpr-monitor"
 FORMAT_VERSION = 1
-_ARRAYS = ("x_mean", "x_scale", "length_scales", "Z", "G", "P", "h", "w", "A")
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,7 +92,7 @@ class MonitorArtifact:
             f = m.folded
             for key, arr in (("x_mean", m.x_mean), ("x_scale", m.x_scale),
                              ("length_scales", m.hyper.length_scales), ("Z", m.Z),
-                             ("G", f.G), ("P", f.P), ("h", f.h), ("w", f.w), ("A", f.A)):
+                             ("G", f.G), ("P", f.P), ("h", f.h), ("w", f.w), ("H", f.H)):
                 arrays[f"{m.name}.{key}"] = np.asarray(arr, dtype=np.float64)
             if m.X_subset is not None and m.y_subset is not None:
                 arrays[f"{m.name}.X_subset"] = np.asarray(m.X_subset, dtype=np.float64)
@@ -185,10 +184,10 @@ def _load_model(name: str, inputs: tuple[str, ...], mm: Mapping[str, Any],
     rows = f"G has {M} rows"
     get = {
         "x_mean": (d,), "x_scale": (d,), "length_scales": (d,), "P": (d,), "Z": (M, d), "G": (M, d),
-        "h": (M,), "w": (M,), "A": (M, M),
+        "h": (M,), "w": (M,), "H": (M, M),
     }
     reason = {"x_mean": spec, "x_scale": spec, "length_scales": spec, "P": spec, "G": spec,
-              "Z": f"{rows} and {spec}", "h": rows, "w": rows, "A": rows}
+              "Z": f"{rows} and {spec}", "h": rows, "w": rows, "H": rows}
     why = {k: reason[k] if k == "G" else f"{reason[k]} (expected {s})" for k, s in get.items()}
     a = {k: _array(name, k, arrays, s, why[k]) for k, s in get.items()}
     if np.any(a["x_scale"] <= 0) or np.any(a["length_scales"] <= 0):
@@ -209,7 +208,7 @@ def _load_model(name: str, inputs: tuple[str, ...], mm: Mapping[str, Any],
         sub_X = _array(name, "X_subset", arrays, (n_s, d), f"{spec} (expected (rows, {d}))")
         sub_y = _array(name, "y_subset", arrays, (n_s,), f"X_subset has {n_s} rows")
     folded = FoldedGP(name=name, inputs=inputs, centre=a["x_mean"], G=a["G"], P=a["P"], h=a["h"], w=a["w"],
-                      A=a["A"], b=scal["b"], s=scal["s"], var_floor=scal["var_floor"])
+                      H=a["H"], b=scal["b"], s=scal["s"], var_floor=scal["var_floor"])
     return GPModel(x_mean=a["x_mean"], x_scale=a["x_scale"], y_mean=scal["y_mean"], y_scale=scal["y_scale"],
                    hyper=hyper, Z=a["Z"], folded=folded, extra_noise=scal["extra_noise"],
                    metrics=dict(mm.get("metrics", {})), info=dict(mm.get("info", {})),

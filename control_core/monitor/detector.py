@@ -170,8 +170,10 @@ class Detector:
         # --- encoders stopped while turning --------------------------------------------------------
         still_u = counts_u == self.prev_counts_u
         still_r = counts_r == self.prev_counts_r
-        self.n_enc_u = (self.n_enc_u + 1.0) * still_u * ((self.n_enc_u > 0) + (ops.fabs(omega_u) > ENCODER_MIN_SPEED_RAD_S) > 0)
-        self.n_enc_r = (self.n_enc_r + 1.0) * still_r * ((self.n_enc_r > 0) + (ops.fabs(omega_r) > ENCODER_MIN_SPEED_RAD_S) > 0)
+        turning_u = (self.n_enc_u > 0) + (ops.fabs(omega_u) > ENCODER_MIN_SPEED_RAD_S) > 0
+        turning_r = (self.n_enc_r > 0) + (ops.fabs(omega_r) > ENCODER_MIN_SPEED_RAD_S) > 0
+        self.n_enc_u = (self.n_enc_u + 1.0) * still_u * turning_u
+        self.n_enc_r = (self.n_enc_r + 1.0) * still_r * turning_r
         self.prev_counts_u, self.prev_counts_r = counts_u, counts_r
         fire += [(Cause.ENCODER_STOPPED_U, self.n_enc_u >= ENCODER_STOP_TICKS),
                  (Cause.ENCODER_STOPPED_R, self.n_enc_r >= ENCODER_STOP_TICKS)]

@@ -18,15 +18,21 @@ Forming ``K_uf·K_fu`` directly is numerically fragile (its condition number gro
 stable route (as GPflow's SGPR) whitens with ``L_u = chol(K_uu + εI)``::
 
     V = L_u⁻¹·K_uf  (M, N)            accumulated in row chunks: VVᵀ += V_c·V_cᵀ,  Vy += V_c·ỹ_c
-    B = I + σ_n⁻²·V·Vᵀ = L_B·L_Bᵀ
+    B = I + σ_n⁻²·V·Vᵀ = U·diag(λ)·Uᵀ          (symmetric eigendecomposition, λ ≥ 1)
     w = σ_n⁻²·L_u⁻ᵀ·B⁻¹·(V·ỹ)                  μ(x) = k_xu·w
-    A = L_u⁻ᵀ·(I − B⁻¹)·L_u⁻¹                   σ²(x) = (σ_f² + σ_n²) − k_xu·A·k_ux
+    A = L_u⁻ᵀ·(I − B⁻¹)·L_u⁻¹ = HᵀH             σ²(x) = (σ_f² + σ_n²) − k_xu·A·k_ux
+    H = diag(√(1 − 1/λ))·Uᵀ·L_u⁻¹                       = (σ_f² + σ_n²) − |H·k_ux|²
 
-so no N×N or N×M matrix is ever held. The hyperparameters ``(σ_f², l, σ_n²)`` come from the exact
-fit on a subset (:mod:`control_core.monitor.train`); the DTC does not re-estimate them. What DTC
-does *not* represent is the Nyström error ``k_xx − Q_xx`` of the training rows: where ``M`` is too
-small for the function's detail the mean is smoother than the exact GP's and the band can be too
-narrow — which is why the calibration of the band is measured on held-out sessions, not assumed.
+so no N×N or N×M matrix is ever held. ``V`` uses the explicit triangular inverse ``L_u⁻¹`` (one
+GEMM per chunk; it agrees with a triangular solve to ~1e-14 here and is 2–3× faster). ``A`` is kept
+factored as ``H``: ``k·A·k`` as a quadratic form sums terms far larger than its value when ``K_uu``
+is ill-conditioned; ``|H·k|²`` is a sum of squares and loses only the square root of those digits.
+
+The hyperparameters ``(σ_f², l, σ_n²)`` come from the exact fit on a subset
+(:mod:`control_core.monitor.train`); the DTC does not re-estimate them. What DTC does *not*
+represent is the Nyström error ``k_xx − Q_xx`` of the training rows: where ``M`` is too small for
+the function's detail the mean is smoother than the exact GP's and the band can be too narrow —
+which is why the calibration of the band is measured on held-out sessions, not assumed.
 With ``Z = X`` (M = N) DTC *is* the exact GP (tested).
 """
 
@@ -37,7 +43,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_solve, cholesky, solve_triangular
+from scipy.linalg import cholesky, solve_triangular
 
 from control_core.errors import ExperimentError
 from control_core.monitor.predictor import FoldedGP
@@ -54,11 +60,11 @@ class RBFHyper:
 
 @dataclass(frozen=True, eq=False)
 class DTCPosterior:
-    """Standardised-unit posterior: ``μ̃ = k_xu·w``, ``σ̃² = s − k_xu·A·k_ux``; ``Z (M, d)``."""
+    """Standardised-unit posterior: ``μ̃ = k_xu·w``, ``σ̃² = s − |H·k_ux|²``; ``Z (M, d)``, ``H (M, M)``."""
 
     Z: np.ndarray
     w: np.ndarray
-    A: np.ndarray
+    H: np.ndarray
     s: float
     n_rows: int
 
@@ -87,28 +93,39 @@ def dtc_posterior(X: np.ndarray, y: np.ndarray, Z: np.ndarray, hyper: RBFHyper, 
     except np.linalg.LinAlgError as exc:
         raise ExperimentError(f"K_uu of {M} inducing points is not positive definite; "
                               "use fewer inducing points or a larger jitter") from exc
+    Lu_inv = solve_triangular(Lu, np.eye(M), lower=True, check_finite=False)
+    # K_uf chunk as one product: log k(z, x) = [z/l², 1, h_z]·[x, −½|x/l|², 1], h_z = log σ_f² − ½|z/l|²
+    il2 = 1.0 / hyper.length_scales ** 2
+    Za = np.column_stack([Z * il2, np.ones(M), math.log(hyper.constant) - 0.5 * np.einsum("mj,mj->m", Z, Z * il2)])
     VVt = np.zeros((M, M))
     Vy = np.zeros(M)
     for lo in range(0, N, chunk_rows):
-        V = solve_triangular(Lu, rbf_kernel(Z, X[lo: lo + chunk_rows], hyper), lower=True, check_finite=False)
-        VVt += V @ V.T           # Σ_c V_c·V_cᵀ
+        Xc = X[lo: lo + chunk_rows]
+        Xa = np.column_stack([Xc, -0.5 * np.einsum("ij,ij->i", Xc, Xc * il2), np.ones(Xc.shape[0])])
+        Kc = Za @ Xa.T
+        np.minimum(Kc, math.log(hyper.constant), out=Kc)   # exact value ≤ log σ_f²; clip rounding
+        np.exp(Kc, out=Kc)                                  # K_uc (M, n_c)
+        V = Lu_inv @ Kc                                     # V_c = L_u⁻¹·K_uc
+        VVt += V @ V.T                                      # Σ_c V_c·V_cᵀ
         Vy += V @ y[lo: lo + chunk_rows]
         if progress is not None:
             progress(min(1.0, (lo + chunk_rows) / N))
-    B = np.eye(M) + VVt / hyper.noise               # B = I + σ⁻²·V·Vᵀ
-    B = 0.5 * (B + B.T)
-    LB = cholesky(B, lower=True, check_finite=False)
-    Lu_inv = solve_triangular(Lu, np.eye(M), lower=True, check_finite=False)
-    w = Lu_inv.T @ cho_solve((LB, True), Vy, check_finite=False) / hyper.noise  # σ⁻²·L_u⁻ᵀ·B⁻¹·V·ỹ
-    A = Lu_inv.T @ (np.eye(M) - cho_solve((LB, True), np.eye(M), check_finite=False)) @ Lu_inv
-    A = 0.5 * (A + A.T)
-    return DTCPosterior(Z=Z.copy(), w=w, A=A, s=hyper.constant + hyper.noise, n_rows=N)
+    B = np.eye(M) + VVt / hyper.noise               # B = I + σ⁻²·V·Vᵀ  (eigenvalues λ ≥ 1)
+    lam, U = np.linalg.eigh(0.5 * (B + B.T))        # B = U·diag(λ)·Uᵀ
+    if lam[0] <= 0.0:
+        raise ExperimentError(f"B = I + V·Vᵀ/σ² is not positive definite (λ_min = {lam[0]:.3g})")
+    w = Lu_inv.T @ (U @ ((U.T @ Vy) / lam)) / hyper.noise               # σ⁻²·L_u⁻ᵀ·B⁻¹·V·ỹ
+    # A = L_u⁻ᵀ·(I − B⁻¹)·L_u⁻¹ = HᵀH with H = diag(√(1 − 1/λ))·Uᵀ·L_u⁻¹: the tick evaluates
+    # qᵀAq as |H·q|², a sum of squares, instead of a quadratic form that cancels internally.
+    H = np.sqrt(np.clip(1.0 - 1.0 / lam, 0.0, None))[:, None] * (U.T @ Lu_inv)
+    return DTCPosterior(Z=Z.copy(), w=w, H=H, s=hyper.constant + hyper.noise, n_rows=N)
 
 
 def dtc_predict(post: DTCPosterior, hyper: RBFHyper, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Standardised ``(μ̃ (n,), σ̃² (n,))`` at ``X (n, d)`` — direct kernel evaluation (reference)."""
     Kx = rbf_kernel(X, post.Z, hyper)
-    return Kx @ post.w, post.s - np.einsum("im,mk,ik->i", Kx, post.A, Kx)
+    HK = Kx @ post.H.T
+    return Kx @ post.w, post.s - np.sum(HK * HK, axis=1)
 
 
 def fold(name: str, inputs: tuple[str, ...], post: DTCPosterior, hyper: RBFHyper, x_mean: np.ndarray,
@@ -116,7 +133,7 @@ def fold(name: str, inputs: tuple[str, ...], post: DTCPosterior, hyper: RBFHyper
     """Tick constants in raw units (``centre = μ_x``; equations in :mod:`predictor`).
 
     ``G_mj = z_mj/(σ_j·l_j²)``, ``P_j = −1/(2σ_j²l_j²)``, ``h_m = log σ_f² − ½Σ_j z_mj²/l_j²``,
-    ``w = σ_y·w̃``, ``A = σ_y²·Ã``, ``s = σ_y²·(s̃ + extra_noise)``, ``b = μ_y``,
+    ``w = σ_y·w̃``, ``H = σ_y·H̃``, ``s = σ_y²·(s̃ + extra_noise)``, ``b = μ_y``,
     floor ``σ_y²·(σ_n² + extra_noise)``. ``extra_noise`` (standardised variance) widens the band.
     """
     l2 = hyper.length_scales ** 2
@@ -125,5 +142,5 @@ def fold(name: str, inputs: tuple[str, ...], post: DTCPosterior, hyper: RBFHyper
     h = math.log(hyper.constant) - 0.5 * np.einsum("mj,mj->m", post.Z, post.Z / l2)
     y2 = y_scale ** 2
     return FoldedGP(name=name, inputs=inputs, centre=np.array(x_mean, dtype=np.float64), G=G, P=P, h=h,
-                    w=y_scale * post.w, A=y2 * post.A, b=float(y_mean), s=float(y2 * (post.s + extra_noise)),
+                    w=y_scale * post.w, H=y_scale * post.H, b=float(y_mean), s=float(y2 * (post.s + extra_noise)),
                     var_floor=float(y2 * (hyper.noise + extra_noise)))

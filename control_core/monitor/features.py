@@ -8,9 +8,10 @@ Row convention — the lead's dataset builder and the tick must agree on it:
   sampled at tick ``k`` (``tension_meas_n``; ``omega_*_rad_s`` estimated from the encoders;
   ``radius_*_m`` estimated) and the references in force at tick ``k``;
 * ``tau_u_n_m``/``tau_r_n_m`` are the torque commands *computed* in tick ``k`` (what the telemetry
-  record of tick ``k`` publishes). The monitor runs before the controller, so at tick ``k`` only
-  the previous command ``tau_*_lag1`` — the one that drove the plant over ``(k−1, k]`` — is known;
-  the ``rich`` preset therefore uses ``tau_*_lag1``, never ``tau_*`` of the same row;
+  record of tick ``k`` publishes); they act over ``(k, k+1]`` and cannot have influenced the
+  measurements of row ``k``. The command that drove the plant into row ``k`` is ``tau_*_lag1``, so
+  the ``rich`` preset uses ``tau_*_lag1`` — causal whether the monitor runs before or after the
+  controller in the tick (``control_core.monitor.online`` runs it after);
 * within one session the rows are in time order (sessions may be interleaved, e.g. a batched
   simulator's ``(ticks, sessions)`` output flattened; :func:`add_lags` sorts stably by session).
 

@@ -38,7 +38,9 @@ class OnlineMonitor:
     def step(self, k: int, values: dict[str, Any], *, counts_u: Any, counts_r: Any, transport_a: Any,
              rate_est_n_s: Any) -> Any:
         """Run one tick; ``values`` holds the current dataset columns (see module docstring)."""
-        mean = var = meas = None
+        mean: Any = None
+        var: Any = None
+        meas: Any = None
         if self.predictor is not None:
             if not self.prev:
                 self.prev = {b: values[b] for b in self.bases}

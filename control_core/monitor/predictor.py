@@ -6,23 +6,24 @@ One model (:class:`FoldedGP`, raw units, inputs ``x (d,)`` centred ``x' = x − 
 
     q_m  = exp(G_m·x' + P·(x'∘x') + h_m)        m = 1..M      q_m = k(x, z_m), the kernel value
     μ(x) = b + q·w                                             predictive mean        [target unit]
-    σ²(x) = max(s − qᵀ·A·q, σ²_floor)                          predictive variance    [target unit²]
+    σ²(x) = max(s − |H·q|², σ²_floor)                          predictive variance    [target unit²]
 
 For the RBF/ARD kernel ``k(x̃, z) = σ_f²·exp(−½ Σ_j (x̃_j − z_j)²/l_j²)`` on the standardised input
 ``x̃_j = x'_j/σ_j`` (``c = μ_x``) the expansion ``(x̃−z)² = x̃² − 2x̃z + z²`` gives, per input ``j``::
 
     G_mj = z_mj / (σ_j·l_j²),   P_j = −1 / (2·σ_j²·l_j²),   h_m = log σ_f² − ½ Σ_j z_mj²/l_j²
 
-— the x-only factor ``exp(−½|x̃/l|²)`` is folded in as the quadratic term ``P``. ``w``, ``A``,
-``s`` come from the sparse posterior (:mod:`control_core.monitor.dtc`).
+— the x-only factor ``exp(−½|x̃/l|²)`` is folded in as the quadratic term ``P``. ``w``, ``H``,
+``s`` come from the sparse posterior (:mod:`control_core.monitor.dtc`); ``H`` is the factor of the
+variance matrix ``A = HᵀH`` (``qᵀAq = |Hq|²``, see there why factored).
 
 Stacked form (:class:`StackedPredictor`): the raw feature vector ``x (n,)`` holds the union of the
 three models' inputs (:attr:`StackedPredictor.input_names`); it is extended once per call to
 ``x_a = [x − c, (x − c)², 1]  (2n+1,)`` and all three models become one batched product::
 
     Q = exp(G_s · x_a)            G_s (3, M', 2n+1)   Q (3, M')
-    R = C_s · Q                   C_s (3, M'+1, M') = [w_sᵀ; A_s]   R (3, M'+1)
-    mean = R[:, 0];   var = max(s − Σ_m Q·R[:, 1:], floor)
+    R = C_s · Q                   C_s (3, M'+1, M') = [w_sᵀ; H_s]   R (3, M'+1)
+    mean = R[:, 0];   var = max(s − |R[:, 1:]|², floor)
 
 with ``M' = max M_k + 1``: each model's rows are padded (``q = 0``) and one extra constant row
 (``q = 1``, weight ``b``) carries the mean offset, so the mean needs no separate add.
@@ -42,7 +43,7 @@ _PAD_EXPONENT = -1.0e4  # exp(−1e4) == 0.0 exactly: padded rows contribute not
 class FoldedGP:
     """One model's predictor constants in raw units (equations in the module docstring).
 
-    Shapes: ``centre (d,)``, ``G (M, d)``, ``P (d,)``, ``h (M,)``, ``w (M,)``, ``A (M, M)``;
+    Shapes: ``centre (d,)``, ``G (M, d)``, ``P (d,)``, ``h (M,)``, ``w (M,)``, ``H (M, M)``;
     ``b``, ``s``, ``var_floor`` scalars. ``inputs`` names the ``d`` raw features in order.
     """
 
@@ -53,7 +54,7 @@ class FoldedGP:
     P: np.ndarray
     h: np.ndarray
     w: np.ndarray
-    A: np.ndarray
+    H: np.ndarray
     b: float
     s: float
     var_floor: float
@@ -66,7 +67,8 @@ class FoldedGP:
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and variance for ``x (…, d)`` → ``(…,)`` each; allocates, not for the tick."""
         q = self.kernel_row(x)
-        var = self.s - np.einsum("...m,mk,...k->...", q, self.A, q)
+        hq = q @ self.H.T
+        var = self.s - np.sum(hq * hq, axis=-1)
         return self.b + q @ self.w, np.maximum(var, self.var_floor)
 
     def recentred(self, centre: np.ndarray) -> FoldedGP:
@@ -78,7 +80,7 @@ class FoldedGP:
         return FoldedGP(self.name, self.inputs, np.array(centre, dtype=np.float64),
                         self.G + 2.0 * (delta * self.P)[None, :], self.P.copy(),
                         self.h + self.G @ delta + float(self.P @ (delta * delta)),
-                        self.w, self.A, self.b, self.s, self.var_floor)
+                        self.w, self.H, self.b, self.s, self.var_floor)
 
 
 class StackedPredictor:
@@ -126,7 +128,7 @@ class StackedPredictor:
             G[k, Mp - 1, -1] = 0.0  # constant slot: q = 1
             C[k, 0, :M] = r.w
             C[k, 0, Mp - 1] = r.b
-            C[k, 1: M + 1, :M] = r.A
+            C[k, 1: M + 1, :M] = r.H
             s[k], floor[k] = r.s, r.var_floor
         self.n_inputs, self.n_models, self._Mp = n, K, Mp
         self._centre, self._G, self._C, self._s, self._floor = centre, G, C, s, floor
@@ -138,9 +140,9 @@ class StackedPredictor:
         self._xl, self._xq = self._xa[:n], self._xa[n: 2 * n]
         self._Q = np.empty((K, Mp))
         self._Qcol = self._Q[:, :, None]
-        self._Qrow = self._Q[:, None, :]
         self._R = np.empty((K, Mp + 1, 1))
-        self._RA = self._R[:, 1:, :]
+        self._RH = self._R[:, 1:, :]
+        self._RHt = self._RH.transpose(0, 2, 1)
         self._qaq = np.empty((K, 1, 1))
         self._qaq_flat = self._qaq.reshape(K)
         self._mean = self._R[:, 0, 0]
@@ -159,9 +161,9 @@ class StackedPredictor:
         np.square(self._xl, out=self._xq)                    # x'∘x'
         np.matmul(self._G, self._xa, out=self._Q)            # G_s · x_a
         np.exp(self._Q, out=self._Q)                         # Q = k(x, z)
-        np.matmul(self._C, self._Qcol, out=self._R)          # [w·q; A·q]
-        np.matmul(self._Qrow, self._RA, out=self._qaq)       # qᵀ·A·q
-        np.subtract(self._s, self._qaq_flat, out=self._var)  # s − qᵀAq
+        np.matmul(self._C, self._Qcol, out=self._R)          # [w·q; H·q]
+        np.matmul(self._RHt, self._RH, out=self._qaq)        # |H·q|² = qᵀ·A·q
+        np.subtract(self._s, self._qaq_flat, out=self._var)  # s − |Hq|²
         np.maximum(self._var, self._floor, out=self._var)
         return self._mean, self._var
 
@@ -177,6 +179,7 @@ class StackedPredictor:
         xa[:, -1] = 1.0
         Q = np.exp(xa @ self._G2.T).reshape(S, K, Mp).transpose(1, 0, 2)  # (K, S, Mp)
         R = np.matmul(Q, self._Ct)                                          # (K, S, Mp+1)
-        qaq = np.einsum("ksm,ksm->ks", Q, R[:, :, 1:])
+        RH = R[:, :, 1:]
+        qaq = np.einsum("ksm,ksm->ks", RH, RH)
         var = np.maximum(self._s[:, None] - qaq, self._floor[:, None])
         return np.ascontiguousarray(R[:, :, 0].T), np.ascontiguousarray(var.T)

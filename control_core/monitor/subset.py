@@ -70,7 +70,7 @@ def space_filling_subset(X: np.ndarray, n: int, rng: np.random.Generator, *, pre
     if n <= 0:
         raise ConfigError(f"subset size must be ≥ 1, got {n}")
     pre = np.sort(rng.choice(N, size=min(max(presample, n), N), replace=False))
-    n_fp = n - int(round(random_fraction * n))
+    n_fp = n - round(random_fraction * n)
     chosen = pre[farthest_point_indices(standardise_columns(X[pre]), n_fp)]
     n_rand = n - chosen.size
     if n_rand > 0:

@@ -39,6 +39,7 @@ from sklearn.cluster import MiniBatchKMeans
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Kernel, WhiteKernel
+from threadpoolctl import threadpool_limits
 
 from control_core.errors import ConfigError, ExperimentError
 from control_core.monitor.artifact import GPModel, MonitorArtifact
@@ -56,10 +57,10 @@ class TrainConfig:
     """Training settings (sizes in rows; bounds on standardised hyperparameters)."""
 
     subset_size: int = 1500
-    coarse_size: int = 400
+    coarse_size: int = 300
     n_restarts: int = 2
-    coarse_max_iter: int = 40
-    max_iter: int = 15
+    coarse_max_iter: int = 30
+    max_iter: int = 12
     n_inducing: int = 150
     holdout_fraction: float = 0.1
     kmeans_sample: int = 40_000
@@ -68,6 +69,7 @@ class TrainConfig:
     calibrate_noise: bool = True
     calibrate_sample: int = 50_000
     keep_subset: bool = True
+    blas_threads: int | None = 1
     constant_bounds: tuple[float, float] = (1e-2, 1e2)
     length_scale_bounds: tuple[float, float] = (5e-2, 1e3)
     noise_bounds: tuple[float, float] = (1e-5, 1.0)
@@ -127,7 +129,8 @@ def _lbfgs(max_iter: int, tick: Callable[[], None]) -> Callable[..., tuple[np.nd
                   bounds: np.ndarray) -> tuple[np.ndarray, float]:
         def f(theta: np.ndarray) -> tuple[float, np.ndarray]:
             tick()
-            return obj_func(theta, eval_gradient=True)  # type: ignore[no-any-return]
+            value, grad = obj_func(theta, eval_gradient=True)
+            return float(value), np.asarray(grad)
         res = scipy.optimize.minimize(f, initial_theta, method="L-BFGS-B", jac=True, bounds=bounds,
                                       options={"maxiter": max_iter})
         return res.x, float(res.fun)
@@ -135,16 +138,21 @@ def _lbfgs(max_iter: int, tick: Callable[[], None]) -> Callable[..., tuple[np.nd
 
 
 def fit_hyperparameters(X: np.ndarray, y: np.ndarray, cfg: TrainConfig, rng: np.random.Generator,
-                        progress: Callable[[float], None] | None = None) -> GaussianProcessRegressor:
-    """Exact scikit-learn GP on the standardised subset ``X (n, d)``, ``y (n,)`` (coarse to fine)."""
+                        progress: Callable[[float], None] | None = None
+                        ) -> tuple[GaussianProcessRegressor, dict[str, int]]:
+    """Exact scikit-learn GP on the standardised subset ``X (n, d)``, ``y (n,)`` (coarse to fine).
+
+    Returns the fitted regressor and the objective-evaluation counts ``{"coarse_evals", "final_evals"}``.
+    """
     n, d = X.shape
-    budget = (cfg.n_restarts + 1) * cfg.coarse_max_iter * 1.3 + cfg.max_iter * 1.3
-    calls = [0]
+    budget = (cfg.n_restarts + 1) * cfg.coarse_max_iter * 1.2 + cfg.max_iter * 1.2
+    calls = {"coarse_evals": 0, "final_evals": 0}
+    stage = ["coarse_evals"]
 
     def tick() -> None:
-        calls[0] += 1
+        calls[stage[0]] += 1
         if progress is not None:
-            progress(min(calls[0] / budget, 1.0))
+            progress(min((calls["coarse_evals"] + 10 * calls["final_evals"]) / budget, 1.0))
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
@@ -157,13 +165,14 @@ def fit_hyperparameters(X: np.ndarray, y: np.ndarray, cfg: TrainConfig, rng: np.
                                               random_state=int(rng.integers(2**31 - 1)))
             coarse.fit(X[part], y[part])
             theta0 = coarse.kernel_.theta
+        stage[0] = "final_evals"
         gp = GaussianProcessRegressor(make_kernel(d, cfg, theta0), normalize_y=False,
                                       optimizer=_lbfgs(cfg.max_iter if theta0 is not None else cfg.coarse_max_iter,
                                                        tick),
                                       n_restarts_optimizer=0 if theta0 is not None else cfg.n_restarts,
                                       random_state=int(rng.integers(2**31 - 1)))
         gp.fit(X, y)
-    return gp
+    return gp, calls
 
 
 def inducing_points(X: np.ndarray, hyper: RBFHyper, m: int, sample: int, rng: np.random.Generator) -> np.ndarray:
@@ -194,11 +203,18 @@ def train(ds: Dataset, models: MonitorModels | str = "rich", config: TrainConfig
 
     ``created_at``: ISO-8601 timestamp stored in the artifact. ``clock``: a monotonic clock [s]
     used only to measure training time. Raises :class:`ConfigError` for a bad dataset or config and
-    :class:`ExperimentError` if the data cannot support a model.
+    :class:`ExperimentError` if the data cannot support a model. BLAS runs on ``blas_threads``
+    threads (default 1): on a shared machine an oversubscribed multi-threaded BLAS is many times
+    slower, and training runs in the backend beside the 1 kHz worker, which must keep its core.
     """
     cfg = config or TrainConfig()
     feats = MonitorModels.from_preset(models) if isinstance(models, str) else models
-    report = progress or (lambda f, m: None)
+    with threadpool_limits(limits=cfg.blas_threads):
+        return _train(ds, feats, cfg, created_at, progress or (lambda f, m: None), clock)
+
+
+def _train(ds: Dataset, feats: MonitorModels, cfg: TrainConfig, created_at: str, report: Progress,
+           clock: Callable[[], float]) -> TrainResult:
     t_start = clock()
     rng = np.random.default_rng(cfg.seed)
     report(0.0, "hashing and preparing the dataset")
@@ -213,9 +229,10 @@ def train(ds: Dataset, models: MonitorModels | str = "rich", config: TrainConfig
     for i, spec in enumerate(feats.specs):
         lo, span = 0.02 + 0.98 * i / K, 0.98 / K
 
-        def stage(a: float, b: float, msg: str, lo: float = lo, span: float = span) -> Callable[[float], None]:
-            report(lo + span * a, f"{spec.name}: {msg}")
-            return lambda f: report(lo + span * (a + (b - a) * f), f"{spec.name}: {msg}")
+        def stage(a: float, b: float, msg: str, lo: float = lo, span: float = span,
+                  name: str = spec.name) -> Callable[[float], None]:
+            report(lo + span * a, f"{name}: {msg}")
+            return lambda f: report(lo + span * (a + (b - a) * f), f"{name}: {msg}")
 
         X, y = feats.design(prep, i)
         Xt, yt = X[train_rows], y[train_rows]
@@ -228,7 +245,7 @@ def train(ds: Dataset, models: MonitorModels | str = "rich", config: TrainConfig
 
         t0 = clock()
         sub = space_filling_subset(Xs, cfg.subset_size, rng, presample=cfg.presample)
-        gp = fit_hyperparameters(Xs[sub], ys[sub], cfg, rng, stage(0.0, 0.6, "fitting hyperparameters"))
+        gp, evals = fit_hyperparameters(Xs[sub], ys[sub], cfg, rng, stage(0.0, 0.6, "fitting hyperparameters"))
         hyper = hyper_from_kernel(gp.kernel_)
         t1 = clock()
         Z = inducing_points(Xs, hyper, cfg.n_inducing, cfg.kmeans_sample, rng)
@@ -238,7 +255,9 @@ def train(ds: Dataset, models: MonitorModels | str = "rich", config: TrainConfig
         extra, cal_ratio = 0.0, float("nan")
         if cfg.calibrate_noise:
             rows = rng.choice(Xs.shape[0], size=min(cfg.calibrate_sample, Xs.shape[0]), replace=False)
-            mu_c, var_c = dtc_predict(post, hyper, Xs[rows])
+            mu_c, var_c = (np.concatenate(a) for a in zip(*(
+                dtc_predict(post, hyper, Xs[rows[j: j + cfg.chunk_rows]])
+                for j in range(0, rows.size, cfg.chunk_rows)), strict=True))
             msr, mvar = float(np.mean((ys[rows] - mu_c) ** 2)), float(np.mean(var_c))
             cal_ratio = msr / mvar
             extra = max(0.0, msr - mvar)
@@ -247,13 +266,15 @@ def train(ds: Dataset, models: MonitorModels | str = "rich", config: TrainConfig
         stage(0.92, 0.92, "held-out metrics")
         metrics: dict[str, Any] = {}
         if hold_rows.any():
-            mu_h, var_h = folded.predict(X[hold_rows])
-            metrics = band_metrics(y[hold_rows], mu_h, var_h)
+            Xh = X[hold_rows]
+            pred = [folded.predict(Xh[j: j + cfg.chunk_rows]) for j in range(0, Xh.shape[0], cfg.chunk_rows)]
+            metrics = band_metrics(y[hold_rows], np.concatenate([p[0] for p in pred]),
+                                   np.concatenate([p[1] for p in pred]))
         info = {"n_train_rows": int(Xs.shape[0]), "n_holdout_rows": int(hold_rows.sum()),
                 "n_subset": int(sub.size), "n_inducing": int(Z.shape[0]),
                 "log_marginal_likelihood": float(gp.log_marginal_likelihood_value_),
                 "at_bounds": _at_bounds(gp.kernel_), "train_residual_to_variance": cal_ratio,
-                "fit_s": t1 - t0, "posterior_s": t2 - t1, "total_s": clock() - t0}
+                **evals, "fit_s": t1 - t0, "posterior_s": t2 - t1, "total_s": clock() - t0}
         gps.append(GPModel(x_mean=x_mean, x_scale=x_scale, y_mean=y_mean, y_scale=y_scale, hyper=hyper, Z=Z,
                            folded=folded, extra_noise=extra, metrics=metrics, info=info,
                            X_subset=Xs[sub] if cfg.keep_subset else None,

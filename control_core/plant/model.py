@@ -141,6 +141,8 @@ def integrate_tick(s: State, c: Resolved, tau_u_cmd: Any, tau_r_cmd: Any, brake_
     tau_u, tau_r, wu, wr = s.tau_u, s.tau_r, s.omega_u, s.omega_r
     th_u, th_r, span, ru, rr = s.theta_u, s.theta_r, s.span_n, s.radius_u, s.radius_r
     k_eff = c.k_s * (1.0 - s.broken)
+    # with no yarn through the span (broken / unthreaded) nothing is pulled off or wound on: radii hold
+    half_c = c.half_c * (1.0 - s.broken)
     stick_u = c.coul_u + s.brake_u * brake_torque[0]
     stick_r = c.coul_r + s.brake_r * brake_torque[1]
     alpha = c.drive_alpha
@@ -162,8 +164,8 @@ def integrate_tick(s: State, c: Resolved, tau_u_cmd: Any, tau_r_cmd: Any, brake_
         span = span + h * (k_eff * (vr - vu) - v_take * tension * c.inv_len)
         th_u = th_u + h * wu
         th_r = th_r + h * wr
-        ru = ops.maximum(ru - c.half_c * h * wu, c.core)
-        rr = ops.maximum(rr + c.half_c * h * wr, c.core)
+        ru = ops.maximum(ru - half_c * h * wu, c.core)
+        rr = ops.maximum(rr + half_c * h * wr, c.core)
     s.tau_u, s.tau_r, s.omega_u, s.omega_r = tau_u, tau_r, wu, wr
     s.theta_u, s.theta_r, s.span_n, s.radius_u, s.radius_r = th_u, th_r, span * (1.0 - s.broken), ru, rr
 

@@ -35,6 +35,7 @@ Linux pitfalls handled here:
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import json
 import os
@@ -109,9 +110,7 @@ def _create_segment(name: str, size: int) -> SharedMemory:
             f"shared-memory segment {name!r} already exists (left by a killed worker? call cleanup())"
         ) from exc
     except OSError as exc:
-        raise SharedMemoryError(
-            f"cannot create shared-memory segment {name!r} of {size} bytes: {exc}"
-        ) from exc
+        raise SharedMemoryError(f"cannot create shared-memory segment {name!r} ({size} bytes): {exc}") from exc
 
 
 _ATTACH_LOCK: Final = threading.Lock()
@@ -202,6 +201,15 @@ class _Segment:
                 except FileNotFoundError:
                     resource_tracker.unregister(f"/{self._name}", "shared_memory")
 
+    def __del__(self) -> None:
+        # Dropped without close(): unmap (views first, or SharedMemory's own __del__ fails on the
+        # exported buffer) but do not unlink; the resource tracker unlinks at exit with a warning.
+        shm, self._shm = getattr(self, "_shm", None), None
+        if shm is not None:
+            self._views = None
+            with contextlib.suppress(BufferError, OSError):
+                shm.close()
+
     def __enter__(self) -> Self:
         return self
 
@@ -235,8 +243,9 @@ MAX_CAPACITY: Final = 1 << 24
 @dataclass
 class _RingViews:
     header: np.ndarray
-    seq: np.ndarray
-    rec: np.ndarray
+    seq: np.ndarray  # (capacity,) uint64, strided
+    rec: np.ndarray  # (capacity,) TELEMETRY_DTYPE, strided: the writer assigns into it
+    rec_bytes: np.ndarray  # (capacity, itemsize) uint8: the reader copies rows of raw bytes
 
 
 class _RingBase(_Segment):
@@ -247,8 +256,15 @@ class _RingBase(_Segment):
         header = _header(shm)
         capacity = int(header[_R_CAPACITY])
         slots = np.ndarray((capacity,), dtype=SLOT_DTYPE, buffer=shm.buf, offset=HEADER_BYTES)
+        raw = np.ndarray((capacity, SLOT_DTYPE.itemsize), dtype=np.uint8, buffer=shm.buf, offset=HEADER_BYTES)
+        rec_offset = SLOT_DTYPE.fields["rec"][1]  # type: ignore[index]
         self._capacity = capacity
-        self._views = _RingViews(header=header, seq=slots["seq"], rec=slots["rec"])
+        self._views = _RingViews(
+            header=header,
+            seq=slots["seq"],
+            rec=slots["rec"],
+            rec_bytes=raw[:, rec_offset : rec_offset + TELEMETRY_DTYPE.itemsize],
+        )
 
     def _v(self) -> _RingViews:
         if self._views is None:
@@ -286,12 +302,10 @@ class TelemetryRing(_RingBase):
     """
 
     @classmethod
-    def create(cls, name: str, capacity: int) -> TelemetryRing:
+    def create(cls, name: str, capacity: int) -> Self:
         """Create the segment ``name`` with ``capacity`` slots (2 ≤ capacity ≤ 2**24)."""
         if not 2 <= capacity <= MAX_CAPACITY:
-            raise ConfigError(
-                f"ring capacity={capacity} is out of range: need 2 <= capacity <= {MAX_CAPACITY}"
-            )
+            raise ConfigError(f"ring capacity={capacity} is out of range: need 2 <= capacity <= 2**24")
         shm = _create_segment(name, HEADER_BYTES + capacity * SLOT_DTYPE.itemsize)
         header = _header(shm)
         header[_R_CAPACITY] = capacity
@@ -338,13 +352,15 @@ class RingReader(_RingBase):
     Anything else means the writer lapped this reader and record ``n`` is gone for good (its slot
     now holds ``n + capacity`` or is being rewritten with it): the record is counted as skipped,
     never retried and never returned torn. When the cursor is more than ``capacity`` behind, the
-    reader jumps to the oldest slot still possibly intact and counts the jump as skipped. Records
+    reader jumps to ``capacity / 8`` records past the oldest slot (headroom, so that a reader that
+    fell behind does not keep copying the slots the writer is overwriting) and counts the jump as
+    skipped. Records
     are returned in strictly increasing index order; returned plus skipped always equals the
     distance the cursor advanced.
     """
 
     @classmethod
-    def attach(cls, name: str, start: Literal["oldest", "latest"] = "oldest") -> RingReader:
+    def attach(cls, name: str, start: Literal["oldest", "latest"] = "oldest") -> Self:
         """Attach to the ring ``name``.
 
         ``start="oldest"`` begins with the oldest record still in the ring (what a recorder wants);
@@ -397,9 +413,29 @@ class RingReader(_RingBase):
         """Records published but not yet read (may exceed the capacity when overrun)."""
         return self.write_index - self._cursor
 
-    def _copy_slots(self, slots: np.ndarray) -> np.ndarray:
-        """Copy the records of ``slots`` out of shared memory (a seam for the torn-read tests)."""
-        return self._v().rec.take(slots)
+    def _slot_ranges(self, begin: int, end: int) -> list[tuple[int, int]]:
+        """The slot ranges holding global indices ``[begin, end)``: one, or two when it wraps."""
+        first = begin % self._capacity
+        last = first + (end - begin)
+        if last <= self._capacity:
+            return [(first, last)]
+        return [(first, self._capacity), (0, last - self._capacity)]
+
+    def _read_seq(self, ranges: list[tuple[int, int]]) -> np.ndarray:
+        seq = self._v().seq
+        return np.concatenate([seq[a:b] for a, b in ranges])
+
+    def _copy_records(self, ranges: list[tuple[int, int]]) -> np.ndarray:
+        """Copy the records of ``ranges`` out of shared memory as raw rows (a seam for the tests)."""
+        rec_bytes = self._v().rec_bytes
+        n = sum(b - a for a, b in ranges)
+        records = np.empty(n, dtype=TELEMETRY_DTYPE)
+        rows = records.view(np.uint8).reshape(n, TELEMETRY_DTYPE.itemsize)
+        pos = 0
+        for a, b in ranges:
+            rows[pos : pos + b - a] = rec_bytes[a:b]
+            pos += b - a
+        return records
 
     def read_new(self, max_n: int = 4096) -> tuple[np.ndarray, int]:
         """Return ``(records, skipped)``: up to ``max_n`` new records in order, and how many were lost.
@@ -410,21 +446,21 @@ class RingReader(_RingBase):
         """
         if max_n < 1:
             raise ConfigError(f"max_n={max_n} must be >= 1")
-        v = self._v()
-        w = int(v.header[_R_WRITE_INDEX])
+        w = int(self._v().header[_R_WRITE_INDEX])
         cursor = self._cursor
         if w == cursor:
             return self._empty, 0
         if w < cursor:
             raise SharedMemoryError(f"ring {self._name!r} write index went backwards ({w} < {cursor})")
-        begin = max(cursor, w - self._capacity)
+        begin = cursor
+        if cursor < w - self._capacity:  # lapped: resume with headroom, or chase the writer forever
+            begin = w - self._capacity + self._capacity // 8
         end = min(w, begin + max_n)
-        index = np.arange(begin, end, dtype=np.uint64)
-        slots = (index % np.uint64(self._capacity)).astype(np.intp)
-        expected = 2 * index + np.uint64(2)
-        before = v.seq.take(slots)  # 1: sequence words
-        records = self._copy_slots(slots)  # 2: the records
-        after = v.seq.take(slots)  # 3: sequence words again
+        ranges = self._slot_ranges(begin, end)
+        expected = 2 * np.arange(begin, end, dtype=np.uint64) + np.uint64(2)
+        before = self._read_seq(ranges)  # 1: sequence words
+        records = self._copy_records(ranges)  # 2: the records
+        after = self._read_seq(ranges)  # 3: sequence words again
         intact = (before == expected) & (after == expected)
         skipped = begin - cursor
         if not intact.all():
@@ -464,7 +500,6 @@ STATUS_DTYPE: Final = np.dtype(
     ],
     align=True,
 )
-_SNAPSHOT_TIMEOUT_S: Final = 0.05
 
 
 @dataclass(frozen=True)
@@ -522,7 +557,7 @@ class StatusBlock(_Segment):
     _views: _StatusViews | None
 
     @classmethod
-    def create(cls, name: str) -> StatusBlock:
+    def create(cls, name: str) -> Self:
         """Create the block (state IDLE, counters 0, ``worker_pid`` this process); unlinked on close."""
         shm = _create_segment(name, HEADER_BYTES + STATUS_DTYPE.itemsize)
         header = _header(shm)
@@ -535,7 +570,7 @@ class StatusBlock(_Segment):
         return block
 
     @classmethod
-    def attach(cls, name: str) -> StatusBlock:
+    def attach(cls, name: str) -> Self:
         """Attach to an existing block (never unlinks it)."""
         shm = _attach_segment(name)
         try:
@@ -643,18 +678,32 @@ class StatusBlock(_Segment):
         """Monotonic counter advanced by the supervisor."""
         return int(self._v().header[_S_SUPERVISOR_HB])
 
-    def snapshot(self) -> StatusSnapshot:
-        """A consistent copy of the block; SharedMemoryError if the writer stays mid-update for 50 ms."""
+    def snapshot(self, stuck_after_s: float = 0.5) -> StatusSnapshot:
+        """A consistent copy of the block.
+
+        Retries while the writer is mid-update, yielding the CPU after a few tries (a writer
+        preempted with the sequence word odd needs the core this reader would spin on). Raises
+        SharedMemoryError when the sequence word stays at one odd value for ``stuck_after_s``:
+        the worker died between the two stores of an update.
+        """
         v = self._v()
-        deadline = time.monotonic() + _SNAPSHOT_TIMEOUT_S
+        deadline = time.monotonic() + stuck_after_s
+        last_seq = -1
+        tries = 0
         while True:
             before = int(v.header[_S_SEQ])
             record = v.payload.copy()
             after = int(v.header[_S_SEQ])
             if before == after and not before & 1:
                 break
-            if time.monotonic() > deadline:
+            tries += 1
+            if after != last_seq:  # the writer is making progress: not stuck
+                last_seq = after
+                deadline = time.monotonic() + stuck_after_s
+            elif time.monotonic() > deadline:
                 raise SharedMemoryError(f"status block {self._name!r} stuck mid-update (writer died?)")
+            if tries > 16:
+                time.sleep(0 if tries < 64 else 50e-6)
         fields = dict(zip(STATUS_DTYPE.names or (), record.item(), strict=True))  # NULs stripped
         for key in ("cause_text", "recipe_id", "model_id"):
             fields[key] = fields[key].decode("utf-8", "replace")
@@ -766,17 +815,12 @@ class CommandChannel(_Segment):
     _views: _CommandViews | None
 
     @classmethod
-    def create(
-        cls, name: str, *, slots: int = 16, payload_bytes: int = DEFAULT_PAYLOAD_BYTES
-    ) -> CommandChannel:
+    def create(cls, name: str, *, slots: int = 16, payload_bytes: int = DEFAULT_PAYLOAD_BYTES) -> Self:
         """Create the channel: ``1 <= slots <= 1024``, ``64 <= payload_bytes <= 1 MiB``."""
         if not 1 <= slots <= 1024:
             raise ConfigError(f"command channel slots={slots} is out of range: need 1 <= slots <= 1024")
         if not 64 <= payload_bytes <= 1 << 20:
-            raise ConfigError(
-                f"command channel payload_bytes={payload_bytes} is out of range: "
-                "need 64 <= payload_bytes <= 1048576"
-            )
+            raise ConfigError(f"command payload_bytes={payload_bytes} is out of range: need 64 to 1048576")
         slot_dtype = _command_slot_dtype(payload_bytes)
         shm = _create_segment(name, HEADER_BYTES + slots * slot_dtype.itemsize)
         header = _header(shm)
@@ -788,7 +832,7 @@ class CommandChannel(_Segment):
         return cls(shm, owner=True)
 
     @classmethod
-    def attach(cls, name: str) -> CommandChannel:
+    def attach(cls, name: str) -> Self:
         """Attach to an existing channel; a receiver resumes after the last command taken."""
         shm = _attach_segment(name)
         try:
@@ -844,9 +888,7 @@ class CommandChannel(_Segment):
         else:
             data = json.dumps(payload, separators=(",", ":")).encode("utf-8")
         if len(data) > self._payload_bytes:
-            raise ConfigError(
-                f"command payload is {len(data)} bytes; the channel allows at most {self._payload_bytes}"
-            )
+            raise ConfigError(f"command payload is {len(data)} bytes; the limit is {self._payload_bytes}")
         with self._lock:
             v = self._v()
             command_id = int(v.header[_C_POSTED]) + 1

@@ -4,7 +4,7 @@ One record is one tick of the control loop, as a numpy structured dtype (``TELEM
 the shared-memory ring (``control_core.runtime.shm``) can copy it as a fixed-size block of bytes and
 the backend can turn a batch of records into columns without a per-record Python loop.
 
-Layout (``align=True``, native byte order, 192 bytes per record):
+Layout (``align=True``, native byte order, 200 bytes per record):
 
 * ``tick`` — int64, the tick counter of the worker (0, 1, 2, ...; strictly increasing).
 * 20 float64 signals in SI units (the unit is in the name); ``tension_true_n`` is the simulator's true
@@ -12,6 +12,8 @@ Layout (``align=True``, native byte order, 192 bytes per record):
 * ``state`` — int32, a :class:`LineState` code; ``fault_bits`` — uint32, the monitor's fault bit set.
 * ``compute_us`` — float32, the compute time of this tick [µs]; ``lateness_us`` — float64, how late
   the tick woke after its deadline [µs] (0 when unpaced).
+* ``run_id`` — int64, the run this tick belongs to (0 when no run is active), so a recorder can
+  group records by run without racing the command channel.
 
 The dtype is a public contract (the backend stores these columns): change it only additively, by
 appending fields, and the ring's dtype fingerprint makes a reader built against a different layout
@@ -75,6 +77,7 @@ TELEMETRY_DTYPE: Final[np.dtype[np.void]] = np.dtype(
         ("fault_bits", np.uint32),
         ("compute_us", np.float32),
         ("lateness_us", np.float64),
+        ("run_id", np.int64),
     ],
     align=True,
 )
@@ -83,7 +86,7 @@ TELEMETRY_DTYPE: Final[np.dtype[np.void]] = np.dtype(
 FIELDS: Final[tuple[str, ...]] = (*FLOAT64_FIELDS, "compute_us", "lateness_us")
 """The floating-point columns of a record, in layout order (the backend's signal columns)."""
 
-INTEGER_FIELDS: Final[tuple[str, ...]] = ("tick", "state", "fault_bits")
+INTEGER_FIELDS: Final[tuple[str, ...]] = ("tick", "state", "fault_bits", "run_id")
 """The integer columns of a record."""
 
 

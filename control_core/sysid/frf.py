@@ -21,7 +21,7 @@ interval mean ``e^{+jωT/2}·sinc(ωT/2)``, so (aliasing of a 1/(Js+B) system ne
 
 whereas the usual backward difference ``(θ[k] − θ[k−1])/T_s`` paired with ``τ[k]`` would carry a full
 sample of delay (half from the hold, half from the difference): 7.2° at 20 Hz, enough to bias the
-friction estimate by tens of percent (``Re 1/H`` picks up ``−ω²·J·T_s``). ``difference_factor`` returns
+friction estimate by ≈ 10 % (``Re 1/H`` picks up ``−ω²·J·T_s``; tests/sysid shows it). ``difference_factor`` returns
 the ``sinc²`` term so that the fit divides it out. Quantisation: one count is 2π/10000 rad, so the
 difference has a resolution of 0.63 rad/s per tick; the quantisation error of ``θ`` is ≈ white with
 variance ``q²/12``, and the difference shapes it to ``(2/T_s)²·sin²(ωT_s/2)·q²/12·2T_s`` (one-sided PSD),
@@ -101,9 +101,9 @@ def h1_estimate(u: np.ndarray, y: np.ndarray, dt_s: float, nperseg: int, *, wind
                               "needed for an averaged H1 estimate and a coherence")
     fs = 1.0 / dt_s
     kw = {"fs": fs, "window": window, "nperseg": nperseg, "noverlap": noverlap, "detrend": "constant"}
-    f, s_uu = signal.welch(u, **kw)  # type: ignore[arg-type]
-    _, s_uy = signal.csd(u, y, **kw)  # type: ignore[arg-type]
-    _, s_yy = signal.welch(y, **kw)  # type: ignore[arg-type]
+    f, s_uu = signal.welch(u, **kw)
+    _, s_uy = signal.csd(u, y, **kw)
+    _, s_yy = signal.welch(y, **kw)
     keep = f > 0.0
     f, s_uu, s_uy, s_yy = f[keep], s_uu[keep], s_uy[keep], s_yy[keep]
     if not np.any(s_uu > 0.0):

@@ -83,10 +83,11 @@ def test_batched_sessions_equal_single_sessions() -> None:
                     assert getattr(batch.s, name)[i] == pytest.approx(getattr(s.s, name), rel=1e-12, abs=1e-12)
 
 
-# --- faults, in closed loop on the 1 N run (no monitor: the controller keeps acting) ----------------
+# --- faults, in closed loop on the 1 N run with the monitor off: the controller keeps acting ----------
 def _around(fault: str, seed: int = 3) -> tuple[dict[str, float], dict[str, float]]:
-    res = run_simulation(builtin_recipe("paper-fig8"), seed=seed, duration_s=11.0,
-                         faults=[parse_fault(fault)], keep_trace=True)
+    recipe = builtin_recipe("paper-fig8")
+    recipe = recipe.model_copy(update={"monitor": recipe.monitor.model_copy(update={"enabled": False})})
+    res = run_simulation(recipe, seed=seed, duration_s=11.0, faults=[parse_fault(fault)], keep_trace=True)
     tr = res.trace
     t = tr["t_s"]
     before = (t > 9.5) & (t < 10.0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import tracemalloc
+from typing import Any
 
 import numpy as np
 import pytest
@@ -105,7 +106,7 @@ def test_missed_periods_are_skipped_keeping_the_phase() -> None:
 
 
 def test_lateness_of_less_than_a_period_is_not_a_miss() -> None:
-    keeper, clock = make_keeper(oversleep_ns=900_000)  # wakes 600 µs late
+    keeper, _clock = make_keeper(oversleep_ns=900_000)  # wakes 600 µs late
     keeper.wait()
     assert keeper.last_lateness_s == pytest.approx(600e-6, abs=3e-6)
     assert keeper.deadline_misses == 0
@@ -151,7 +152,7 @@ def test_unpaced_never_sleeps_and_measures_compute() -> None:
     ("kwargs", "field"),
     [({"period_s": 0.0}, "period_s"), ({"period_s": 20.0}, "period_s"), ({"period_s": 1e-3, "spin_s": 2e-3}, "spin_s")],
 )
-def test_bad_pacing_settings_raise_config_error(kwargs: dict[str, float], field: str) -> None:
+def test_bad_pacing_settings_raise_config_error(kwargs: dict[str, Any], field: str) -> None:
     with pytest.raises(ConfigError, match=field):
         RateKeeper(**kwargs)
 

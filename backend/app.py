@@ -1,0 +1,135 @@
+"""The app factory: ``create_app(settings) -> FastAPI``.
+
+Nothing is built at import time. The factory wires the engine (no connection yet), the services and
+the routers; the lifespan, when the server starts, resolves the signing key, applies the migrations
+(``alembic upgrade head``), seeds the built-in recipes, creates the first admin if there are no
+users, and marks runs a crash left ``running`` as ``aborted``. The control worker will be spawned
+and supervised here too; until then the line is a ``NoWorkerLineService``.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+import anyio.to_thread
+from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
+from sqlalchemy.engine import make_url
+
+from backend import __version__
+from backend.api import API_PREFIX
+from backend.api.errors import install_error_handlers
+from backend.api.router import api_routes, include_routers
+from backend.context import AppContext
+from backend.db.migrate import head_revision, upgrade_head
+from backend.db.session import make_engine, make_sessionmaker, url_kind
+from backend.deps import declared_access
+from backend.middleware.audit import AuditMiddleware
+from backend.middleware.metrics import MetricsMiddleware
+from backend.services import bootstrap
+from backend.services.auth import Authenticator
+from backend.services.line import LineService, NoWorkerLineService
+from backend.services.metrics import HttpMetrics, Registry
+from backend.services.passwords import Passwords
+from backend.services.ratelimit import SlidingWindowLimiter
+from backend.services.tokens import TokenSigner
+from backend.settings import Settings, resolve_secret_key
+
+log = logging.getLogger(__name__)
+FRONTEND_DIR = Path(__file__).resolve().parents[1] / "frontend"
+
+
+def _prepare_data_dir(settings: Settings) -> None:
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    url = make_url(settings.database_url)
+    if url_kind(settings.database_url) == "sqlite" and url.database not in (None, "", ":memory:"):
+        Path(url.database).expanduser().parent.mkdir(parents=True, exist_ok=True)
+
+
+def startup(ctx: AppContext) -> None:
+    """Everything the service does once before it answers requests (blocking; run in a thread)."""
+    settings = ctx.settings
+    _prepare_data_dir(settings)
+    ctx.auth = Authenticator(settings, TokenSigner(resolve_secret_key(settings)), ctx.passwords)
+    upgrade_head(ctx.engine)
+    ctx.db_head = head_revision()
+    with ctx.sessions() as session:
+        seeded = bootstrap.seed(session)
+        if seeded:
+            log.info("seeded built-in recipes: %s", ", ".join(seeded))
+        admin = bootstrap.bootstrap_admin(session, settings, ctx.passwords)
+        aborted = bootstrap.recover_runs(session)
+    if admin is not None and admin.generated_password is not None:
+        print(f"\nR2R Supervisor: created user '{admin.username}' with password: {admin.generated_password}\n"
+              f"  (shown once; also in {admin.password_file}, mode 0600. Set R2R_ADMIN_PASSWORD to choose "
+              "it.)\n", file=sys.stderr, flush=True)
+    elif admin is not None:
+        log.info("created user %r with the password from R2R_ADMIN_PASSWORD", admin.username)
+    if aborted:
+        log.warning("runs left running by an earlier crash, now aborted: %s", aborted)
+
+
+class R2RApp(FastAPI):
+    """FastAPI whose OpenAPI document states each operation's minimum role (``x-min-role``)."""
+
+    def check_access_declared(self) -> None:
+        """Every API route must declare its minimum role or PUBLIC (see ``backend.deps``)."""
+        missing = [f"{sorted(r.methods or ())} {r.path}" for r in api_routes(self) if declared_access(r) is None]
+        if missing:
+            raise RuntimeError(f"routes without a declared minimum role: {', '.join(missing)}")
+
+    def openapi(self) -> dict[str, Any]:
+        if self.openapi_schema is None:
+            schema = super().openapi()
+            for route in api_routes(self):
+                access = declared_access(route)
+                for method in route.methods or ():
+                    op = schema["paths"].get(route.path_format, {}).get(method.lower())
+                    if op is None or access is None:
+                        continue
+                    op["x-min-role"] = str(access)
+                    who = "no authentication" if access == "public" else f"role `{access}` or higher"
+                    op["description"] = f"{op.get('description', '')}\n\nRequires {who}.".strip()
+            self.openapi_schema = schema
+        return self.openapi_schema
+
+
+def create_app(settings: Settings, *, line: LineService | None = None,
+               passwords: Passwords | None = None) -> FastAPI:
+    """The service for ``settings``. ``line`` replaces the line service (the worker integration, test
+    fakes); ``passwords`` the password hasher (tests use a cheap one)."""
+    engine = make_engine(settings.database_url)
+    registry = Registry()
+    ctx = AppContext(settings=settings, engine=engine, sessions=make_sessionmaker(engine),
+                     passwords=passwords or Passwords(),
+                     login_limiter=SlidingWindowLimiter(settings.login_rate_limit, settings.login_rate_window_s),
+                     line=line or NoWorkerLineService(settings.plant), registry=registry,
+                     http_metrics=HttpMetrics(registry))
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await anyio.to_thread.run_sync(startup, ctx)
+        try:
+            yield
+        finally:
+            engine.dispose()
+
+    app = R2RApp(title="R2R Supervisor", version=__version__, lifespan=lifespan,
+                  openapi_url=f"{API_PREFIX}/openapi.json", docs_url="/docs", redoc_url=None,
+                  description="Supervisory control and HMI service for a roll-to-roll yarn line. "
+                              "See docs/API.md.")
+    app.state.ctx = ctx
+    include_routers(app)
+    app.check_access_declared()
+    install_error_handlers(app)
+    app.add_middleware(AuditMiddleware, sessions=ctx.sessions,
+                       on_failure=lambda: ctx.http_metrics.audit_failures.inc())
+    app.add_middleware(MetricsMiddleware, metrics=ctx.http_metrics)
+    if (FRONTEND_DIR / "index.html").is_file():
+        app.mount("/", StaticFiles(directory=FRONTEND_DIR, html=True), name="frontend")
+    return app

@@ -1,0 +1,58 @@
+"""``r2r serve``: the supervisor service (REST API, HMI, recorder, worker supervisor) on uvicorn."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from pydantic import ValidationError
+
+from control_core.errors import ConfigError
+
+
+def _log_config() -> dict[str, Any]:
+    """uvicorn's logging, plus the service's own ``backend.*`` loggers at INFO."""
+    import copy
+
+    from uvicorn.config import LOGGING_CONFIG
+
+    config = copy.deepcopy(LOGGING_CONFIG)
+    config["loggers"]["backend"] = {"handlers": ["default"], "level": "INFO", "propagate": False}
+    return config
+
+
+def add_parser(subparsers: Any) -> None:
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "serve", help="run the supervisor service (HMI + REST API)",
+        description="Run the supervisor service. Settings come from R2R_* environment variables "
+                    "(see docs/API.md); these options override them.")
+    p.add_argument("--plant", choices=("sim", "quanser"), default=None,
+                   help="plant to drive: the simulator (default) or a QUANSER card")
+    p.add_argument("--host", default=None, help="address to bind (default 127.0.0.1, or R2R_HOST)")
+    p.add_argument("--port", type=int, default=None, help="port (default R2R_PORT, else 8000)")
+    p.add_argument("--db", default=None, metavar="URL",
+                   help="SQLAlchemy database URL (default sqlite:///<R2R_DATA_DIR>/r2r.db)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from backend.app import create_app
+    from backend.settings import Settings
+
+    overrides: dict[str, Any] = {k: v for k, v in (("plant", args.plant), ("host", args.host),
+                                                   ("port", args.port), ("db_url", args.db)) if v is not None}
+    try:
+        settings = Settings(**overrides)
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: "
+                             f"{e['msg'].removeprefix('Value error, ')}" for e in exc.errors())
+        raise ConfigError(problems) from exc
+    app = create_app(settings)
+    host = settings.host
+    shown = f"[{host}]" if ":" in host else ("127.0.0.1" if host in ("0.0.0.0", "") else host)
+    print(f"R2R Supervisor ({settings.plant} plant, {settings.env}) on http://{shown}:{settings.port}/ "
+          f"— API docs at http://{shown}:{settings.port}/docs", flush=True)
+    uvicorn.run(app, host=host, port=settings.port, log_config=_log_config(), proxy_headers=True)
+    return 0

@@ -1,0 +1,187 @@
+"""Fault-detection evaluation: false trips over hours of healthy operation, and fault trials.
+
+* **Healthy**: ``healthy_hours`` of randomised operation (``batch.random_profile``, true plants drawn
+  with ``mismatch``) in batches of ``HEALTHY_SESSION_S``-second sessions; every trip is false.
+* **Trials**: ``trials`` per fault kind, each on its own random profile, seed and true plant, the fault
+  injected at a random time. Every trial runs beside a *twin* — the same seed, plant and noise, no
+  fault — so the fault's own effect on the measurements is exactly ``faulted − twin``. The **evidence
+  tick** is the first tick at which that effect rises above the noise: the load cell moves by more
+  than its noise σ (0.05 N), an encoder by one count, or (drift) the bias exceeds σ. The detector's
+  delay is reported beside it, so "as fast as physics allows" is a measured statement.
+
+Detectors (``--detector``): ``gpr`` (the monitor with the rules), ``threshold`` (what web lines use:
+a fixed tension-drop switch |T − T_ref| > 0.5 N and fixed speed-error switches 7 / 10 rad/s, the
+paper's quoted thresholds, for ``N`` samples) and ``pca`` (Hotelling T² and SPE on standardised
+measurements and references, limits at the healthy 99.99 % quantile; see ``monitor.baselines``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from control_core import params as P
+from control_core.batch import BatchRun, SessionPlan, random_profile
+from control_core.monitor.detector import DetectorSettings
+from control_core.monitor.online import OnlineMonitor
+from control_core.monitor.predictor import StackedPredictor
+from control_core.ops import ArrayOps
+from control_core.plant.faults import FAULT_KINDS, FaultKind, FaultSpec
+from control_core.recipe import Limits, Monitor
+
+HEALTHY_SESSION_S = 30.0
+TRIAL_S = 12.0
+FAULT_WINDOW_S = (4.0, 9.0)
+NOISE_SIGMA_N = 0.05
+
+
+@dataclass
+class MonitorFactory:
+    """Builds the batched monitor of a detector kind for ``n`` sessions."""
+
+    kind: str
+    predictor: StackedPredictor | None
+    settings: DetectorSettings
+    baseline: Any = None
+
+    def make(self, n: int) -> Any:
+        if self.kind == "gpr":
+            return OnlineMonitor(self.predictor, self.settings, ArrayOps, zero=np.zeros(n))
+        from control_core.monitor.baselines import PcaMonitor, ThresholdMonitor
+
+        if self.kind == "threshold":
+            return ThresholdMonitor(n, self.settings.consecutive)
+        return PcaMonitor(self.baseline, n, self.settings.consecutive)
+
+
+def default_settings(predictor: StackedPredictor | None) -> DetectorSettings:
+    m, lim = Monitor(), Limits()
+    return DetectorSettings(z=m.z, consecutive=m.consecutive_samples, web_break_tension_n=lim.web_break_tension_n,
+                            web_break_ticks=max(1, round(lim.web_break_delay_s / P.CONTROL_DT_S)),
+                            gpr_enabled=predictor is not None)
+
+
+def _run_batch(plans: list[SessionPlan], duration_s: float, mismatch: float, factory: MonitorFactory,
+               faults: list[tuple[FaultSpec, np.ndarray]] | None = None,
+               evidence: bool = False) -> dict[str, np.ndarray]:
+    run = BatchRun(plans, duration_s=duration_s, mismatch=mismatch)
+    for spec, mask in faults or []:
+        run.plant.schedule(spec, sessions=mask)
+    mon = factory.make(run.n)
+    n = run.n
+    trip_tick = np.full(n, -1)
+    tau_zero_ticks = np.full(n, -1)
+    inv_len = 1.0 / P.PlantParams().span_length_m
+    y_log = np.empty((run.n_ticks, n)) if evidence else None
+    cu_log = np.empty((run.n_ticks, n)) if evidence else None
+    cr_log = np.empty((run.n_ticks, n)) if evidence else None
+
+    def on_tick(k: int, r: BatchRun, tau_u: np.ndarray, tau_r: np.ndarray) -> None:
+        st, c = r.plant.s, r.ctl
+        values = {"tension_meas_n": st.loadcell_n, "omega_u_rad_s": c.omega_u, "omega_r_rad_s": c.omega_r,
+                  "tension_ref_n": r.tension_sp[k], "line_speed_ref_m_s": r.speed_sp[k],
+                  "omega_u_ref_rad_s": c.omega_ref_u, "omega_r_ref_rad_s": c.omega_ref_r, "tau_u_n_m": tau_u,
+                  "tau_r_n_m": tau_r, "radius_u_m": c.radius_u, "radius_r_m": c.radius_r}
+        tripped = mon.step(k, values, counts_u=st.counts_u, counts_r=st.counts_r,
+                           transport_a=np.abs(r.speed_sp[k]) * inv_len, rate_est_n_s=c.rate_estimate())
+        gate = np.asarray(tripped) > 0.5
+        new = gate & (trip_tick < 0)
+        trip_tick[new] = k
+        tau_u[gate] = 0.0  # safety gate, same tick
+        tau_r[gate] = 0.0
+        tau_zero_ticks[new] = 0
+        r.enabled = np.where(gate, 0.0, 1.0)
+        if y_log is not None and cu_log is not None and cr_log is not None:
+            y_log[k], cu_log[k], cr_log[k] = st.loadcell_n, st.counts_u, st.counts_r
+
+    run.run(on_tick=on_tick)
+    det: Any = mon.detector if isinstance(mon, OnlineMonitor) else mon
+    kinds = [det.isolation(i) if trip_tick[i] >= 0 else "none" for i in range(n)]
+    out: dict[str, Any] = {"trip_tick": trip_tick, "kind": np.array(kinds), "tau_zero": tau_zero_ticks}
+    if evidence:
+        out.update(y=y_log, cu=cu_log, cr=cr_log)
+    return out
+
+
+def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mismatch: float = 0.1,
+             detector: str = "gpr", predictor: StackedPredictor | None = None, baseline: Any = None,
+             kinds: tuple[str, ...] = FAULT_KINDS, batch_sessions: int = 60,
+             progress: Callable[[float, str], None] | None = None) -> dict[str, Any]:
+    """Run the evaluation and return the JSON of ``r2r evaluate`` (see the module docstring)."""
+    report = progress or (lambda f, m: None)
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    factory = MonitorFactory(detector, predictor, default_settings(predictor), baseline)
+    dt = P.CONTROL_DT_S
+    # --- healthy -------------------------------------------------------------------------------
+    n_healthy = max(1, math.ceil(healthy_hours * 3600.0 / HEALTHY_SESSION_S))
+    session_s = healthy_hours * 3600.0 / n_healthy
+    false_trips = 0
+    done = 0
+    while done < n_healthy:
+        m = min(batch_sessions, n_healthy - done)
+        plans = [random_profile(rng, session_s, int(rng.integers(0, 2**31 - 1))) for _ in range(m)]
+        res = _run_batch(plans, session_s, mismatch, factory)
+        false_trips += int(np.sum(res["trip_tick"] >= 0))
+        done += m
+        report(0.5 * done / n_healthy, f"healthy operation {done}/{n_healthy} sessions")
+    # --- fault trials (each with a fault-free twin) --------------------------------------------
+    faults_out: dict[str, Any] = {}
+    for j, kind in enumerate(kinds):
+        plans, specs = [], []
+        for _ in range(trials):
+            plan = random_profile(rng, TRIAL_S, int(rng.integers(0, 2**31 - 1)))
+            at = float(np.round(rng.uniform(*FAULT_WINDOW_S), 3))
+            plans += [plan, plan]
+            specs.append(FaultSpec(FaultKind(kind), at))
+        masks = []
+        for i, spec in enumerate(specs):
+            mask = np.zeros(2 * trials, dtype=bool)
+            mask[2 * i] = True
+            masks.append((spec, mask))
+        res = _run_batch(plans, TRIAL_S, mismatch, factory, masks, evidence=True)
+        delays, evid, iso, pre = [], [], 0, 0
+        for i, spec in enumerate(specs):
+            f, twin = 2 * i, 2 * i + 1
+            k_inj = round(spec.at_s / dt)
+            ev = _evidence_tick(res, f, twin, k_inj)
+            evid.append(ev)
+            tk = int(res["trip_tick"][f])
+            if 0 <= tk < k_inj:
+                pre += 1
+                continue
+            if tk >= k_inj:
+                delays.append(tk - k_inj)
+                iso += int(res["kind"][f] == kind)
+        faults_out[kind] = {
+            "trials": trials, "detected": len(delays),
+            "median_delay_ticks": float(np.median(delays)) if delays else None,
+            "p95_delay_ticks": float(np.percentile(delays, 95)) if delays else None,
+            "max_delay_ticks": int(max(delays)) if delays else None,
+            "isolated_correctly": iso, "tripped_before_fault": pre,
+            "median_evidence_ticks": float(np.median([e for e in evid if e is not None]))
+            if any(e is not None for e in evid) else None,
+            "median_excess_over_evidence_ticks": float(np.median(
+                [d - e for d, e in zip(delays, evid, strict=False) if e is not None])) if delays else None,
+        }
+        report(0.5 + 0.5 * (j + 1) / len(kinds), f"fault trials: {kind}")
+    wall = time.perf_counter() - t0
+    return {"detector": detector, "healthy_hours": healthy_hours, "false_trips": false_trips,
+            "false_trip_rate_per_hour": false_trips / healthy_hours if healthy_hours > 0 else None,
+            "mismatch": mismatch, "seed": seed, "faults": faults_out, "wall_s": round(wall, 2)}
+
+
+def _evidence_tick(res: dict[str, Any], f: int, twin: int, k_inj: int) -> int | None:
+    """First tick after injection where the fault's own effect exceeds the measurement noise."""
+    dy = np.abs(res["y"][k_inj:, f] - res["y"][k_inj:, twin]) > NOISE_SIGMA_N
+    du = np.abs(res["cu"][k_inj:, f] - res["cu"][k_inj:, twin]) >= 1
+    dr = np.abs(res["cr"][k_inj:, f] - res["cr"][k_inj:, twin]) >= 1
+    # the twins diverge once the faulted session trips (torques zeroed): only look before that
+    stop = int(res["trip_tick"][f]) - k_inj if res["trip_tick"][f] >= k_inj else len(dy)
+    hit = np.flatnonzero((dy | du | dr)[: stop + 1])
+    return int(hit[0]) if hit.size else None

@@ -1,0 +1,334 @@
+"""The worker's tick and its line state machine (DESIGN.md §1).
+
+One tick: **sense → estimate → monitor → control → safety gate → actuate → publish**, then the
+commands queued since the last tick are applied (at the tick boundary) and acknowledged.
+
+States (``LineState``)::
+
+    IDLE ──start──▶ RUNNING ──profile ends / stop──▶ STOPPING ──speed 0──▶ IDLE
+      ▲                │  any trip (monitor, e-stop, watchdog, deadline, plant I/O)
+      └────reset────── TRIPPED ◀──────────────────────────────────────────┘
+
+In IDLE and TRIPPED both torque commands are zero every tick (the estimators keep running so the
+HMI still sees live measurements). A trip is latched: only ``reset`` clears it, and the supervisor
+allows that only once the trip's alarms are acknowledged. Trip causes beyond the detector's
+(``monitor.detector.Cause``) are ``ESTOP``, ``SUPERVISOR_LOST``, ``DEADLINE`` and ``PLANT_IO``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+
+from control_core import params as P
+from control_core.control.cascade import CascadeController
+from control_core.control.design import design_cascade
+from control_core.errors import ConfigError, R2RError
+from control_core.monitor.detector import CHANNEL, Cause
+from control_core.monitor.online import OnlineMonitor
+from control_core.monitor.predictor import StackedPredictor
+from control_core.ops import FloatOps
+from control_core.plant.base import Plant
+from control_core.plant.faults import FaultKind, FaultSpec
+from control_core.recipe import Recipe, parse_recipe
+from control_core.runtime.telemetry import TELEMETRY_DTYPE, LineState
+from control_core.setpoints import SetpointGenerator
+from control_core.simulate import detector_settings
+
+
+class RuntimeCause(IntEnum):
+    """First-out codes of trips that do not come from the fault detector (detector codes are < 20)."""
+
+    ESTOP = 20
+    SUPERVISOR_LOST = 21
+    DEADLINE = 22
+    PLANT_IO = 23
+
+
+STOP_DECEL_M_S2 = 0.5
+"""Line deceleration of a controlled stop (and of the end of a profile)."""
+STOP_HOLD_S = 0.5
+"""Time at standstill, tension held, before a stopping line is IDLE."""
+POST_TRIP_S = 5.0
+"""Telemetry after a trip still belongs to the tripped run for this long (the coast-down is evidence)."""
+
+
+def cause_text(code: int, detector: Any = None, values: dict[str, float] | None = None) -> str:
+    """The first-out cause in an operator's words, with the values that matter."""
+    v = values or {}
+    t, t_ref = v.get("tension_meas_n", math.nan), v.get("tension_ref_n", math.nan)
+    if code == RuntimeCause.ESTOP:
+        return "Emergency stop pressed"
+    if code == RuntimeCause.SUPERVISOR_LOST:
+        return "Supervisor heartbeat lost: the control worker stopped the line"
+    if code == RuntimeCause.DEADLINE:
+        return "Control loop missed its deadline repeatedly: line stopped"
+    if code == RuntimeCause.PLANT_IO:
+        return "Plant I/O failed: drives set to zero"
+    kind = detector.isolation() if detector is not None else "unknown"
+    c = Cause(code)
+    if kind == "yarn_break":
+        return f"Yarn break detected: tension {t:.2f} N, expected {t_ref:.2f} N"
+    if kind == "loadcell_stuck":
+        return f"Load cell frozen at {t:.3f} N"
+    if kind == "loadcell_drift":
+        return f"Load cell drifting: it disagrees with the encoders' kinematics (reading {t:.2f} N)"
+    if kind.startswith("encoder_loss"):
+        roll = "unwinder" if kind.endswith("unwinder") else "rewinder"
+        return f"Encoder lost on the {roll}: counts stopped while the roll was turning"
+    if kind.endswith("power_loss"):
+        roll = "Unwinder" if kind.startswith("unwinder") else "Rewinder"
+        return f"{roll} drive power loss suspected ({CHANNEL.get(c, 'monitor')} residual out of band)"
+    return f"Fault monitor tripped on {CHANNEL.get(c, 'monitor')}"
+
+
+@dataclass(frozen=True)
+class TickSettings:
+    """Worker settings fixed at start-up."""
+
+    dt_s: float = P.CONTROL_DT_S
+    supervisor_timeout_s: float = 0.5
+    max_consecutive_misses: int = 5
+    simulated: bool = True
+
+
+class LineTick:
+    """State machine + the one-tick pipeline over pre-allocated state.
+
+    Args:
+        plant_factory: ``plant_factory(recipe | None, seed, mismatch) -> Plant``; called at start-up
+            (``None``: the idle line) and, on the simulator, at every start (a fresh roll pair with the
+            recipe's radii). On hardware it returns the same open card every time.
+        predictor: the GPR monitor (``None``: rules only).
+        publish: ``publish(record)`` — the telemetry ring's ``write``.
+    """
+
+    def __init__(self, plant_factory: Callable[[Recipe | None, int, float], Plant], *,
+                 predictor: StackedPredictor | None, publish: Callable[[np.ndarray], Any],
+                 settings: TickSettings | None = None) -> None:
+        self.cfg = settings or TickSettings()
+        self.plant_factory = plant_factory
+        self.predictor = predictor
+        self.publish = publish
+        self.plant: Plant = plant_factory(None, 0, 0.0)
+        self.state = LineState.IDLE
+        self.tick = 0
+        self.run_id = 0
+        self.run_t0_tick = 0
+        self.recipe: Recipe | None = None
+        self.recipe_version = 0
+        self.trip_code = 0
+        self.trip_tick = -1
+        self.trip_text = ""
+        self.end_reason = ""
+        self.record = np.zeros((), dtype=TELEMETRY_DTYPE)
+        self.record["tension_true_n"] = math.nan
+        self.override: tuple[float, float, float, float, float, float] | None = None
+        self.stop_from: tuple[float, float, float] | None = None
+        self._idle_controller()
+
+    # --- set-up --------------------------------------------------------------------------------
+    def _idle_controller(self) -> None:
+        from control_core.recipe import builtin_recipe
+
+        r = self.recipe or builtin_recipe("paper-fig9")
+        self._build(r)
+
+    def _build(self, r: Recipe) -> None:
+        nominal = replace(r.plant_params(), core_radius_m=r.rolls.core_radius_m)
+        self.ctl = CascadeController(design_cascade(nominal, r.control, self.cfg.dt_s),
+                                     radius_u0_m=r.rolls.unwinder_radius_m, radius_r0_m=r.rolls.rewinder_radius_m,
+                                     tension0_n=r.profile[0].tension_n, ops=FloatOps)
+        self.sp = SetpointGenerator(r)
+        self.monitor = OnlineMonitor(self.predictor if r.monitor.enabled else None,
+                                     detector_settings(r, self.predictor), FloatOps, dt_s=self.cfg.dt_s)
+        self.inv_len = 1.0 / nominal.span_length_m
+        self.last_sp = (r.profile[0].tension_n, 0.0, 0.0)
+
+    # --- commands (applied between ticks) ------------------------------------------------------
+    def start(self, payload: dict[str, Any]) -> str:
+        if self.state is not LineState.IDLE:
+            raise ConfigError(f"start refused: the line is {self.state.name.lower()}"
+                              + (" — reset the trip first" if self.state is LineState.TRIPPED else ""))
+        recipe = parse_recipe(payload["recipe"])
+        run_id = int(payload.get("run_id", 0))
+        if run_id <= 0:
+            raise ConfigError(f"run_id: {run_id} must be a positive integer")
+        self.recipe, self.recipe_version = recipe, int(payload.get("version", 1))
+        self.plant.zero_outputs()
+        self.plant = self.plant_factory(recipe, int(payload.get("seed", run_id)), float(payload.get("mismatch", 0.0)))
+        self._build(recipe)
+        self.run_id, self.run_t0_tick = run_id, self.tick
+        self.override = self.stop_from = None
+        self.trip_code, self.trip_text, self.end_reason = 0, "", ""
+        self.state = LineState.RUNNING
+        return f"run {run_id} started with {recipe.name} v{self.recipe_version}"
+
+    def stop(self) -> str:
+        if self.state is not LineState.RUNNING:
+            raise ConfigError(f"stop refused: the line is {self.state.name.lower()}")
+        self._begin_stop("stopped")
+        return "controlled stop"
+
+    def estop(self) -> str:
+        self.trip(RuntimeCause.ESTOP)
+        return "emergency stop: torque zero"
+
+    def reset(self) -> str:
+        if self.state is not LineState.TRIPPED:
+            raise ConfigError(f"reset refused: the line is {self.state.name.lower()}, not tripped")
+        self.monitor.detector.reset()
+        self.state = LineState.IDLE
+        self.trip_code, self.trip_text = 0, ""
+        return "trip reset: line idle"
+
+    def setpoint(self, payload: dict[str, Any]) -> str:
+        if self.state is not LineState.RUNNING or self.recipe is None:
+            raise ConfigError(f"setpoint refused: the line is {self.state.name.lower()}, not running")
+        t_now, v_now, _ = self.last_sp
+        tension = float(payload.get("tension_n", t_now))
+        speed = float(payload.get("line_speed_m_s", v_now))
+        ramp = float(payload.get("ramp_s", 1.0))
+        lim = self.recipe.limits
+        if not P.LOADCELL_MIN_N <= tension <= min(P.LOADCELL_MAX_N, lim.tension_high_n):
+            high = min(P.LOADCELL_MAX_N, lim.tension_high_n)
+            raise ConfigError(f"tension_n = {tension}: must be within {P.LOADCELL_MIN_N}–{high} N "
+                              "(load cell range and the recipe's tension_high_n)")
+        r_min = min(self.ctl.radius_u, self.ctl.radius_r)
+        if abs(speed) > P.SPEED_LIMIT_RAD_S * r_min:
+            raise ConfigError(f"line_speed_m_s = {speed}: above {P.SPEED_LIMIT_RAD_S * r_min:.2f} m/s, the 3000 rpm "
+                              f"limit at the current radius {r_min:.4f} m")
+        if not 0.0 <= ramp <= 600.0:
+            raise ConfigError(f"ramp_s = {ramp}: must be within 0–600 s")
+        t0 = (self.tick - self.run_t0_tick) * self.cfg.dt_s
+        self.override = (t0, max(ramp, abs(speed - v_now) / STOP_DECEL_M_S2 if speed != v_now else ramp),
+                         t_now, tension, v_now, speed)
+        return f"set point: {tension} N, {speed} m/s over {ramp} s"
+
+    def inject_fault(self, payload: dict[str, Any]) -> str:
+        if not getattr(self.plant, "supports_fault_injection", False):
+            raise ConfigError("fault injection refused: the plant is real hardware")
+        kind = FaultKind(str(payload.get("kind")))
+        at = max(float(payload.get("at_s", 0.0)), 0.0)
+        t_plant = self.plant.sense().t_s
+        self.plant.inject_fault(FaultSpec(kind, t_plant + at))
+        return f"{kind.value} injected"
+
+    def trip(self, code: int, values: dict[str, float] | None = None) -> None:
+        if self.state is LineState.TRIPPED:
+            return
+        self.trip_code = int(code)
+        self.trip_tick = self.tick
+        self.trip_text = cause_text(int(code), self.monitor.detector, values)
+        self.state = LineState.TRIPPED
+        self.end_reason = "tripped"
+        self.plant.zero_outputs()
+
+    def _begin_stop(self, reason: str) -> None:
+        t, v, _ = self.last_sp
+        self.stop_from = ((self.tick - self.run_t0_tick) * self.cfg.dt_s, t, v)
+        self.end_reason = reason
+        self.state = LineState.STOPPING
+
+    # --- set points -----------------------------------------------------------------------------
+    def _setpoints(self, t_run: float) -> tuple[float, float, float]:
+        if self.stop_from is not None:
+            t0, tension, v0 = self.stop_from
+            dur = abs(v0) / STOP_DECEL_M_S2
+            if t_run - t0 >= dur:
+                return tension, 0.0, 0.0
+            return tension, v0 - math.copysign(STOP_DECEL_M_S2, v0) * (t_run - t0), -math.copysign(STOP_DECEL_M_S2, v0)
+        if self.override is not None:
+            t0, ramp, ta, tb, va, vb = self.override
+            f = 1.0 if ramp <= 0 else min(max((t_run - t0) / ramp, 0.0), 1.0)
+            accel = (vb - va) / ramp if 0 < f < 1 and ramp > 0 else 0.0
+            return ta + f * (tb - ta), va + f * (vb - va), accel
+        return self.sp.at(t_run, self.ctl.radius_r)
+
+    # --- the tick -------------------------------------------------------------------------------
+    def step(self, lateness_us: float = 0.0, compute_prev_us: float = 0.0) -> None:
+        """One tick of the pipeline (module docstring); never leaves torque on after a trip."""
+        k = self.tick
+        try:
+            sample = self.plant.sense()
+        except R2RError:
+            self.trip(RuntimeCause.PLANT_IO)
+            self._publish_idle(k, lateness_us, compute_prev_us)
+            self.tick += 1
+            return
+        running = self.state in (LineState.RUNNING, LineState.STOPPING)
+        t_run = (k - self.run_t0_tick) * self.cfg.dt_s
+        t_sp, v_sp, a_sp = self._setpoints(t_run) if running else (self.last_sp[0], 0.0, 0.0)
+        ctl = self.ctl
+        tau_u, tau_r = ctl.step(sample.counts_u, sample.counts_r, sample.loadcell_n, t_sp, v_sp, a_sp,
+                                1.0 if running else 0.0)
+        values = {"tension_meas_n": sample.loadcell_n, "omega_u_rad_s": ctl.omega_u, "omega_r_rad_s": ctl.omega_r,
+                  "tension_ref_n": t_sp, "line_speed_ref_m_s": v_sp, "omega_u_ref_rad_s": ctl.omega_ref_u,
+                  "omega_r_ref_rad_s": ctl.omega_ref_r, "tau_u_n_m": tau_u, "tau_r_n_m": tau_r,
+                  "radius_u_m": ctl.radius_u, "radius_r_m": ctl.radius_r}
+        if running:
+            tripped = self.monitor.step(k - self.run_t0_tick, values, counts_u=sample.counts_u,
+                                        counts_r=sample.counts_r, transport_a=abs(v_sp) * self.inv_len,
+                                        rate_est_n_s=ctl.rate_estimate())
+            if tripped:
+                self.trip(int(self.monitor.detector.cause), values)
+        # safety gate: nothing but RUNNING/STOPPING may drive the rolls
+        if self.state not in (LineState.RUNNING, LineState.STOPPING):
+            tau_u = tau_r = 0.0
+        try:
+            self.plant.actuate(tau_u, tau_r)
+        except R2RError:
+            self.trip(RuntimeCause.PLANT_IO, values)
+            tau_u = tau_r = 0.0
+        self.last_sp = (t_sp, v_sp, a_sp)
+        if self.state is LineState.RUNNING and self.stop_from is None and self.override is None \
+                and self.recipe is not None and t_run >= self.recipe.duration_s:
+            self._begin_stop("completed")
+        if self.state is LineState.STOPPING and self.stop_from is not None and v_sp == 0.0 \
+                and t_run - self.stop_from[0] >= abs(self.stop_from[2]) / STOP_DECEL_M_S2 + STOP_HOLD_S:
+            self.state = LineState.IDLE
+        self._fill(k, sample.loadcell_n, t_sp, v_sp, tau_u, tau_r, lateness_us, compute_prev_us)
+        self.publish(self.record)
+        self.tick += 1
+
+    def _fill(self, k: int, y: float, t_sp: float, v_sp: float, tau_u: float, tau_r: float, lateness_us: float,
+              compute_us: float) -> None:
+        r, c, det = self.record, self.ctl, self.monitor.detector
+        r["tick"] = k
+        r["t_s"] = k * self.cfg.dt_s
+        r["tension_meas_n"] = y
+        r["tension_est_n"] = c.tension_est
+        r["tension_ref_n"] = t_sp
+        st = getattr(self.plant, "state", None)
+        r["tension_true_n"] = st.tension_n(FloatOps) if st is not None else math.nan
+        r["omega_u_rad_s"] = c.omega_u
+        r["omega_r_rad_s"] = c.omega_r
+        r["omega_u_ref_rad_s"] = c.omega_ref_u
+        r["omega_r_ref_rad_s"] = c.omega_ref_r
+        r["tau_u_n_m"] = tau_u
+        r["tau_r_n_m"] = tau_r
+        r["radius_u_m"] = c.radius_u
+        r["radius_r_m"] = c.radius_r
+        r["line_speed_ref_m_s"] = v_sp
+        r["residual_tension_n"], r["residual_omega_u_rad_s"], r["residual_omega_r_rad_s"] = det.residual
+        r["threshold_tension_n"], r["threshold_omega_u_rad_s"], r["threshold_omega_r_rad_s"] = det.threshold
+        r["state"] = int(self.state)
+        r["fault_bits"] = (1 << self.trip_code) if 0 < self.trip_code < 32 else 0
+        r["compute_us"] = compute_us
+        r["lateness_us"] = lateness_us
+        in_run = self.state in (LineState.RUNNING, LineState.STOPPING) or (
+            self.state is LineState.TRIPPED and k - self.trip_tick < POST_TRIP_S / self.cfg.dt_s)
+        r["run_id"] = self.run_id if in_run else 0
+
+    def _publish_idle(self, k: int, lateness_us: float, compute_us: float) -> None:
+        self.record["tick"] = k
+        self.record["state"] = int(self.state)
+        self.record["tau_u_n_m"] = self.record["tau_r_n_m"] = 0.0
+        self.record["lateness_us"] = lateness_us
+        self.record["compute_us"] = compute_us
+        self.publish(self.record)

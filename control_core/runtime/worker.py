@@ -1,0 +1,205 @@
+"""The control worker process: owns the plant, runs the tick at 1 kHz, talks only through shared memory.
+
+``python -m control_core.worker --prefix NAME`` (or ``r2r worker``) creates three segments —
+``NAME_ring`` (telemetry), ``NAME_status`` and ``NAME_commands`` — and runs until SIGTERM/SIGINT or a
+``shutdown`` request. Pacing: ``--pacing realtime`` (drift-free sleep-then-spin rate keeper),
+``headless`` (as fast as the CPU allows) or, on QUANSER, the card's clock (``task_read`` blocks).
+
+Watchdogs: the supervisor beats the status block; if its heartbeat does not move for
+``--supervisor-timeout`` seconds while a run is active the worker trips the line (zero torque). The
+supervisor in turn watches the worker's heartbeat. ``--max-misses`` consecutive deadline misses trip
+the line too. On every exit path the plant's outputs are zeroed and closed; the creator unlinks the
+segments on a clean exit, and the supervisor's ``shm.cleanup`` removes them after a SIGKILL.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from control_core.errors import R2RError
+from control_core.plant.base import Plant
+from control_core.recipe import Recipe
+from control_core.runtime.pacing import RateKeeper, TimingStats, Unpaced
+from control_core.runtime.shm import CommandChannel, CommandKind, StatusBlock, TelemetryRing, segment_names
+from control_core.runtime.telemetry import LineState
+from control_core.runtime.tick import LineTick, RuntimeCause, TickSettings
+
+STATUS_EVERY_TICKS = 50
+
+
+def sim_plant_factory(recipe: Recipe | None, seed: int, mismatch: float) -> Plant:
+    from dataclasses import replace
+
+    from control_core.plant.model import SimulatedPlant
+    from control_core.recipe import builtin_recipe
+
+    r = recipe or builtin_recipe("paper-fig9")
+    nominal = replace(r.plant_params(), core_radius_m=r.rolls.core_radius_m)
+    return SimulatedPlant(nominal, seed=seed, mismatch=mismatch, radius_u_m=r.rolls.unwinder_radius_m,
+                          radius_r_m=r.rolls.rewinder_radius_m, tension0_n=r.profile[0].tension_n)
+
+
+def quanser_plant_factory() -> Any:
+    from control_core.plant.quanser import QuanserPlant
+
+    card: list[Plant] = []
+
+    def factory(recipe: Recipe | None, seed: int, mismatch: float) -> Plant:
+        if not card:
+            card.append(QuanserPlant())
+        return card[0]
+
+    return factory
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="r2r worker", description=__doc__.split("\n")[0])
+    p.add_argument("--prefix", required=True, help="shared-memory name prefix")
+    p.add_argument("--plant", choices=["sim", "quanser"], default="sim")
+    p.add_argument("--pacing", choices=["realtime", "headless"], default="realtime")
+    p.add_argument("--capacity", type=int, default=65_536, help="telemetry ring slots (65,536 = 65 s)")
+    p.add_argument("--model", default=None, help="monitor model file (default: the shipped one)")
+    p.add_argument("--supervisor-timeout", type=float, default=0.5, metavar="S")
+    p.add_argument("--max-misses", type=int, default=5, help="consecutive deadline misses that trip")
+    p.add_argument("--max-ticks", type=int, default=0, help="stop after this many ticks (0 = run forever)")
+    return p
+
+
+class Worker:
+    def __init__(self, args: argparse.Namespace) -> None:
+        from control_core.monitor.store import resolve_model
+
+        self.args = args
+        names = segment_names(args.prefix)
+        self.names = names
+        self.ring = TelemetryRing.create(names.ring, args.capacity)
+        self.status = StatusBlock.create(names.status)
+        self.commands = CommandChannel.create(names.commands)
+        artifact = resolve_model(args.model)
+        self.model_id = artifact.dataset_hash[:12] if artifact is not None else ""
+        factory = quanser_plant_factory() if args.plant == "quanser" else sim_plant_factory
+        self.tick = LineTick(factory, predictor=artifact.predictor() if artifact is not None else None,
+                             publish=self.ring.write,
+                             settings=TickSettings(supervisor_timeout_s=args.supervisor_timeout,
+                                                   max_consecutive_misses=args.max_misses,
+                                                   simulated=args.plant == "sim"))
+        self.stats = TimingStats()
+        period = self.tick.cfg.dt_s
+        self.pacer: RateKeeper | Unpaced = RateKeeper(period, stats=self.stats) if args.pacing == "realtime" \
+            else Unpaced(period, stats=self.stats)
+        self.stop_requested = False
+        self.status.update(state=LineState.IDLE, worker_pid=os.getpid(), model_id=self.model_id, tripped=False)
+        message = getattr(self.tick.plant, "watchdog_message", "")
+        if message:
+            print(f"r2r worker: {message}", file=sys.stderr, flush=True)
+
+    def _apply_commands(self) -> None:
+        for cmd in self.commands.poll():
+            t = self.tick
+            try:
+                payload = cmd.json() or {}
+                if cmd.kind is CommandKind.START:
+                    msg = t.start(payload)
+                elif cmd.kind is CommandKind.STOP:
+                    msg = t.stop()
+                elif cmd.kind is CommandKind.ESTOP:
+                    msg = t.estop()
+                elif cmd.kind is CommandKind.RESET:
+                    msg = t.reset()
+                elif cmd.kind is CommandKind.SETPOINT:
+                    msg = t.setpoint(payload)
+                elif cmd.kind is CommandKind.INJECT_FAULT:
+                    msg = t.inject_fault(payload)
+                elif cmd.kind is CommandKind.LOAD_MODEL:
+                    msg = self._load_model(payload)
+                else:
+                    raise R2RError(f"unknown command {cmd.kind}")
+                self.commands.ack(cmd.command_id, True, msg)
+            except (R2RError, ValueError, KeyError, TypeError, json.JSONDecodeError) as exc:
+                self.commands.ack(cmd.command_id, False, str(exc))
+            self._publish_status()
+
+    def _load_model(self, payload: dict[str, Any]) -> str:
+        from control_core.monitor.artifact import load
+
+        if self.tick.state is not LineState.IDLE:
+            raise R2RError(f"load model refused: the line is {self.tick.state.name.lower()}, not idle")
+        artifact = load(str(payload["path"]))
+        self.tick.predictor = artifact.predictor()
+        self.model_id = str(payload.get("id") or artifact.dataset_hash[:12])
+        self.tick._idle_controller()
+        return f"model {self.model_id} loaded"
+
+    def _publish_status(self) -> None:
+        t = self.tick
+        r = t.recipe
+        self.status.update(state=t.state, tripped=t.state is LineState.TRIPPED, first_out_code=t.trip_code,
+                           cause_text=t.trip_text or t.end_reason, recipe_id=r.name if r else "",
+                           recipe_version=t.recipe_version, model_id=self.model_id,
+                           timing=self.stats.summary(), deadline_misses=getattr(self.pacer, "deadline_misses", 0),
+                           consecutive_misses=getattr(self.pacer, "consecutive_misses", 0))
+
+    def run(self) -> int:
+        last_beat = self.status.supervisor_heartbeat
+        last_beat_t = time.monotonic()
+        compute_us = 0.0
+        max_ticks = self.args.max_ticks
+        try:
+            while not self.stop_requested:
+                lateness_s = self.pacer.wait()
+                t0 = time.perf_counter_ns()
+                self._apply_commands()
+                self.tick.step(lateness_s * 1e6, compute_us)
+                k = self.tick.tick
+                self.status.beat_worker(k)
+                if k % STATUS_EVERY_TICKS == 0:
+                    beat = self.status.supervisor_heartbeat
+                    now = time.monotonic()
+                    if beat != last_beat:
+                        last_beat, last_beat_t = beat, now
+                    elif now - last_beat_t > self.args.supervisor_timeout and self.tick.state in (
+                            LineState.RUNNING, LineState.STOPPING):
+                        self.tick.trip(RuntimeCause.SUPERVISOR_LOST)
+                    self._publish_status()
+                if getattr(self.pacer, "consecutive_misses", 0) >= self.args.max_misses and self.tick.state in (
+                        LineState.RUNNING, LineState.STOPPING):
+                    self.tick.trip(RuntimeCause.DEADLINE)
+                compute_us = (time.perf_counter_ns() - t0) / 1e3
+                if max_ticks and k >= max_ticks:
+                    break
+        finally:
+            self.close()
+        return 0
+
+    def close(self) -> None:
+        try:
+            self.tick.plant.zero_outputs()
+            self.tick.plant.close()
+        finally:
+            self.status.update(state=LineState.IDLE if self.tick.state is not LineState.TRIPPED else LineState.TRIPPED)
+            self.commands.abandon_unacknowledged()
+            for seg in (self.ring, self.status, self.commands):
+                seg.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    worker = Worker(args)
+
+    def _stop(signum: int, frame: Any) -> None:
+        worker.stop_requested = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    return worker.run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

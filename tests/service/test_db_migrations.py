@@ -1,0 +1,120 @@
+"""Migrations on a real SQLite file: empty → head, idempotent, in step with the models."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from alembic.autogenerate import compare_metadata
+from alembic.migration import MigrationContext
+from sqlalchemy import Engine, inspect, text
+from sqlalchemy.exc import IntegrityError
+
+from backend.db.base import utcnow
+from backend.db.migrate import current_revision, head_revision, upgrade_head
+from backend.db.models import AuditEntry, Base, ImmutableRowError, Recipe, RecipeVersion
+from backend.db.session import make_engine, make_sessionmaker
+
+REPO = Path(__file__).resolve().parents[2]
+TABLES = {"users", "api_keys", "recipes", "recipe_versions", "runs", "telemetry_blocks", "alarms", "audit",
+          "models", "jobs", "alembic_version"}
+
+
+@pytest.fixture
+def engine(tmp_path: Path) -> Iterator[Engine]:
+    engine = make_engine(f"sqlite:///{tmp_path / 'r2r.db'}")
+    yield engine
+    engine.dispose()
+
+
+def test_upgrade_on_empty_file_creates_every_table_and_is_idempotent(engine: Engine) -> None:
+    assert current_revision(engine) is None
+    upgrade_head(engine)
+    assert set(inspect(engine).get_table_names()) == TABLES
+    assert current_revision(engine) == head_revision() == "0001"
+    upgrade_head(engine)  # second start: nothing to do, nothing fails
+    assert current_revision(engine) == "0001"
+
+
+def test_models_and_migrations_agree(engine: Engine) -> None:
+    upgrade_head(engine)
+    with engine.connect() as conn:
+        diff = compare_metadata(MigrationContext.configure(conn, opts={"compare_type": True}), Base.metadata)
+    assert diff == []
+
+
+def test_constraints_are_named(engine: Engine) -> None:
+    upgrade_head(engine)
+    insp = inspect(engine)
+    assert insp.get_pk_constraint("runs")["name"] == "pk_runs"
+    assert {fk["name"] for fk in insp.get_foreign_keys("runs")} == {"fk_runs_recipe_version_id_recipe_versions"}
+    assert {c["name"] for c in insp.get_check_constraints("runs")} == {"ck_runs_state"}
+    assert {u["name"] for u in insp.get_unique_constraints("recipe_versions")} == {
+        "uq_recipe_versions_recipe_id_version"}
+
+
+def test_sqlite_pragmas(engine: Engine) -> None:
+    with engine.connect() as conn:
+        assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+        assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+        assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 5000
+
+
+def test_foreign_keys_enforced(engine: Engine) -> None:
+    upgrade_head(engine)
+    with engine.begin() as conn, pytest.raises(IntegrityError, match="FOREIGN KEY"):
+        conn.execute(text("INSERT INTO recipe_versions (recipe_id, version, body, created_at, created_by, used)"
+                          " VALUES (999, 1, '{}', '2026-01-01', 'x', 0)"))
+
+
+def test_audit_is_append_only_in_the_database_and_the_orm(engine: Engine) -> None:
+    upgrade_head(engine)
+    sessions = make_sessionmaker(engine)
+    with sessions() as s:
+        s.add(AuditEntry(actor_kind="anonymous", method="POST", path="/x", result="ok", status_code=200))
+        s.commit()
+    with engine.begin() as conn, pytest.raises(IntegrityError, match="append-only"):
+        conn.execute(text("UPDATE audit SET path = '/y'"))
+    with engine.begin() as conn, pytest.raises(IntegrityError, match="append-only"):
+        conn.execute(text("DELETE FROM audit"))
+    with sessions() as s:
+        entry = s.query(AuditEntry).one()
+        entry.path = "/z"
+        with pytest.raises(ImmutableRowError):
+            s.commit()
+
+
+def test_used_recipe_version_is_immutable(engine: Engine) -> None:
+    upgrade_head(engine)
+    sessions = make_sessionmaker(engine)
+    with sessions() as s:
+        row = Recipe(name="r", created_by="t", created_at=utcnow(), updated_at=utcnow())
+        v = RecipeVersion(recipe=row, version=1, body={"a": 1}, created_by="t")
+        s.add_all([row, v])
+        s.commit()
+        v.body = {"a": 2}  # not used yet: allowed
+        v.used = True
+        s.commit()
+        v.body = {"a": 3}
+        with pytest.raises(ImmutableRowError, match="used by a run"):
+            s.commit()
+        s.rollback()
+        s.delete(v)
+        with pytest.raises(ImmutableRowError):
+            s.commit()
+
+
+def test_alembic_command_line_uses_alembic_ini(tmp_path: Path) -> None:
+    env = {**os.environ, "R2R_DB_URL": f"sqlite:///{tmp_path / 'cli.db'}"}
+    proc = subprocess.run([sys.executable, "-m", "alembic", "-c", str(REPO / "alembic.ini"), "upgrade", "head"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    engine = make_engine(env["R2R_DB_URL"])
+    try:
+        assert current_revision(engine) == "0001"
+    finally:
+        engine.dispose()
