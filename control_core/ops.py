@@ -26,13 +26,8 @@ class FloatOps:
     def where(cond: Any, a: Any, b: Any) -> Any:
         return a if cond else b
 
-    @staticmethod
-    def maximum(a: Any, b: Any) -> Any:
-        return a if a >= b else b
-
-    @staticmethod
-    def minimum(a: Any, b: Any) -> Any:
-        return a if a <= b else b
+    maximum = staticmethod(max)
+    minimum = staticmethod(min)
 
     @staticmethod
     def clip(x: Any, lo: Any, hi: Any) -> Any:
@@ -42,9 +37,7 @@ class FloatOps:
     def floor(x: Any) -> Any:
         return float(math.floor(x))
 
-    @staticmethod
-    def fabs(x: Any) -> Any:
-        return abs(x)
+    fabs = staticmethod(abs)
 
     @staticmethod
     def copy(x: Any) -> Any:

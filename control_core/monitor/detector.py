@@ -117,7 +117,9 @@ class Detector:
     def __init__(self, settings: DetectorSettings, ops: Ops, zero: Any = 0.0, dt_s: float = 1e-3) -> None:
         self.s = settings
         self.ops = ops
+        self.batched = not isinstance(zero, float)
         self.dt_s = dt_s
+        self._flags: list[Any] = [False] * len(Cause)
         z = zero + 0.0
         self.n_gpr = [z + 0.0, z + 0.0, z + 0.0]
         self.n_web = z + 0.0
@@ -152,7 +154,9 @@ class Detector:
         """
         ops, s = self.ops, self.s
         armed = 1.0 if k * self.dt_s >= ARM_AFTER_S else 0.0
-        fire: list[tuple[Cause, Any]] = []
+        fire: list[Any] = self._flags
+        for i in range(len(fire)):
+            fire[i] = False
         # --- GPR residual tests ------------------------------------------------------------------
         if mean is not None and s.gpr_enabled:
             for i in range(3):
@@ -160,13 +164,13 @@ class Detector:
                 th = ops.maximum(s.z * ops.sqrt(var[i]), s.floors[i])
                 self.residual[i], self.threshold[i] = e, th
                 self.n_gpr[i] = (self.n_gpr[i] + 1.0) * (ops.fabs(e) > th)
-            fire += [(Cause.GPR_TENSION, self.n_gpr[0] >= s.consecutive),
-                     (Cause.GPR_OMEGA_U, self.n_gpr[1] >= s.consecutive),
-                     (Cause.GPR_OMEGA_R, self.n_gpr[2] >= s.consecutive)]
+            fire[Cause.GPR_TENSION] = self.n_gpr[0] >= s.consecutive
+            fire[Cause.GPR_OMEGA_U] = self.n_gpr[1] >= s.consecutive
+            fire[Cause.GPR_OMEGA_R] = self.n_gpr[2] >= s.consecutive
         # --- web break ---------------------------------------------------------------------------
         low = (y_n < s.web_break_tension_n) * (tension_ref_n >= s.web_break_tension_n + WEB_BREAK_MARGIN_N)
         self.n_web = (self.n_web + 1.0) * low
-        fire.append((Cause.WEB_BREAK, self.n_web >= s.web_break_ticks))
+        fire[Cause.WEB_BREAK] = self.n_web >= s.web_break_ticks
         # --- encoders stopped while turning --------------------------------------------------------
         still_u = counts_u == self.prev_counts_u
         still_r = counts_r == self.prev_counts_r
@@ -175,12 +179,12 @@ class Detector:
         self.n_enc_u = (self.n_enc_u + 1.0) * still_u * turning_u
         self.n_enc_r = (self.n_enc_r + 1.0) * still_r * turning_r
         self.prev_counts_u, self.prev_counts_r = counts_u, counts_r
-        fire += [(Cause.ENCODER_STOPPED_U, self.n_enc_u >= ENCODER_STOP_TICKS),
-                 (Cause.ENCODER_STOPPED_R, self.n_enc_r >= ENCODER_STOP_TICKS)]
+        fire[Cause.ENCODER_STOPPED_U] = self.n_enc_u >= ENCODER_STOP_TICKS
+        fire[Cause.ENCODER_STOPPED_R] = self.n_enc_r >= ENCODER_STOP_TICKS
         # --- frozen load cell ----------------------------------------------------------------------
         self.n_frozen = (self.n_frozen + 1.0) * (y_n == self.prev_y)
         self.prev_y = y_n
-        fire.append((Cause.LOADCELL_FROZEN, self.n_frozen >= FROZEN_TICKS - 1))
+        fire[Cause.LOADCELL_FROZEN] = self.n_frozen >= FROZEN_TICKS - 1
         # --- drift: load cell against the encoders' kinematics --------------------------------------
         same = (tension_ref_n == self.prev_ref_t) * (speed_ref_m_s == self.prev_ref_v)
         self.steady_s = (self.steady_s + self.dt_s) * same
@@ -189,7 +193,7 @@ class Detector:
             limit = DRIFT_BASE_N_S + DRIFT_STIFFNESS_FRACTION * transport_a * tension_ref_n
             over = (ops.fabs(rate_est_n_s) > limit) * (self.steady_s >= DRIFT_STEADY_S)
             self.n_drift = (self.n_drift + 1.0) * over
-            fire.append((Cause.LOADCELL_DRIFT, self.n_drift >= DRIFT_TICKS))
+            fire[Cause.LOADCELL_DRIFT] = self.n_drift >= DRIFT_TICKS
         # --- wrong direction -----------------------------------------------------------------------
         wrong_u = (omega_u * omega_ref_u < 0) * (ops.fabs(omega_u) > WRONG_WAY_MIN_RAD_S) * (
             ops.fabs(omega_ref_u) > WRONG_WAY_MIN_RAD_S)
@@ -197,13 +201,14 @@ class Detector:
             ops.fabs(omega_ref_r) > WRONG_WAY_MIN_RAD_S)
         self.n_wrong_u = (self.n_wrong_u + 1.0) * wrong_u
         self.n_wrong_r = (self.n_wrong_r + 1.0) * wrong_r
-        fire += [(Cause.WRONG_WAY_U, self.n_wrong_u >= WRONG_WAY_TICKS),
-                 (Cause.WRONG_WAY_R, self.n_wrong_r >= WRONG_WAY_TICKS)]
-        # --- first-out latch -------------------------------------------------------------------------
-        fire.sort(key=lambda f: int(f[0]))
+        fire[Cause.WRONG_WAY_U] = self.n_wrong_u >= WRONG_WAY_TICKS
+        fire[Cause.WRONG_WAY_R] = self.n_wrong_r >= WRONG_WAY_TICKS
+        # --- first-out latch (list index = cause = priority) ---------------------------------------
+        if not self.batched and not any(fire):
+            return self.tripped
         new_cause: Any = 0.0 * self.cause
-        for cause, flag in fire:
-            new_cause = ops.where((new_cause == 0) * flag, float(cause), new_cause)
+        for cause in range(len(fire) - 1, 0, -1):  # lowest code written last wins
+            new_cause = ops.where(fire[cause], float(cause), new_cause)
         fresh = (self.tripped == 0) * (new_cause > 0) * armed
         self.cause = ops.where(fresh, new_cause, self.cause)
         self.trip_tick = ops.where(fresh, float(k), self.trip_tick)

@@ -1,6 +1,6 @@
 """Tick-time GPR predictor: mean and variance of all three monitor models in one call.
 
-Imports numpy only (no scikit-learn, no scipy), so the worker can load a trained monitor cheaply.
+Imports numpy only (no scikit-learn, no scipy; plus the project's error types).
 
 One model (:class:`FoldedGP`, raw units, inputs ``x (d,)`` centred ``x' = x − c``)::
 
@@ -35,6 +35,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from control_core.errors import ConfigError
 
 _PAD_EXPONENT = -1.0e4  # exp(−1e4) == 0.0 exactly: padded rows contribute nothing
 
@@ -100,7 +102,7 @@ class StackedPredictor:
         index = {n: j for j, n in enumerate(names)}
         missing = sorted({i for m in models for i in m.inputs} - set(index))
         if missing:
-            raise ValueError(f"input_names lacks model inputs {missing}")
+            raise ConfigError(f"input_names lacks model inputs {missing}")
         self.input_names: tuple[str, ...] = names
         self.model_names: tuple[str, ...] = tuple(m.name for m in models)
         self.index: dict[str, int] = index
@@ -152,7 +154,7 @@ class StackedPredictor:
         """A raw feature vector ``(n_inputs,)`` from a name → value mapping (setup / tests, not the tick)."""
         missing = [n for n in self.input_names if n not in values]
         if missing:
-            raise ValueError(f"missing predictor inputs {missing}")
+            raise ConfigError(f"missing predictor inputs {missing}")
         return np.array([values[n] for n in self.input_names], dtype=np.float64)
 
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -171,7 +173,7 @@ class StackedPredictor:
         """``X (n_sessions, n_inputs)`` → ``(mean, var)``, each ``(n_sessions, 3)``, new arrays."""
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.n_inputs:
-            raise ValueError(f"X must have shape (n_sessions, {self.n_inputs}), got {X.shape}")
+            raise ConfigError(f"X must have shape (n_sessions, {self.n_inputs}), got {X.shape}")
         S, n, K, Mp = X.shape[0], self.n_inputs, self.n_models, self._Mp
         xa = np.empty((S, 2 * n + 1))
         np.subtract(X, self._centre, out=xa[:, :n])

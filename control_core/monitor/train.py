@@ -252,14 +252,14 @@ def _train(ds: Dataset, feats: MonitorModels, cfg: TrainConfig, created_at: str,
         stage(0.62, 0.62, f"inducing points ({Z.shape[0]})")
         post = dtc_posterior(Xs, ys, Z, hyper, chunk_rows=cfg.chunk_rows,
                              progress=stage(0.62, 0.9, f"sparse posterior over {Xs.shape[0]} rows"))
-        extra, cal_ratio = 0.0, float("nan")
+        extra, cal_ratio = 0.0, None
         if cfg.calibrate_noise:
             rows = rng.choice(Xs.shape[0], size=min(cfg.calibrate_sample, Xs.shape[0]), replace=False)
             mu_c, var_c = (np.concatenate(a) for a in zip(*(
                 dtc_predict(post, hyper, Xs[rows[j: j + cfg.chunk_rows]])
                 for j in range(0, rows.size, cfg.chunk_rows)), strict=True))
             msr, mvar = float(np.mean((ys[rows] - mu_c) ** 2)), float(np.mean(var_c))
-            cal_ratio = msr / mvar
+            cal_ratio = msr / mvar  # > 1: residuals exceed the band on training rows
             extra = max(0.0, msr - mvar)
         folded = fold(spec.name, spec.inputs, post, hyper, x_mean, x_scale, y_mean, y_scale, extra_noise=extra)
         t2 = clock()

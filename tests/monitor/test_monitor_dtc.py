@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from monitor_helpers import CREATED, function_dataset
 from sklearn.gaussian_process import GaussianProcessRegressor
@@ -60,7 +62,7 @@ def test_folded_exp_form_equals_direct_kernel_in_raw_units() -> None:
     np.testing.assert_allclose(g.predict(Xraw)[1], var, rtol=0.0, atol=1e-9 * f.s)
 
 
-def test_trained_predictor_matches_sklearn_when_every_row_is_inducing() -> None:
+def test_trained_predictor_matches_sklearn_when_every_row_is_inducing(tmp_path: Path) -> None:
     """M = N = subset: DTC on all training rows and sklearn's exact GP see the same data."""
     ds = function_dataset(3, 150, seed=7)
     cfg = TrainConfig(subset_size=10_000, coarse_size=100, n_restarts=0, coarse_max_iter=20, max_iter=8,
@@ -73,3 +75,4 @@ def test_trained_predictor_matches_sklearn_when_every_row_is_inducing() -> None:
     mu_ref, sd_ref = gp.predict((Xt - m.x_mean) / m.x_scale, return_std=True)
     np.testing.assert_allclose(mu, m.y_mean + m.y_scale * mu_ref, atol=1e-4 * m.y_scale)
     np.testing.assert_allclose(var, (m.y_scale * sd_ref) ** 2, rtol=1e-3)
+    res.artifact.save(tmp_path / "m.npz")  # a monitor trained without noise calibration saves too
