@@ -149,7 +149,7 @@ class BatchRun:
         c = self.ctl
         st = self.plant.s
         return {
-            "t_s": k * self.dt_s, "tension_meas_n": y, "omega_u_rad_s": c.omega_u, "omega_r_rad_s": c.omega_r,
+            "t_s": k * self.dt_s, "tension_meas_n": y, "omega_u_rad_s": c.omega_u_meas, "omega_r_rad_s": c.omega_r_meas,
             "tension_ref_n": self.tension_sp[k], "line_speed_ref_m_s": self.speed_sp[k],
             "omega_u_ref_rad_s": c.omega_ref_u, "omega_r_ref_rad_s": c.omega_ref_r, "tau_u_n_m": tau_u,
             "tau_r_n_m": tau_r, "radius_u_m": c.radius_u, "radius_r_m": c.radius_r,

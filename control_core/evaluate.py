@@ -35,7 +35,7 @@ from control_core.plant.faults import FAULT_KINDS, FaultKind, FaultSpec
 from control_core.recipe import Limits, Monitor
 
 HEALTHY_SESSION_S = 30.0
-TRIAL_S = 12.0
+TRIAL_S = 16.0
 FAULT_WINDOW_S = (4.0, 9.0)
 NOISE_SIGMA_N = 0.05
 
@@ -63,7 +63,7 @@ def default_settings(predictor: StackedPredictor | None) -> DetectorSettings:
     m, lim = Monitor(), Limits()
     return DetectorSettings(z=m.z, consecutive=m.consecutive_samples, web_break_tension_n=lim.web_break_tension_n,
                             web_break_ticks=max(1, round(lim.web_break_delay_s / P.CONTROL_DT_S)),
-                            gpr_enabled=predictor is not None)
+                            gpr_enabled=predictor is not None, nominal=P.PlantParams())
 
 
 def _run_batch(plans: list[SessionPlan], duration_s: float, mismatch: float, factory: MonitorFactory,
@@ -83,10 +83,11 @@ def _run_batch(plans: list[SessionPlan], duration_s: float, mismatch: float, fac
 
     def on_tick(k: int, r: BatchRun, tau_u: np.ndarray, tau_r: np.ndarray) -> None:
         st, c = r.plant.s, r.ctl
-        values = {"tension_meas_n": st.loadcell_n, "omega_u_rad_s": c.omega_u, "omega_r_rad_s": c.omega_r,
+        values = {"tension_meas_n": st.loadcell_n, "omega_u_rad_s": c.omega_u_meas, "omega_r_rad_s": c.omega_r_meas,
                   "tension_ref_n": r.tension_sp[k], "line_speed_ref_m_s": r.speed_sp[k],
                   "omega_u_ref_rad_s": c.omega_ref_u, "omega_r_ref_rad_s": c.omega_ref_r, "tau_u_n_m": tau_u,
-                  "tau_r_n_m": tau_r, "radius_u_m": c.radius_u, "radius_r_m": c.radius_r}
+                  "tau_r_n_m": tau_r, "radius_u_m": c.radius_u, "radius_r_m": c.radius_r,
+                  "tension_est_n": c.tension_est}
         tripped = mon.step(k, values, counts_u=st.counts_u, counts_r=st.counts_r,
                            transport_a=np.abs(r.speed_sp[k]) * inv_len, rate_est_n_s=c.rate_estimate())
         gate = np.asarray(tripped) > 0.5
@@ -102,7 +103,9 @@ def _run_batch(plans: list[SessionPlan], duration_s: float, mismatch: float, fac
     run.run(on_tick=on_tick)
     det: Any = mon.detector if isinstance(mon, OnlineMonitor) else mon
     kinds = [det.isolation(i) if trip_tick[i] >= 0 else "none" for i in range(n)]
-    out: dict[str, Any] = {"trip_tick": trip_tick, "kind": np.array(kinds), "tau_zero": tau_zero_ticks}
+    causes = [_cause_name(det, i) if trip_tick[i] >= 0 else "none" for i in range(n)]
+    out: dict[str, Any] = {"trip_tick": trip_tick, "kind": np.array(kinds), "cause": np.array(causes),
+                           "tau_zero": tau_zero_ticks}
     if evidence:
         out.update(y=y_log, cu=cu_log, cr=cr_log)
     return out
@@ -122,12 +125,14 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
     n_healthy = max(1, math.ceil(healthy_hours * 3600.0 / HEALTHY_SESSION_S))
     session_s = healthy_hours * 3600.0 / n_healthy
     false_trips = 0
+    false_causes: list[str] = []
     done = 0
     while done < n_healthy:
         m = min(batch_sessions, n_healthy - done)
         plans = [random_profile(rng, session_s, int(rng.integers(0, 2**31 - 1))) for _ in range(m)]
         res = _run_batch(plans, session_s, mismatch, factory)
         false_trips += int(np.sum(res["trip_tick"] >= 0))
+        false_causes += [f"{c}@{t / 1000:.3f}s" for c, t in zip(res["cause"], res["trip_tick"], strict=True) if t >= 0]
         done += m
         report(0.5 * done / n_healthy, f"healthy operation {done}/{n_healthy} sessions")
     # --- fault trials (each with a fault-free twin) --------------------------------------------
@@ -146,6 +151,7 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
             masks.append((spec, mask))
         res = _run_batch(plans, TRIAL_S, mismatch, factory, masks, evidence=True)
         delays, evid, iso, pre = [], [], 0, 0
+        causes: dict[str, int] = {}
         for i, spec in enumerate(specs):
             f, twin = 2 * i, 2 * i + 1
             k_inj = round(spec.at_s / dt)
@@ -158,12 +164,13 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
             if tk >= k_inj:
                 delays.append(tk - k_inj)
                 iso += int(res["kind"][f] == kind)
+                causes[str(res["cause"][f])] = causes.get(str(res["cause"][f]), 0) + 1
         faults_out[kind] = {
             "trials": trials, "detected": len(delays),
             "median_delay_ticks": float(np.median(delays)) if delays else None,
             "p95_delay_ticks": float(np.percentile(delays, 95)) if delays else None,
             "max_delay_ticks": int(max(delays)) if delays else None,
-            "isolated_correctly": iso, "tripped_before_fault": pre,
+            "isolated_correctly": iso, "tripped_before_fault": pre, "first_out_causes": causes,
             "median_evidence_ticks": float(np.median([e for e in evid if e is not None]))
             if any(e is not None for e in evid) else None,
             "median_excess_over_evidence_ticks": float(np.median(
@@ -172,8 +179,18 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
         report(0.5 + 0.5 * (j + 1) / len(kinds), f"fault trials: {kind}")
     wall = time.perf_counter() - t0
     return {"detector": detector, "healthy_hours": healthy_hours, "false_trips": false_trips,
+            "false_trip_causes": false_causes,
             "false_trip_rate_per_hour": false_trips / healthy_hours if healthy_hours > 0 else None,
             "mismatch": mismatch, "seed": seed, "faults": faults_out, "wall_s": round(wall, 2)}
+
+
+def _cause_name(det: Any, i: int) -> str:
+    from control_core.monitor.detector import Cause
+
+    cause = getattr(det, "cause", None)
+    if cause is None:  # baselines report a channel
+        return f"channel_{int(det.channel[i])}"
+    return Cause(int(np.asarray(cause)[i])).name.lower()
 
 
 def _evidence_tick(res: dict[str, Any], f: int, twin: int, k_inj: int) -> int | None:

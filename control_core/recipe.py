@@ -164,7 +164,7 @@ def _inertia(nominal: P.PlantParams, roll: str, radius: float) -> float:
     return nominal.inertia_u_kg_m2(radius) if roll == "unwinder" else nominal.inertia_r_kg_m2(radius)
 
 
-def _torque_needed_n_m(nominal: P.PlantParams, roll: str, radius: float, accel_m_s2: float, speed_m_s: float,
+def torque_needed_n_m(nominal: P.PlantParams, roll: str, radius: float, accel_m_s2: float, speed_m_s: float,
                        tension_n: float) -> float:
     """``|J(R)·a/R| + B·|v|/R + τc + T·R`` — the worst-case torque of a ramp on one roll [N·m]."""
     b = nominal.b_u_n_m_s if roll == "unwinder" else nominal.b_r_n_m_s
@@ -209,7 +209,7 @@ def check_profile_feasible(r: Recipe) -> Iterable[str]:
                     return
             budget = TORQUE_BUDGET * P.TORQUE_LIMIT_N_M
             for roll, radius in (("unwinder", ru), ("rewinder", rr)):
-                steady = _torque_needed_n_m(nominal, roll, radius, 0.0, max(abs(v), abs(prev_v)), s.tension_n)
+                steady = torque_needed_n_m(nominal, roll, radius, 0.0, max(abs(v), abs(prev_v)), s.tension_n)
                 if steady > budget:
                     yield (f"profile[{i}].line_speed_m_s = {v} m/s: at radius {radius:.4f} m the {roll} needs "
                            f"{steady:.2f} N·m for friction and tension alone, above {TORQUE_BUDGET:.0%} of the "

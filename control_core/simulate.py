@@ -89,7 +89,7 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
     ctl = CascadeController(design, radius_u0_m=rolls.unwinder_radius_m, radius_r0_m=rolls.rewinder_radius_m,
                             tension0_n=t0_n, ops=FloatOps)
     sp = SetpointGenerator(recipe)
-    mon = OnlineMonitor(predictor, detector_settings(recipe, predictor), FloatOps, dt_s=dt) \
+    mon = OnlineMonitor(predictor, detector_settings(recipe, predictor, nom), FloatOps, dt_s=dt) \
         if recipe.monitor.enabled else None
     tr = {k: np.empty(n_ticks) for k in TRACE_FIELDS}
     steady = np.zeros(n_ticks, dtype=bool)
@@ -105,10 +105,10 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
         t_sp, v_sp, a_sp = sp.at(t, ctl.radius_r)
         tau_u, tau_r = ctl.step(sample_u, sample_r, y, t_sp, v_sp, a_sp, enabled)
         if mon is not None:
-            values = {"tension_meas_n": y, "omega_u_rad_s": ctl.omega_u, "omega_r_rad_s": ctl.omega_r,
+            values = {"tension_meas_n": y, "omega_u_rad_s": ctl.omega_u_meas, "omega_r_rad_s": ctl.omega_r_meas,
                       "tension_ref_n": t_sp, "line_speed_ref_m_s": v_sp, "omega_u_ref_rad_s": ctl.omega_ref_u,
                       "omega_r_ref_rad_s": ctl.omega_ref_r, "tau_u_n_m": tau_u, "tau_r_n_m": tau_r,
-                      "radius_u_m": ctl.radius_u, "radius_r_m": ctl.radius_r}
+                      "radius_u_m": ctl.radius_u, "radius_r_m": ctl.radius_r, "tension_est_n": ctl.tension_est}
             if mon.step(k, values, counts_u=sample_u, counts_r=sample_r, transport_a=abs(v_sp) * inv_len,
                         rate_est_n_s=ctl.rate_estimate()):
                 # safety gate: a latched trip zeroes both torque commands on the tick it is declared
@@ -211,12 +211,14 @@ def _overshoot_pct(tr: dict[str, np.ndarray], healthy: np.ndarray) -> float:
     return max(worst, 0.0)
 
 
-def detector_settings(recipe: Recipe, predictor: StackedPredictor | None) -> DetectorSettings:
+def detector_settings(recipe: Recipe, predictor: StackedPredictor | None,
+                      nominal: P.PlantParams | None = None) -> DetectorSettings:
     """Detector settings from the recipe's monitor and limits (z from the confidence)."""
     m, lim = recipe.monitor, recipe.limits
+    nom = nominal or _with_core(recipe.plant_params(), recipe.rolls.core_radius_m)
     return DetectorSettings(z=m.z, consecutive=m.consecutive_samples, web_break_tension_n=lim.web_break_tension_n,
                             web_break_ticks=max(1, round(lim.web_break_delay_s / P.CONTROL_DT_S)),
-                            gpr_enabled=predictor is not None)
+                            gpr_enabled=predictor is not None, nominal=nom)
 
 
 def _fill_trip(summary: dict[str, Any], mon: OnlineMonitor, trip_tick: int, dt: float,

@@ -36,6 +36,9 @@ from control_core.estimation.radius import RadiusModel
 from control_core.estimation.velocity import RAD_PER_COUNT, AlphaBeta
 from control_core.ops import Ops
 
+MEASURED_SPEED_BANDWIDTH_HZ = 40.0
+"""Bandwidth of the torque-independent speed tracker whose output the monitor and telemetry use."""
+
 
 class CascadeController:
     """Stateful shell around the cascade tick (floats or arrays; see module docstring).
@@ -55,6 +58,9 @@ class CascadeController:
         self.radius = RadiusModel(radius_u0_m=radius_u0_m, radius_r0_m=radius_r0_m,
                                   half_c_m=0.5 * n.wound_area_rate_m, core_m=n.core_radius_m)
         self.vel = AlphaBeta.design(design.velocity_bandwidth_hz, design.dt_s)
+        # the monitor's speed measurement: a plain tracker that knows nothing of the commanded torque,
+        # so a drive that stops delivering torque cannot pull the "measurement" along with the command
+        self.vel_meas = AlphaBeta.design(MEASURED_SPEED_BANDWIDTH_HZ, design.dt_s)
         self.kf = KalmanState(zero, tension0_n, design.kalman, design.kalman_rate_state)
         self.kk = KinematicState(zero, tension0_n, design.kinematic)
         self.rw1 = RandomWalk1()
@@ -63,6 +69,10 @@ class CascadeController:
         self.core_r4 = n.core_radius_m**4
         z = zero + 0.0
         self.theta_u = z + 0.0
+        self.theta_m_u = z + 0.0
+        self.theta_m_r = z + 0.0
+        self.omega_u_meas = z + 0.0
+        self.omega_r_meas = z + 0.0
         self.th_prev_u = z + 0.0
         self.th_prev_r = z + 0.0
         self.theta_r = z + 0.0
@@ -113,6 +123,8 @@ class CascadeController:
         acc_r = (self.tau_r - n.b_r_n_m_s * self.omega_r - t_prev * r_r) / j_r
         self.theta_u, self.omega_u = self.vel.step(self.theta_u, self.omega_u, th_u, acc_u)
         self.theta_r, self.omega_r = self.vel.step(self.theta_r, self.omega_r, th_r, acc_r)
+        self.theta_m_u, self.omega_u_meas = self.vel_meas.step(self.theta_m_u, self.omega_u_meas, th_u)
+        self.theta_m_r, self.omega_r_meas = self.vel_meas.step(self.theta_m_r, self.omega_r_meas, th_r)
         w_u, w_r = self.omega_u, self.omega_r
         r_u, r_r = self.radius.radii(th_u, th_r, ops)
         self.radius_u, self.radius_r = r_u, r_r

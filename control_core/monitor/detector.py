@@ -17,10 +17,27 @@ Rules beside the model, each with its own persistence (ticks):
   1.5 mN LSB a repeat has probability ≈ 0.9 %, ten in a row ≈ 1e-20);
 * **load-cell drift** — the tension filter's model-error state ``d̂`` (see estimation.kalman) is the
   disagreement between the load cell and the encoders' kinematics; a bias ramp ``b(t)`` shows as
-  ``d̂ = ḃ + a·b``. Healthy ``d̂`` is the stiffness mismatch, ``≈ (1 − k_n/k)·a·T``; the rule fires when
-  ``|d̂| > DRIFT_BASE_N_S + DRIFT_STIFFNESS_FRACTION·a·T_ref`` for ``DRIFT_TICKS`` while the set points
-  have been steady for ``DRIFT_STEADY_S``;
-* **wrong direction** — a roll turning against its reference for ``WRONG_WAY_TICKS``.
+  ``d̂ = ḃ + a·b``. Healthy ``d̂`` is the stiffness mismatch, ``≈ ρ·a·T`` with ``ρ = 1 − k_n/k`` fixed
+  for a run; ``ρ̂`` is learned by least squares from steady samples (20 s memory, frozen while the
+  rule is counting). The rule fires when ``|d̂ − ρ̂·a·T_ref| > DRIFT_BASE_N_S + f·a·T_ref`` (``f`` =
+  0.25 until 1.5 s have been learned, 0.1 after) for ``DRIFT_TICKS`` ticks counted only
+  while the set points have been steady for ``DRIFT_STEADY_S`` (the count is frozen, not reset,
+  while they move);
+* **wrong direction** — a roll turning against its reference for ``WRONG_WAY_TICKS``;
+* **torque plausibility** (the analytic drive observer winders carry) — per roll, the measured speed
+  change against what the commanded torque should produce on the nominal model, over a leaky window
+  ``τ_w = TORQUE_WINDOW_S``::
+
+      a_pred = (τ_cmd[k−1] − B_n·ω − τc·sgn ω ± T̂·R) / J_n(R)
+      e[k]   = (ω[k] − ω[k−1]) − T_s·a_pred,   b ← b + (T_s/τ_b)·(e − b)     (τ_b = 0.5 s baseline)
+      r[k]   = λ·r[k−1] + e[k] − b,           p[k] = λ·p[k−1] + T_s·|a_pred|
+
+  fault when ``|r| > TORQUE_RESIDUAL_RAD_S + TORQUE_RELATIVE·p`` for ``TORQUE_TICKS`` (the relative
+  term covers inertia mismatch and the measured-speed tracker's lag in transients; the baseline ``b``
+  removes a constant model error such as a friction mismatch, which at 30 rad/s is worth more torque
+  than the yarn). A drive that has lost power leaves the roll deaf to its command, and the command
+  grows as soon as the position loop sees the first count of error — which is what bounds how fast
+  any detector can see a power loss (the evidence tick).
 
 The first detector to fire latches the trip (first-out); on a tie the order of ``Cause`` decides.
 Isolation maps the cause — for a GPR channel, the signs of the three residuals — to a fault kind of
@@ -54,13 +71,15 @@ class Cause(IntEnum):
     WRONG_WAY_U = 8
     WRONG_WAY_R = 9
     LOADCELL_DRIFT = 10
+    TORQUE_U = 11
+    TORQUE_R = 12
 
 
 CHANNEL = {
     Cause.ENCODER_STOPPED_U: "encoder_u", Cause.ENCODER_STOPPED_R: "encoder_r", Cause.LOADCELL_FROZEN: "loadcell",
     Cause.WEB_BREAK: "tension", Cause.GPR_TENSION: "tension", Cause.GPR_OMEGA_U: "omega_u",
     Cause.GPR_OMEGA_R: "omega_r", Cause.WRONG_WAY_U: "omega_u", Cause.WRONG_WAY_R: "omega_r",
-    Cause.LOADCELL_DRIFT: "loadcell",
+    Cause.LOADCELL_DRIFT: "loadcell", Cause.TORQUE_U: "omega_u", Cause.TORQUE_R: "omega_r",
 }
 
 WEB_BREAK_MARGIN_N = 0.3
@@ -69,10 +88,19 @@ ENCODER_MIN_SPEED_RAD_S = 2.0
 FROZEN_TICKS = 10
 DRIFT_BASE_N_S = 0.05
 DRIFT_STIFFNESS_FRACTION = 0.25
-DRIFT_TICKS = 50
-DRIFT_STEADY_S = 1.0
+DRIFT_TICKS = 20
+DRIFT_STEADY_S = 0.5
+DRIFT_LEARN_S = 1.5
+DRIFT_LEARN_TAU_S = 20.0
+DRIFT_LEARN_MIN_N_S = 0.2
+DRIFT_LEARNED_FRACTION = 0.1
 WRONG_WAY_TICKS = 20
 WRONG_WAY_MIN_RAD_S = 1.0
+TORQUE_WINDOW_S = 0.02
+TORQUE_RESIDUAL_RAD_S = 0.3
+TORQUE_RELATIVE = 0.35
+TORQUE_TICKS = 3
+TORQUE_BASELINE_S = 0.5
 ARM_AFTER_S = 0.3
 
 
@@ -82,10 +110,11 @@ class DetectorSettings:
 
     z: float
     consecutive: int
-    floors: tuple[float, float, float] = (0.05, 0.3, 0.3)
+    floors: tuple[float, float, float] = (0.02, 0.05, 0.05)
     web_break_tension_n: float = 0.05
     web_break_ticks: int = 2
     gpr_enabled: bool = True
+    nominal: Any = None  # PlantParams of the controller (enables the torque-plausibility rule)
 
 
 def isolate(cause: int, e_t: float, e_u: float, e_r: float, y_n: float, web_break_n: float) -> str:
@@ -101,9 +130,9 @@ def isolate(cause: int, e_t: float, e_u: float, e_r: float, y_n: float, web_brea
         return "loadcell_drift"
     if c is Cause.WEB_BREAK or (c is Cause.GPR_TENSION and y_n < 2.0 * web_break_n + 0.1 and e_t < 0):
         return "yarn_break"
-    if c in (Cause.GPR_OMEGA_U, Cause.WRONG_WAY_U):
+    if c in (Cause.GPR_OMEGA_U, Cause.WRONG_WAY_U, Cause.TORQUE_U):
         return "unwinder_power_loss"
-    if c in (Cause.GPR_OMEGA_R, Cause.WRONG_WAY_R):
+    if c in (Cause.GPR_OMEGA_R, Cause.WRONG_WAY_R, Cause.TORQUE_R):
         return "rewinder_power_loss"
     if c is Cause.GPR_TENSION:
         # the unwinder dragged (tension up) or the rewinder falling behind (tension down)
@@ -130,6 +159,9 @@ class Detector:
         self.n_wrong_u = z + 0.0
         self.n_wrong_r = z + 0.0
         self.steady_s = z + 0.0
+        self.s_dx = z + 0.0
+        self.s_xx = z + 0.0
+        self.learn_s = z + 0.0
         self.prev_counts_u = z + 0.0
         self.prev_counts_r = z + 0.0
         self.prev_y = z + np.nan
@@ -142,15 +174,26 @@ class Detector:
         self.threshold = [z + np.inf, z + np.inf, z + np.inf]
         self.at_trip_residual = [z + 0.0, z + 0.0, z + 0.0]
         self.at_trip_y = z + 0.0
+        self.lam = float(np.exp(-dt_s / TORQUE_WINDOW_S))
+        self.tq_r = [z + 0.0, z + 0.0]
+        self.tq_p = [z + 0.0, z + 0.0]
+        self.tq_n = [z + 0.0, z + 0.0]
+        self.tq_b = [z + 0.0, z + 0.0]
+        self.kb = dt_s / TORQUE_BASELINE_S
+        self.prev_w: list[Any] = [None, None]
+        self.prev_tau = [z + 0.0, z + 0.0]
 
     def step(self, k: int, *, y_n: Any, counts_u: Any, counts_r: Any, omega_u: Any, omega_r: Any,
              omega_ref_u: Any, omega_ref_r: Any, tension_ref_n: Any, speed_ref_m_s: Any, transport_a: Any,
-             rate_est_n_s: Any, mean: Any = None, var: Any = None, meas: Any = None) -> Any:
+             rate_est_n_s: Any, mean: Any = None, var: Any = None, meas: Any = None,
+             torque: tuple[Any, Any, Any, Any, Any] | None = None) -> Any:
         """One tick of every test; returns the latched-trip flag (1.0 = tripped, floats or array).
 
         ``mean``, ``var``, ``meas``: the three GPR predictions, variances and the measured targets
         ``(T, ω_u, ω_r)`` — sequences of three floats/arrays, or ``None`` when no model is loaded.
         ``rate_est_n_s``: the tension filter's model-error state ``d̂`` (or ``None``).
+        ``torque``: ``(τ_u, τ_r, R̂_u, R̂_r, T̂)`` of this tick (commands computed now, applied next) for
+        the torque-plausibility rule; ``None`` disables it.
         """
         ops, s = self.ops, self.s
         armed = 1.0 if k * self.dt_s >= ARM_AFTER_S else 0.0
@@ -190,9 +233,23 @@ class Detector:
         self.steady_s = (self.steady_s + self.dt_s) * same
         self.prev_ref_t, self.prev_ref_v = tension_ref_n, speed_ref_m_s
         if rate_est_n_s is not None:
-            limit = DRIFT_BASE_N_S + DRIFT_STIFFNESS_FRACTION * transport_a * tension_ref_n
-            over = (ops.fabs(rate_est_n_s) > limit) * (self.steady_s >= DRIFT_STEADY_S)
-            self.n_drift = (self.n_drift + 1.0) * over
+            x = transport_a * tension_ref_n  # the scale of the stiffness-mismatch term a·T [N/s]
+            learned = self.learn_s >= DRIFT_LEARN_S
+            rho = self.s_dx / ops.maximum(self.s_xx, 1e-9) * learned
+            frac = ops.where(learned, DRIFT_LEARNED_FRACTION, DRIFT_STIFFNESS_FRACTION)
+            dev = rate_est_n_s - rho * x
+            limit = DRIFT_BASE_N_S + frac * x
+            steady = self.steady_s >= DRIFT_STEADY_S
+            over = ops.fabs(dev) > limit
+            # while set points move the count is frozen, not reset: a drift persists across segments
+            self.n_drift = ops.where(steady, (self.n_drift + 1.0) * over, self.n_drift)
+            # learn this run's mismatch ratio ρ = d̂/(a·T) (least squares through 0, 20 s memory) from
+            # steady, in-band samples only, so a drift that has started is not learned away
+            learn = steady * (x > DRIFT_LEARN_MIN_N_S) * (self.n_drift == 0)
+            k_l = self.dt_s / DRIFT_LEARN_TAU_S * learn
+            self.s_dx = self.s_dx + k_l * (rate_est_n_s * x - self.s_dx)
+            self.s_xx = self.s_xx + k_l * (x * x - self.s_xx)
+            self.learn_s = self.learn_s + self.dt_s * learn
             fire[Cause.LOADCELL_DRIFT] = self.n_drift >= DRIFT_TICKS
         # --- wrong direction -----------------------------------------------------------------------
         wrong_u = (omega_u * omega_ref_u < 0) * (ops.fabs(omega_u) > WRONG_WAY_MIN_RAD_S) * (
@@ -203,6 +260,9 @@ class Detector:
         self.n_wrong_r = (self.n_wrong_r + 1.0) * wrong_r
         fire[Cause.WRONG_WAY_U] = self.n_wrong_u >= WRONG_WAY_TICKS
         fire[Cause.WRONG_WAY_R] = self.n_wrong_r >= WRONG_WAY_TICKS
+        # --- torque plausibility ----------------------------------------------------------------------
+        if torque is not None and s.nominal is not None:
+            self._torque_rule(fire, omega_u, omega_r, torque)
         # --- first-out latch (list index = cause = priority) ---------------------------------------
         if not self.batched and not any(fire):
             return self.tripped
@@ -218,6 +278,31 @@ class Detector:
         self.tripped = ops.maximum(self.tripped, fresh * 1.0)
         return self.tripped
 
+    def _torque_rule(self, fire: list[Any], omega_u: Any, omega_r: Any, torque: tuple[Any, Any, Any, Any, Any]) -> None:
+        ops, n, dt, lam = self.ops, self.s.nominal, self.dt_s, self.lam
+        tau_u, tau_r, r_u, r_r, t_hat = torque
+        mat = 0.5 * np.pi * n.package_density_kg_m3 * n.winding_width_m
+        core4 = n.core_radius_m**4
+        for i, (w, tau_now, radius, j_core, b, coul, sign, cause) in enumerate((
+                (omega_u, tau_u, r_u, n.j_core_u_kg_m2, n.b_u_n_m_s, n.coulomb_u_n_m, 1.0, Cause.TORQUE_U),
+                (omega_r, tau_r, r_r, n.j_core_r_kg_m2, n.b_r_n_m_s, n.coulomb_r_n_m, -1.0, Cause.TORQUE_R))):
+            w_prev = self.prev_w[i]
+            if w_prev is not None:
+                r2 = radius * radius
+                j = j_core + mat * (r2 * r2 - core4)
+                a_pred = (self.prev_tau[i] - b * w_prev - coul * ops.clip(w_prev * 2.0, -1.0, 1.0)
+                          + sign * t_hat * radius) / j
+                e = (w - w_prev) - dt * a_pred  # this tick's speed change the model did not predict
+                # slow baseline: a constant model error (friction or inertia mismatch) is not a fault
+                self.tq_b[i] = self.tq_b[i] + self.kb * (e - self.tq_b[i])
+                self.tq_r[i] = lam * self.tq_r[i] + (e - self.tq_b[i])
+                self.tq_p[i] = lam * self.tq_p[i] + dt * ops.fabs(a_pred)
+                over = ops.fabs(self.tq_r[i]) > TORQUE_RESIDUAL_RAD_S + TORQUE_RELATIVE * self.tq_p[i]
+                self.tq_n[i] = (self.tq_n[i] + 1.0) * over
+                fire[cause] = self.tq_n[i] >= TORQUE_TICKS
+            self.prev_w[i] = w
+            self.prev_tau[i] = tau_now
+
     def reset(self) -> None:
         """Clear the latch (an explicit operator reset); counters restart."""
         z = 0.0 * self.tripped
@@ -225,6 +310,8 @@ class Detector:
         self.n_gpr = [z, z, z]
         self.n_web = self.n_enc_u = self.n_enc_r = self.n_frozen = self.n_drift = z
         self.n_wrong_u = self.n_wrong_r = z
+        self.tq_r, self.tq_p, self.tq_n, self.tq_b = [z, z], [z, z], [z, z], [z, z]
+        self.prev_w = [None, None]
 
     def isolation(self, i: int | None = None) -> str:
         """Isolated fault kind of the latched trip (session ``i`` of a batch)."""

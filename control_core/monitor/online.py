@@ -66,4 +66,6 @@ class OnlineMonitor:
             omega_u=values["omega_u_rad_s"], omega_r=values["omega_r_rad_s"],
             omega_ref_u=values["omega_u_ref_rad_s"], omega_ref_r=values["omega_r_ref_rad_s"],
             tension_ref_n=values["tension_ref_n"], speed_ref_m_s=values["line_speed_ref_m_s"],
-            transport_a=transport_a, rate_est_n_s=rate_est_n_s, mean=mean, var=var, meas=meas)
+            transport_a=transport_a, rate_est_n_s=rate_est_n_s, mean=mean, var=var, meas=meas,
+            torque=(values["tau_u_n_m"], values["tau_r_n_m"], values["radius_u_m"], values["radius_r_m"],
+                    values["tension_est_n"]) if "tension_est_n" in values else None)

@@ -72,7 +72,7 @@ class TrainConfig:
     blas_threads: int | None = 1
     constant_bounds: tuple[float, float] = (1e-2, 1e2)
     length_scale_bounds: tuple[float, float] = (5e-2, 1e3)
-    noise_bounds: tuple[float, float] = (1e-5, 1.0)
+    noise_bounds: tuple[float, float] = (1e-8, 1.0)
     seed: int = 0
 
     def __post_init__(self) -> None:

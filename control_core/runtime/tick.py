@@ -35,7 +35,7 @@ from control_core.monitor.predictor import StackedPredictor
 from control_core.ops import FloatOps
 from control_core.plant.base import Plant
 from control_core.plant.faults import FaultKind, FaultSpec
-from control_core.recipe import Recipe, parse_recipe
+from control_core.recipe import TORQUE_BUDGET, Recipe, parse_recipe, torque_needed_n_m
 from control_core.runtime.telemetry import TELEMETRY_DTYPE, LineState
 from control_core.setpoints import SetpointGenerator
 from control_core.simulate import detector_settings
@@ -203,6 +203,13 @@ class LineTick:
         if abs(speed) > P.SPEED_LIMIT_RAD_S * r_min:
             raise ConfigError(f"line_speed_m_s = {speed}: above {P.SPEED_LIMIT_RAD_S * r_min:.2f} m/s, the 3000 rpm "
                               f"limit at the current radius {r_min:.4f} m")
+        nominal = self.ctl.d.nominal
+        for roll, radius in (("unwinder", self.ctl.radius_u), ("rewinder", self.ctl.radius_r)):
+            need = torque_needed_n_m(nominal, roll, radius, 0.0, abs(speed), tension)
+            if need > TORQUE_BUDGET * P.TORQUE_LIMIT_N_M:
+                raise ConfigError(f"line_speed_m_s = {speed}, tension_n = {tension}: the {roll} would need "
+                                  f"{need:.2f} N·m at radius {radius:.4f} m, above {TORQUE_BUDGET:.0%} of the "
+                                  f"{P.TORQUE_LIMIT_N_M} N·m drive limit")
         if not 0.0 <= ramp <= 600.0:
             raise ConfigError(f"ramp_s = {ramp}: must be within 0–600 s")
         t0 = (self.tick - self.run_t0_tick) * self.cfg.dt_s
@@ -267,10 +274,11 @@ class LineTick:
         ctl = self.ctl
         tau_u, tau_r = ctl.step(sample.counts_u, sample.counts_r, sample.loadcell_n, t_sp, v_sp, a_sp,
                                 1.0 if running else 0.0)
-        values = {"tension_meas_n": sample.loadcell_n, "omega_u_rad_s": ctl.omega_u, "omega_r_rad_s": ctl.omega_r,
+        values = {"tension_meas_n": sample.loadcell_n, "omega_u_rad_s": ctl.omega_u_meas,
+                  "omega_r_rad_s": ctl.omega_r_meas,
                   "tension_ref_n": t_sp, "line_speed_ref_m_s": v_sp, "omega_u_ref_rad_s": ctl.omega_ref_u,
                   "omega_r_ref_rad_s": ctl.omega_ref_r, "tau_u_n_m": tau_u, "tau_r_n_m": tau_r,
-                  "radius_u_m": ctl.radius_u, "radius_r_m": ctl.radius_r}
+                  "radius_u_m": ctl.radius_u, "radius_r_m": ctl.radius_r, "tension_est_n": ctl.tension_est}
         if running:
             tripped = self.monitor.step(k - self.run_t0_tick, values, counts_u=sample.counts_u,
                                         counts_r=sample.counts_r, transport_a=abs(v_sp) * self.inv_len,
@@ -306,8 +314,8 @@ class LineTick:
         r["tension_ref_n"] = t_sp
         st = getattr(self.plant, "state", None)
         r["tension_true_n"] = st.tension_n(FloatOps) if st is not None else math.nan
-        r["omega_u_rad_s"] = c.omega_u
-        r["omega_r_rad_s"] = c.omega_r
+        r["omega_u_rad_s"] = c.omega_u_meas
+        r["omega_r_rad_s"] = c.omega_r_meas
         r["omega_u_ref_rad_s"] = c.omega_ref_u
         r["omega_r_ref_rad_s"] = c.omega_ref_r
         r["tau_u_n_m"] = tau_u

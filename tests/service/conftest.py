@@ -20,6 +20,7 @@ from backend.app import create_app
 from backend.context import AppContext
 from backend.roles import Role
 from backend.services import users
+from backend.services.line import NoWorkerLineService
 from backend.settings import Settings
 
 
@@ -48,7 +49,7 @@ def settings(data_dir: Path) -> Settings:
 
 @pytest.fixture
 async def app(settings: Settings) -> AsyncIterator[FastAPI]:
-    app = create_app(settings, passwords=cheap_passwords())
+    app = create_app(settings, line=NoWorkerLineService(), passwords=cheap_passwords())
     async with app.router.lifespan_context(app):
         yield app
 

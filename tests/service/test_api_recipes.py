@@ -18,7 +18,7 @@ from backend.db.models import RecipeVersion
 from backend.roles import Role
 from backend.schemas.recipes import SERVER_FIELDS
 from backend.services import recipes, runs
-from backend.services.line import ResolvedRecipe
+from backend.services.line import NoWorkerLineService, ResolvedRecipe
 from backend.settings import Settings
 from control_core.recipe import builtin_recipe
 
@@ -163,7 +163,7 @@ async def test_changed_builtin_is_stored_as_a_new_version_on_start(settings: Set
         s.execute(update(RecipeVersion).where(RecipeVersion.recipe_id == select(RecipeRow.id).where(
             RecipeRow.name == "paper-fig9").scalar_subquery()).values(body={"name": "paper-fig9", "old": True}))
         s.commit()
-    second = create_app(settings, passwords=cheap_passwords())
+    second = create_app(settings, line=NoWorkerLineService(), passwords=cheap_passwords())
     async with second.router.lifespan_context(second):
         with ctx_of(second).sessions() as s:
             latest = recipes.get_latest(s, "paper-fig9")

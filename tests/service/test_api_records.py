@@ -15,6 +15,7 @@ from backend.context import AppContext
 from backend.db.models import Run
 from backend.roles import Role
 from backend.services import alarms
+from backend.services.line import NoWorkerLineService
 from backend.settings import Settings
 from control_core.recipe import builtin_recipe
 
@@ -54,7 +55,8 @@ async def test_restart_marks_runs_left_running_as_aborted_and_raises_an_alarm(
     ctx = ctx_of(app)
     left = add_run(ctx, "running")
     done = add_run(ctx, "completed")
-    second = create_app(settings, passwords=cheap_passwords())  # the next start of the service
+    # the next start of the service
+    second = create_app(settings, line=NoWorkerLineService(), passwords=cheap_passwords())
     async with second.router.lifespan_context(second):
         with ctx_of(second).sessions() as s:
             run, other = s.get(Run, left), s.get(Run, done)
@@ -130,7 +132,8 @@ async def test_health_without_auth(client: httpx.AsyncClient) -> None:
     body = r.json()
     assert body["status"] == "degraded"  # serving, but no control worker yet
     assert body["worker"] == {"alive": False, "pid": None, "tick": None, "lateness_us_p99": None,
-                              "detail": "control worker not running"}
+                              "detail": "control worker not running", "compute_us_p99": None,
+                              "deadline_misses": None, "generation": None}
     assert body["db"] == {"ok": True, "url_kind": "sqlite", "revision": "0001", "head": "0001", "detail": None}
 
 

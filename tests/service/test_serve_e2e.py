@@ -87,7 +87,7 @@ def test_serve_over_http_and_restart_aborts_a_run_left_running(data_dir: Path) -
     server = Server(data_dir)
     try:
         health = server.wait_healthy().json()
-        assert health["worker"]["alive"] is False and health["db"]["url_kind"] == "sqlite"
+        assert health["worker"]["alive"] is True and health["db"]["url_kind"] == "sqlite"
         assert f"on http://127.0.0.1:{server.port}/" in server.output()
         with httpx.Client(base_url=server.base, timeout=10.0) as c:
             assert c.get("/api/v1/recipes").status_code == 401
@@ -95,10 +95,10 @@ def test_serve_over_http_and_restart_aborts_a_run_left_running(data_dir: Path) -
             assert tok.status_code == 200
             h = {"Authorization": f"Bearer {tok.json()['access_token']}"}
             assert {x["name"] for x in c.get("/api/v1/recipes", headers=h).json()} == {"paper-fig8", "paper-fig9"}
-            r = c.post("/api/v1/line/start", json={"recipe": "paper-fig9"}, headers=h)
-            assert r.status_code == 409 and "control worker not running" in r.json()["detail"]
+            r = c.post("/api/v1/line/reset", headers=h)
+            assert r.status_code == 409 and "not tripped" in r.json()["detail"]
             audit = c.get("/api/v1/audit", headers=h).json()
-            assert [e["path"] for e in audit] == ["/api/v1/line/start", "/api/v1/auth/token"]
+            assert [e["path"] for e in audit] == ["/api/v1/line/reset", "/api/v1/auth/token"]
             assert c.get("/api/v1/openapi.json").json()["info"]["title"] == "R2R Supervisor"
             assert "r2r_http_requests_total" in c.get("/metrics").text
     finally:

@@ -1,0 +1,502 @@
+"""``/api/v1/stream`` end to end: a real Uvicorn server, a real control worker, real WebSocket clients.
+
+The server (a thread of this process, on a socket bound to a free loopback port) runs the production
+app (``create_app``, real lifespan, real SQLite file) with its stream hub pointed at a :class:`Source`
+the test controls, so a test can switch the hub between a real worker's ring and a fake ring it
+writes itself (a known spike), and can read the hub's counters. The clients are ``websockets``
+clients over TCP; the worker is ``python -m control_core.worker`` at 1 kHz real time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+import uvicorn
+from fastapi import FastAPI
+from service_helpers import ADMIN_PASSWORD, USER_PASSWORD, cheap_passwords, ctx_of
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed
+from websockets.typing import Origin
+
+from backend.app import create_app
+from backend.roles import Role
+from backend.services import users
+from backend.services.line import NoWorkerLineService
+from backend.services.stream import StreamHub
+from backend.settings import Settings
+from control_core.errors import SharedMemoryError
+from control_core.runtime.shm import RingReader, SegmentNames, StatusBlock, cleanup, segment_names
+from control_core.runtime.telemetry import LineState, empty_records
+
+REPO = Path(__file__).resolve().parents[2]
+EXTRA_ORIGIN = "http://hmi.example:8080"
+SERVER_SNDBUF = 32 * 1024
+
+
+@dataclass
+class Source:
+    """What the hub reads: segment names and a generation the test can change."""
+
+    names: SegmentNames | None = None
+    generation: int = 0
+
+    def switch(self, names: SegmentNames | None) -> None:
+        self.names = names
+        self.generation += 1
+
+
+@dataclass
+class ServerThread:
+    app: FastAPI
+    source: Source
+    port: int
+    server: uvicorn.Server
+    thread: threading.Thread
+    tokens: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def hub(self) -> StreamHub:
+        hub: StreamHub = self.app.state.stream_hub
+        return hub
+
+    @property
+    def url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}/api/v1/stream"
+
+    @property
+    def base(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+
+def _settings(data_dir: Path) -> Settings:
+    with pytest.MonkeyPatch.context() as mp:  # the developer's R2R_* variables must not leak in
+        for key in [k for k in os.environ if k.startswith("R2R_")]:
+            mp.delenv(key)
+        return Settings(data_dir=data_dir, admin_password=ADMIN_PASSWORD, ws_allowed_origins=[EXTRA_ORIGIN])
+
+
+@contextmanager
+def serve(data_dir: Path, source: Source | None) -> Iterator[ServerThread]:
+    """The app on a real Uvicorn server (a thread, a socket bound to a free loopback port).
+
+    With a ``source`` the app runs without its own worker and the hub reads what ``source`` names;
+    with None it is the app as ``r2r serve`` builds it (supervised worker, default hub).
+    """
+    settings = _settings(data_dir)
+    if source is None:
+        source = Source()
+        app = create_app(settings, passwords=cheap_passwords())
+    else:
+        app = create_app(settings, passwords=cheap_passwords(), line=NoWorkerLineService(settings.plant))
+        app.state.stream_hub = StreamHub(lambda: source.names, lambda: source.generation,
+                                         registry=ctx_of(app).registry)
+    ctx = ctx_of(app)
+    sock = socket.socket()
+    # Accepted sockets inherit a fixed send buffer (no autotuning up to megabytes), so a client that
+    # stops reading fills its pipe in seconds; a fast client on loopback never comes near it.
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SERVER_SNDBUF)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise AssertionError("uvicorn did not start")
+        time.sleep(0.02)
+    st = ServerThread(app=app, source=source, port=port, server=server, thread=thread)
+    with ctx.sessions() as session:
+        for role in (Role.VIEWER, Role.OPERATOR):
+            user = users.create_user(session, ctx.passwords, f"{role.value}1", USER_PASSWORD, role)
+            st.tokens[role.value] = ctx.auth.access_token(user)
+    try:
+        yield st
+    finally:
+        server.should_exit = True
+        thread.join(15)
+        sock.close()
+
+
+@contextmanager
+def worker_process(tag: str) -> Iterator[tuple[SegmentNames, subprocess.Popen[bytes]]]:
+    """``python -m control_core.worker`` at 1 kHz real time; yields once its segments can be attached."""
+    names = segment_names(f"r2rst{os.getpid()}{tag}")
+    cleanup(names.all())
+    proc = subprocess.Popen([sys.executable, "-m", "control_core.worker", "--prefix", names.ring[:-5],
+                             "--pacing", "realtime", "--supervisor-timeout", "30"], cwd=REPO)
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                RingReader.attach(names.ring).close()
+                StatusBlock.attach(names.status).close()
+                break
+            except SharedMemoryError:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise AssertionError(f"worker did not start (exit code {proc.poll()})") from None
+                time.sleep(0.05)
+        yield names, proc
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+        cleanup(names.all())
+
+
+def fake_record(tick: int, tension_n: float = 1.0, run_id: int = 99) -> np.ndarray:
+    rec = empty_records(1)
+    rec["tick"], rec["t_s"], rec["tension_meas_n"], rec["tension_ref_n"] = tick, tick * 1e-3, tension_n, 1.0
+    rec["state"], rec["run_id"] = int(LineState.RUNNING), run_id
+    return rec
+
+
+async def open_client(st: ServerThread, role: str = "viewer", *, origin: str | None = None,
+                      **kwargs: Any) -> tuple[ClientConnection, dict[str, Any]]:
+    """A client authenticated by its first message; returns it with the server's hello."""
+    ws = await connect(st.url, origin=Origin(origin) if origin else None, proxy=None, **kwargs)
+    await ws.send(json.dumps({"token": st.tokens[role]}))
+    hello = json.loads(await asyncio.wait_for(ws.recv(), 5))
+    assert hello["type"] == "hello", hello
+    return ws, hello
+
+
+async def refused(ws: ClientConnection) -> tuple[int, str]:
+    """The close code and reason of a connection the server is closing."""
+    try:
+        while True:
+            await asyncio.wait_for(ws.recv(), 10)
+    except ConnectionClosed as exc:
+        if exc.rcvd is None:
+            raise
+        return exc.rcvd.code, exc.rcvd.reason
+
+
+async def collect(ws: ClientConnection, duration_s: float) -> list[dict[str, Any]]:
+    """Every message received during ``duration_s``, each with its arrival time in ``_t``."""
+    out: list[dict[str, Any]] = []
+    end = time.monotonic() + duration_s
+    while (left := end - time.monotonic()) > 0:
+        try:
+            raw = await asyncio.wait_for(ws.recv(), left)
+        except TimeoutError:
+            break
+        msg = json.loads(raw)
+        msg["_t"] = time.monotonic()
+        out.append(msg)
+    return out
+
+
+# --- fixtures -------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def worker() -> Iterator[SegmentNames]:
+    with worker_process("m") as (names, _):
+        yield names
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory, worker: SegmentNames) -> Iterator[ServerThread]:
+    with serve(tmp_path_factory.mktemp("stream") / "data", Source(names=worker)) as st:
+        wait_for(lambda: st.hub.live and st.hub.status is not None, "the hub to attach to the worker")
+        yield st
+
+
+def wait_for(predicate: Any, what: str, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+def frames_of(messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [m for m in messages if m["type"] == "frame"]
+
+
+def rate_hz(frames: list[dict[str, Any]]) -> float:
+    return (len(frames) - 1) / (frames[-1]["_t"] - frames[0]["_t"])
+
+
+# --- authentication and origin ---------------------------------------------------------------------
+
+
+def test_first_message_token_authenticates_a_viewer(live: ServerThread) -> None:
+    async def scenario() -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        ws, hello = await open_client(live, "viewer")
+        async with ws:
+            return hello, await collect(ws, 0.5)
+
+    hello, messages = asyncio.run(scenario())
+    assert (hello["user"], hello["role"], hello["protocol"]) == ("viewer1", "viewer", 1)
+    assert hello["frame_hz"] == 25.0 and "tension_meas_n" in hello["signals"]
+    assert any(f["n"] > 0 and f["live"] for f in frames_of(messages))
+
+
+def test_session_cookie_with_own_origin_authenticates(live: ServerThread) -> None:
+    r = httpx.post(live.base + "/api/v1/auth/login", data={"username": "viewer1", "password": USER_PASSWORD})
+    assert r.status_code == 200, r.text
+    cookie = f"r2r_session={r.cookies['r2r_session']}"
+
+    async def scenario() -> tuple[dict[str, Any], tuple[int, str]]:
+        async with connect(live.url, origin=Origin(live.base), additional_headers={"Cookie": cookie},
+                           proxy=None) as ws:
+            hello = json.loads(await asyncio.wait_for(ws.recv(), 5))
+        no_origin = await connect(live.url, additional_headers={"Cookie": cookie}, proxy=None)
+        return hello, await refused(no_origin)
+
+    hello, (code, reason) = asyncio.run(scenario())
+    assert (hello["type"], hello["user"]) == ("hello", "viewer1")
+    assert code == 1008 and "Origin" in reason  # a cookie alone (no Origin) is not enough
+
+
+def test_listed_extra_origin_is_allowed(live: ServerThread) -> None:
+    async def scenario() -> dict[str, Any]:
+        ws, hello = await open_client(live, origin=EXTRA_ORIGIN)
+        await ws.close()
+        return hello
+
+    assert asyncio.run(scenario())["user"] == "viewer1"
+
+
+def test_token_in_url_is_refused(live: ServerThread) -> None:
+    async def scenario() -> tuple[int, str]:
+        ws = await connect(f"{live.url}?token={live.tokens['viewer']}", proxy=None)
+        return await refused(ws)
+
+    code, reason = asyncio.run(scenario())
+    assert code == 1008 and "URL" in reason
+
+
+def test_wrong_origin_is_refused_even_with_a_valid_token(live: ServerThread) -> None:
+    async def scenario(origin: str) -> tuple[int, str]:
+        ws = await connect(live.url, origin=Origin(origin), proxy=None)
+        with contextlib.suppress(ConnectionClosed):  # the server may have closed already
+            await ws.send(json.dumps({"token": live.tokens["viewer"]}))
+        return await refused(ws)
+
+    for origin in ("http://evil.example", f"http://127.0.0.1:{live.port + 1}", "null"):
+        code, reason = asyncio.run(scenario(origin))
+        assert code == 1008 and "origin" in reason, (origin, reason)
+
+
+def test_bad_first_messages_are_refused(live: ServerThread, monkeypatch: pytest.MonkeyPatch) -> None:
+    import backend.api.stream
+
+    monkeypatch.setattr(backend.api.stream, "AUTH_TIMEOUT_S", 0.5)
+
+    async def scenario(first: str | None) -> tuple[int, str]:
+        ws = await connect(live.url, proxy=None)
+        if first is not None:
+            await ws.send(first)
+        return await refused(ws)
+
+    assert asyncio.run(scenario(json.dumps({"token": "not.a.token"}))) == (1008, "invalid or expired credentials")
+    assert asyncio.run(scenario(json.dumps({"token": live.tokens["viewer"] + "x"})))[0] == 1008
+    code, reason = asyncio.run(scenario("hello"))
+    assert code == 1008 and "first message" in reason
+    code, reason = asyncio.run(scenario(None))
+    assert code == 1008 and "timeout" in reason
+
+
+# --- frames ------------------------------------------------------------------------------------------
+
+
+def test_frames_arrive_at_frame_rate_and_cover_every_record(live: ServerThread) -> None:
+    async def scenario() -> list[dict[str, Any]]:
+        ws, _ = await open_client(live)
+        async with ws:
+            return frames_of(await collect(ws, 3.0))
+
+    frames = [f for f in asyncio.run(scenario()) if f["n"] > 0]
+    assert 20.0 <= rate_hz(frames) <= 50.0
+    for prev, cur in itertools.pairwise(frames):  # every tick in exactly one frame, in order
+        assert cur["tick"][0] == prev["tick"][1] + 1 and cur["skipped"] == 0
+    n = sum(f["n"] for f in frames)
+    assert n == frames[-1]["tick"][1] - frames[0]["tick"][0] + 1
+    assert n / (frames[-1]["t_s"][1] - frames[0]["t_s"][0] + 1e-3) == pytest.approx(1000.0, rel=1e-6)
+    for f in frames:
+        s = f["signals"]["tension_meas_n"]
+        assert s["min"] <= s["last"] <= s["max"]
+        assert f["state"] == "idle" and f["run_id"] is None
+
+
+def test_spike_shows_in_its_frame_max_and_hub_follows_the_source(live: ServerThread, worker: SegmentNames) -> None:
+    from control_core.runtime.shm import TelemetryRing
+
+    fake = segment_names(f"r2rsf{os.getpid()}")
+    cleanup(fake.all())
+    ring = TelemetryRing.create(fake.ring, 8192)
+    spike, stop, closed = threading.Event(), threading.Event(), threading.Event()
+
+    def write() -> None:  # ~1 kHz in batches of 5; one record of 42 N when asked, mid-batch
+        tick = 0
+        while not stop.is_set():
+            for i in range(5):
+                ring.write(fake_record(tick, 42.0 if spike.is_set() and i == 2 else 1.0))
+                if i == 2:
+                    spike.clear()
+                tick += 1
+            time.sleep(0.005)
+        ring.close()
+        closed.set()
+
+    async def scenario() -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+        ws, _ = await open_client(live)
+        async with ws:
+            before = []
+            while not any(f.get("run_id") == 99 for f in before):  # the hub re-attached to the fake ring
+                before += frames_of(await collect(ws, 0.2))
+            spike.set()
+            during = frames_of(await collect(ws, 1.0))
+            stop.set()
+            await asyncio.to_thread(closed.wait, 5)
+            after = frames_of(await collect(ws, 2.0))  # the ring is gone: frames say so
+            return during, after
+
+    writer = threading.Thread(target=write, daemon=True)
+    writer.start()
+    live.source.switch(fake)
+    try:
+        during, after = asyncio.run(scenario())
+    finally:
+        stop.set()
+        writer.join(5)
+        live.source.switch(worker)
+    spiked = [f for f in during if f["n"] and f["signals"]["tension_meas_n"]["max"] == 42.0]
+    assert len(spiked) == 1, [f["signals"]["tension_meas_n"] for f in during if f["n"]]
+    s = spiked[0]["signals"]["tension_meas_n"]
+    assert s["min"] == 1.0 and spiked[0]["n"] >= 2
+    assert spiked[0]["signals"]["tension_true_n"] == {"min": None, "max": None, "last": None}  # NaN → null
+    assert all(f["run_id"] == 99 and f["state"] == "running" for f in during if f["n"])
+    assert after[-1]["live"] is False and after[-1]["n"] == 0
+    wait_for(lambda: live.hub.live, "the hub to return to the worker")
+
+
+# --- fan-out -------------------------------------------------------------------------------------------
+
+
+def test_a_client_that_never_reads_is_dropped_and_others_keep_the_rate(live: ServerThread) -> None:
+    hub = live.hub
+    dropped_before = hub.clients_dropped.value("slow")
+
+    async def scenario() -> tuple[list[dict[str, Any]], float, tuple[int, str]]:
+        fast, _ = await open_client(live)
+        sock = socket.socket()
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # fill the pipe quickly
+        sock.connect(("127.0.0.1", live.port))
+        # from now on it never reads (and sends no pings, whose pongs would queue behind the frames)
+        slow, _ = await open_client(live, sock=sock, max_queue=1, compression=None, ping_interval=None)
+        messages: list[dict[str, Any]] = []
+        t0 = time.monotonic()
+        while hub.clients_dropped.value("slow") == dropped_before and time.monotonic() - t0 < 60:
+            messages += await collect(fast, 0.25)
+        dropped_after_s = time.monotonic() - t0
+        messages += await collect(fast, 1.0)
+        closed = await refused(slow)  # reads its backlog, then the close frame
+        await fast.close()
+        return messages, dropped_after_s, closed
+
+    messages, dropped_after_s, (code, reason) = asyncio.run(scenario())
+    assert hub.clients_dropped.value("slow") == dropped_before + 1, f"not dropped within {dropped_after_s:.1f} s"
+    assert code == 1013 and "too slow" in reason
+    frames = frames_of(messages)
+    assert rate_hz(frames) >= 20.0
+    assert all(b["seq"] == a["seq"] + 1 for a, b in itertools.pairwise(frames))  # none lost
+
+
+# --- events and metrics -------------------------------------------------------------------------------
+
+
+def test_events_are_delivered_and_state_is_replayed_to_new_clients(live: ServerThread) -> None:
+    from control_core.errors import ConfigError
+
+    hub = live.hub
+    alarm = {"type": "alarm", "action": "raised", "id": 7, "kind": "yarn_break", "priority": "critical",
+             "message": "Yarn break detected: tension 0.02 N, expected 1.00 N", "run_id": 3}
+    state = {"type": "state", "state": "tripped", "previous": "running", "run_id": 3}
+
+    async def scenario() -> tuple[list[dict[str, Any]], dict[str, Any]]:
+        ws, _ = await open_client(live)
+        async with ws:
+            await asyncio.to_thread(hub.publish_event, alarm)  # from another thread, as the supervisor may
+            hub.publish_event(state)
+            events = [m for m in await collect(ws, 0.5) if m["type"] == "event"]
+        late, _ = await open_client(live)
+        async with late:
+            first = json.loads(await asyncio.wait_for(late.recv(), 5))
+        return events, first
+
+    events, first = asyncio.run(scenario())
+    assert [e["event"] for e in events] == [alarm, state]
+    assert events[1]["seq"] == events[0]["seq"] + 1 and events[0]["at"].endswith("Z")
+    assert first["type"] == "event" and first["event"] == state
+    with pytest.raises(ConfigError, match="type"):
+        hub.publish_event({"type": "bogus"})
+    with pytest.raises(ConfigError, match="kind"):
+        hub.publish_event({"type": "alarm", "message": "no kind"})
+
+
+def metric_values(text: str) -> dict[str, float]:
+    out = {}
+    for line in text.splitlines():
+        if line and not line.startswith("#"):
+            name, value = line.rsplit(" ", 1)
+            out[name] = float(value)
+    return out
+
+
+def test_metrics_expose_worker_timing_and_stream_counters(live: ServerThread) -> None:
+    async def scenario() -> dict[str, float]:
+        ws, _ = await open_client(live)
+        async with ws:
+            await collect(ws, 0.5)
+            async with httpx.AsyncClient() as http:
+                r = await http.get(live.base + "/metrics")
+        assert r.status_code == 200 and r.headers["content-type"].startswith("text/plain")
+        return metric_values(r.text)
+
+    m = asyncio.run(scenario())
+    assert 0 < m["r2r_worker_tick_compute_p50_us"] <= m["r2r_worker_tick_compute_p99_us"] \
+        <= m["r2r_worker_tick_compute_max_us"]
+    assert m["r2r_worker_lateness_p99_us"] >= 0 and m["r2r_worker_deadline_misses"] >= 0
+    assert m["r2r_worker_tick"] > 0 and m["r2r_stream_live"] == 1
+    assert m["r2r_stream_clients"] == 1 and m["r2r_stream_frames_sent_total"] >= 10
+    assert 'r2r_stream_clients_dropped_total{reason="slow"}' in m
+    assert any(k.startswith("r2r_http_requests_total{") for k in m)  # the request metrics are still there
+
+
+def test_default_hub_follows_the_supervised_worker(tmp_path: Path) -> None:
+    """``r2r serve``'s own wiring: the hub finds the worker through ``ctx.supervisor``."""
+    with serve(tmp_path / "data", None) as st:
+        wait_for(lambda: st.hub.live, "the default hub to attach to the supervised worker", 40)
+
+        async def scenario() -> list[dict[str, Any]]:
+            ws, _ = await open_client(st)
+            async with ws:
+                return frames_of(await collect(ws, 1.0))
+
+        frames = [f for f in asyncio.run(scenario()) if f["n"]]
+    assert len(frames) >= 20 and all(f["live"] for f in frames)

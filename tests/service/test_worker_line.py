@@ -1,0 +1,187 @@
+"""The line on a real control worker: ``r2r serve`` as a subprocess (real worker process at 1 kHz, real
+SQLite file), driven over real HTTP. One server for the module; every test starts and ends idle."""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import signal
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+from worker_helpers import Server, short_recipe, wait_for
+
+from control_core.runtime.telemetry import TELEMETRY_DTYPE
+
+RUNNING, STOPPING = 2, 3
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    s = Server(tmp_path_factory.mktemp("worker") / "data")
+    try:
+        s.wait_ready()
+        yield s
+    finally:
+        code = s.stop()
+        assert code in (0, -signal.SIGTERM), s.output()
+        assert s.shm_segments() == [], "a clean shutdown leaves no shared memory behind"
+
+
+def samples(s: Server, run_id: int) -> int:
+    return int(s.get(f"/api/v1/runs/{run_id}/telemetry", params={"max_points": 2}).headers["X-Samples"])
+
+
+def raw(s: Server, run_id: int, **params: Any) -> dict[str, list[Any]]:
+    r = s.get(f"/api/v1/runs/{run_id}/telemetry", params={"resolution": "raw", **params})
+    assert r.status_code == 200, r.text
+    assert r.headers["X-Resolution"] == "raw"
+    body: dict[str, list[Any]] = r.json()
+    return body
+
+
+def active_alarm(s: Server, kind: str, run_id: int | None) -> dict[str, Any]:
+    found = [a for a in s.get("/api/v1/alarms").json() if a["kind"] == kind and a["run_id"] == run_id]
+    assert len(found) == 1, found
+    alarm: dict[str, Any] = found[0]
+    return alarm
+
+
+def test_fault_trips_the_line_until_its_alarm_is_acknowledged_and_reset(server: Server) -> None:
+    s = server
+    assert s.line()["state"] == "idle"
+    r = s.post("/api/v1/line/start", {"recipe": "paper-fig8"})
+    assert r.status_code == 202, r.text
+    run_id = r.json()["run_id"]
+    assert s.line()["state"] in ("starting", "running") and s.line()["run_id"] == run_id
+    s.wait_line("running", 2.0)
+    wait_for("1 s of the run recorded", lambda: samples(s, run_id) >= 1000, 10.0)
+
+    r = s.post("/api/v1/line/faults", {"kind": "yarn_break"})
+    assert r.status_code == 202, r.text
+    line = s.wait_line("tripped", 2.0, tripped_by="yarn_break")
+    assert line["trip"]["cause"].startswith("Yarn break detected: tension") and line["run_id"] is None
+    run = s.wait_run(run_id, "tripped", 5.0)
+    assert run["trip_cause"] == "yarn_break" and run["trip_detail"]["cause"] == line["trip"]["cause"]
+    assert run["summary"]["records_stored"] >= 1000 and run["summary"]["gaps"] == 0
+    assert run["recipe_snapshot"]["name"] == "paper-fig8"
+
+    alarm = active_alarm(s, "yarn_break", run_id)
+    assert alarm["message"] == line["trip"]["cause"] and alarm["priority"] == "high"
+    assert alarm["active"] and not alarm["acknowledged"]
+    assert alarm["values"]["tension_meas_n"] < 0.3 and alarm["values"]["tension_ref_n"] == pytest.approx(1.0)
+
+    runs_before = s.get("/api/v1/runs").headers["X-Total-Count"]
+    r = s.post("/api/v1/line/start", {"recipe": "paper-fig8"})
+    assert r.status_code == 409 and "tripped" in r.json()["detail"], r.text
+    assert s.get("/api/v1/runs").headers["X-Total-Count"] == runs_before, "a refused start stores nothing"
+    r = s.post("/api/v1/line/reset")
+    assert r.status_code == 409 and f"acknowledge alarm {alarm['id']} (yarn_break)" in r.json()["detail"], r.text
+    assert s.line()["state"] == "tripped"
+
+    assert s.post(f"/api/v1/alarms/{alarm['id']}/ack", {"comment": "yarn re-threaded"}).status_code == 200
+    r = s.post("/api/v1/line/reset")
+    assert r.status_code == 202, r.text
+    line = s.wait_line("idle", 2.0)
+    assert line["trip"] is None and line["trip_cause"] is None
+    assert all(a["id"] != alarm["id"] for a in s.get("/api/v1/alarms").json()), "cleared and acknowledged"
+    assert s.post("/api/v1/line/reset").status_code == 409, "nothing left to reset"
+
+
+def test_a_run_to_completion_is_recorded_sample_for_sample(server: Server) -> None:
+    s = server
+    assert s.post("/api/v1/recipes", short_recipe("short-3s", 3.0, 0.3)).status_code == 201
+    r = s.post("/api/v1/line/start", {"recipe": "short-3s"})
+    assert r.status_code == 202, r.text
+    run_id = r.json()["run_id"]
+    run = s.wait_run(run_id, "completed", 20.0)
+    assert s.line()["state"] == "idle" and s.line()["run_id"] is None
+    # 3 s of profile, then a controlled stop: 0.3 m/s at 0.5 m/s² (0.6 s) and 0.5 s held at standstill
+    expected = 3000 + 600 + 500
+    summary = run["summary"]
+    assert summary["end"] == "completed" and summary["gaps"] == 0
+    assert abs(summary["records_stored"] - expected) <= 50, summary
+    assert summary["tension_true_error_max_abs_n"] < 0.1 and summary["tension_true_error_rms_n"] < 0.03
+
+    data = raw(s, run_id)
+    ticks = np.array(data["tick"])
+    assert len(ticks) == summary["records_stored"]
+    assert np.all(np.diff(ticks) == 1), "every tick of the run, none missing, none twice"
+    assert data["t_s"][0] == 0.0 and data["t_s"][-1] == pytest.approx((len(ticks) - 1) * 0.001)
+    assert set(data["state"]) == {RUNNING, STOPPING}
+    assert list(data) == [n for n in TELEMETRY_DTYPE.names or () if n != "run_id"]
+
+    part = raw(s, run_id, from_s=1.0, to_s=2.0, columns="tension_meas_n")
+    assert list(part) == ["tick", "t_s", "tension_meas_n"]
+    assert len(part["tick"]) == 1001 and part["t_s"][0] == 1.0 and part["t_s"][-1] == 2.0
+
+    r = s.get(f"/api/v1/runs/{run_id}/telemetry", params={"max_points": 100})
+    assert r.status_code == 200 and r.headers["X-Resolution"] == "minmax"
+    small = r.json()
+    assert int(r.headers["X-Points"]) == len(small["tick"]) <= 100
+    for col in ("tension_meas_n", "omega_r_rad_s", "tau_u_n_m"):  # no spike is hidden
+        assert max(small[col]) == max(data[col]) and min(small[col]) == min(data[col])
+    assert small["tick"][0] == ticks[0] and small["tick"][-1] == ticks[-1]
+
+    r = s.get(f"/api/v1/runs/{run_id}/telemetry.csv", params={"columns": "tension_meas_n,state"})
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    rows = list(csv.reader(io.StringIO(r.text)))
+    assert rows[0] == ["tick", "t_s", "tension_meas_n", "state"] and len(rows) == len(ticks) + 1
+    assert [int(x[0]) for x in rows[1:]] == data["tick"]
+
+    for params, field in (({"max_points": 1}, "max_points"), ({"from_s": 2, "to_s": 1}, "to_s"),
+                          ({"columns": "tension_n"}, "columns"), ({"resolution": "fine"}, "resolution")):
+        r = s.get(f"/api/v1/runs/{run_id}/telemetry", params=params)
+        assert r.status_code == 422 and r.json()["detail"][0]["field"] == field, (params, r.text)
+    assert s.get(f"/api/v1/runs/{run_id}/telemetry", params={"max_points": 1}).json()["detail"][0]["limit"] == {
+        "ge": 2}
+    assert s.get("/api/v1/runs/9999/telemetry").status_code == 404
+    health = s.health()
+    assert health["recorder"]["skipped_records"] == 0 and health["recorder"]["dropped_records"] == 0
+
+
+def test_a_killed_worker_trips_the_line_aborts_the_run_and_reset_starts_a_new_one(server: Server) -> None:
+    s = server
+    before = s.health()["worker"]
+    segments = s.shm_segments()
+    assert len(segments) == 3, segments
+    r = s.post("/api/v1/line/start", {"recipe": "paper-fig9"})
+    assert r.status_code == 202, r.text
+    run_id = r.json()["run_id"]
+    wait_for("0.5 s of the run recorded", lambda: samples(s, run_id) >= 500, 10.0)
+
+    os.kill(before["pid"], signal.SIGKILL)
+    t_kill = time.monotonic()
+    line = s.wait_line("tripped", 2.0, tripped_by="worker_lost")
+    assert time.monotonic() - t_kill < 2.0
+    assert line["worker"]["alive"] is False and line["run_id"] is None
+    assert s.shm_segments() == [], "the dead worker's segments are unlinked"
+    health = s.health()
+    assert health["status"] == "degraded" and health["worker"]["alive"] is False
+
+    run = s.wait_run(run_id, "aborted", 5.0)
+    assert run["trip_cause"] == "worker_lost"
+    data = raw(s, run_id, columns="state")
+    assert len(data["tick"]) == run["summary"]["records_stored"] >= 500, "telemetry up to the death is kept"
+    assert np.all(np.diff(data["tick"]) == 1)
+    alarm = active_alarm(s, "worker_lost", run_id)
+    assert alarm["message"].startswith(f"Control worker lost (pid {before['pid']}): line stopped, run {run_id} "
+                                       "aborted") and alarm["priority"] == "critical"
+    assert "SIGKILL" in alarm["message"]
+
+    assert s.post("/api/v1/line/start", {"recipe": "paper-fig9"}).status_code == 409
+    r = s.post("/api/v1/line/reset")
+    assert r.status_code == 409 and "acknowledge alarm" in r.json()["detail"]
+    assert s.post(f"/api/v1/alarms/{alarm['id']}/ack").status_code == 200
+    r = s.post("/api/v1/line/reset")
+    assert r.status_code == 202, r.text
+    line = s.wait_line("idle", 5.0)
+    after = line["worker"]
+    assert after["alive"] and after["pid"] != before["pid"] and after["generation"] == before["generation"] + 1
+    assert len(s.shm_segments()) == 3 and s.shm_segments() != segments
+    wait_for("the recorder on the new worker's ring",
+             lambda: s.health()["recorder"]["generation"] == after["generation"], 5.0)

@@ -1,0 +1,158 @@
+"""A real ``r2r serve`` (real worker process, real SQLite file) driven over real HTTP, for the worker
+integration tests (a unique module name: ``conftest`` is taken several times)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import httpx
+
+REPO = Path(__file__).resolve().parents[2]
+ADMIN_PW = "worker-admin-password"
+T = TypeVar("T")
+
+
+def r2r_command() -> list[str]:
+    exe = Path(sys.executable).with_name("r2r")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "backend.cli"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def wait_for(what: str, fn: Callable[[], T | None], deadline_s: float, every_s: float = 0.05) -> T:
+    """Poll ``fn`` until it returns something truthy; AssertionError naming ``what`` after the deadline."""
+    deadline = time.monotonic() + deadline_s
+    last: T | None = None
+    while time.monotonic() < deadline:
+        last = fn()
+        if last:
+            return last
+        time.sleep(every_s)
+    raise AssertionError(f"{what}: not within {deadline_s} s (last: {last!r})")
+
+
+class Server:
+    """``r2r serve`` on a free port in its own session; ``stop()`` is SIGTERM, ``crash()`` SIGKILL."""
+
+    def __init__(self, data_dir: Path) -> None:
+        self.data_dir, self.port = data_dir, free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.db = data_dir / "r2r.db"
+        env = {k: v for k, v in os.environ.items() if not k.startswith("R2R_")}
+        env.update(R2R_DATA_DIR=str(data_dir), R2R_ADMIN_PASSWORD=ADMIN_PW)
+        data_dir.mkdir(parents=True, exist_ok=True)
+        self.log = (data_dir.parent / f"serve-{self.port}.log").open("w")
+        self.proc = subprocess.Popen([*r2r_command(), "serve", "--plant", "sim", "--port", str(self.port),
+                                      "--db", f"sqlite:///{self.db}"], cwd=REPO, env=env, stdout=self.log,
+                                     stderr=subprocess.STDOUT, start_new_session=True)
+        self.client = httpx.Client(base_url=self.base, timeout=15.0)
+        self.headers: dict[str, str] = {}
+
+    def wait_ready(self, deadline_s: float = 60.0) -> dict[str, Any]:
+        """Healthy with a live worker; logs in as admin."""
+        def ready() -> dict[str, Any] | None:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"r2r serve exited with {self.proc.returncode}: {self.output()}")
+            try:
+                r = self.client.get("/api/v1/health")
+            except httpx.TransportError:
+                return None
+            body: dict[str, Any] = r.json()
+            return body if r.status_code == 200 and body["worker"]["alive"] else None
+
+        health = wait_for("r2r serve healthy with a live worker", ready, deadline_s, 0.1)
+        tok = self.client.post("/api/v1/auth/token", data={"username": "admin", "password": ADMIN_PW})
+        assert tok.status_code == 200, tok.text
+        self.headers = {"Authorization": f"Bearer {tok.json()['access_token']}"}
+        return health
+
+    def get(self, path: str, **kw: Any) -> httpx.Response:
+        return self.client.get(path, headers=self.headers, **kw)
+
+    def post(self, path: str, json: Any = None) -> httpx.Response:
+        return self.client.post(path, json=json, headers=self.headers)
+
+    def line(self) -> dict[str, Any]:
+        body: dict[str, Any] = self.get("/api/v1/line").json()
+        return body
+
+    def health(self) -> dict[str, Any]:
+        body: dict[str, Any] = self.client.get("/api/v1/health").json()
+        return body
+
+    def run(self, run_id: int) -> dict[str, Any]:
+        body: dict[str, Any] = self.get(f"/api/v1/runs/{run_id}").json()
+        return body
+
+    def wait_line(self, state: str, deadline_s: float, *, tripped_by: str | None = None) -> dict[str, Any]:
+        """Poll GET /line until ``state`` (and, with ``tripped_by``, that trip kind recorded)."""
+        def reached() -> dict[str, Any] | None:
+            line = self.line()
+            if line["state"] != state:
+                return None
+            if tripped_by is not None and (line["trip"] or {}).get("kind") != tripped_by:
+                return None
+            return line
+
+        return wait_for(f"line state {state}" + (f" by {tripped_by}" if tripped_by else ""), reached, deadline_s)
+
+    def wait_run(self, run_id: int, state: str, deadline_s: float, *, summary: bool = True) -> dict[str, Any]:
+        def done() -> dict[str, Any] | None:
+            r = self.run(run_id)
+            return r if r["state"] == state and (r["summary"] is not None or not summary) else None
+
+        return wait_for(f"run {run_id} {state}", done, deadline_s)
+
+    def output(self) -> str:
+        if not self.log.closed:
+            self.log.flush()
+        return Path(self.log.name).read_text()[-3000:]
+
+    def shm_segments(self) -> list[str]:
+        """This server's shared-memory segments in /dev/shm (named r2r-<server pid>-...)."""
+        return sorted(p.name for p in Path("/dev/shm").glob(f"r2r-{self.proc.pid}-*"))
+
+    def stop(self) -> int:
+        """SIGTERM, as systemd or docker would."""
+        self.client.close()
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(timeout=5)
+        self.log.close()
+        return self.proc.returncode
+
+    def crash(self) -> None:
+        """SIGKILL of the service (not of its worker, which lives in a session of its own)."""
+        self.client.close()
+        os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(timeout=5)
+        self.log.close()
+
+
+def short_recipe(name: str, duration_s: float = 3.0, speed_m_s: float = 0.3) -> dict[str, Any]:
+    """A one-segment recipe: ``duration_s`` at 1 N and ``speed_m_s``."""
+    from control_core.recipe import builtin_recipe
+
+    body = builtin_recipe("paper-fig8").model_dump(mode="json")
+    body["name"] = name
+    body["description"] = f"{duration_s} s test run"
+    body["profile"] = [{"duration_s": duration_s, "tension_n": 1.0, "line_speed_m_s": speed_m_s, "ramp_s": 1.0,
+                        "rewind_taper_pct": 0.0}]
+    return body
