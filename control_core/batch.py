@@ -22,6 +22,7 @@ import numpy as np
 from control_core import params as P
 from control_core.control.cascade import CascadeController
 from control_core.control.design import design_cascade
+from control_core.monitor.online import monitor_values
 from control_core.ops import ArrayOps
 from control_core.plant.model import PlantSim
 from control_core.recipe import Control
@@ -148,14 +149,10 @@ class BatchRun:
         """The dataset row of tick ``k`` (measurement at k, references of k, commands computed in k)."""
         c = self.ctl
         st = self.plant.s
-        return {
-            "t_s": k * self.dt_s, "tension_meas_n": y, "omega_u_rad_s": c.omega_u_meas, "omega_r_rad_s": c.omega_r_meas,
-            "tension_ref_n": self.tension_sp[k], "line_speed_ref_m_s": self.speed_sp[k],
-            "omega_u_ref_rad_s": c.omega_ref_u, "omega_r_ref_rad_s": c.omega_ref_r, "tau_u_n_m": tau_u,
-            "tau_r_n_m": tau_r, "radius_u_m": c.radius_u, "radius_r_m": c.radius_r,
-            "tension_true_n": st.tension_n(ArrayOps), "omega_u_true_rad_s": st.omega_u,
-            "omega_r_true_rad_s": st.omega_r, "counts_u": st.counts_u, "counts_r": st.counts_r,
-        }
+        row = monitor_values(c, y, self.tension_sp[k], self.speed_sp[k], tau_u, tau_r)
+        row.update(t_s=k * self.dt_s, tension_true_n=st.tension_n(ArrayOps), omega_u_true_rad_s=st.omega_u,
+                   omega_r_true_rad_s=st.omega_r, counts_u=st.counts_u, counts_r=st.counts_r)
+        return row
 
 
 def healthy_dataset(n_sessions: int = 30, duration_s: float = 30.0, *, seed: int = 0, mismatch: float = 0.1,

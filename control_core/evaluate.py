@@ -28,7 +28,7 @@ import numpy as np
 from control_core import params as P
 from control_core.batch import BatchRun, SessionPlan, random_profile
 from control_core.monitor.detector import DetectorSettings
-from control_core.monitor.online import OnlineMonitor
+from control_core.monitor.online import OnlineMonitor, monitor_values
 from control_core.monitor.predictor import StackedPredictor
 from control_core.ops import ArrayOps
 from control_core.plant.faults import FAULT_KINDS, FaultKind, FaultSpec
@@ -82,14 +82,10 @@ def _run_batch(plans: list[SessionPlan], duration_s: float, mismatch: float, fac
     cr_log = np.empty((run.n_ticks, n)) if evidence else None
 
     def on_tick(k: int, r: BatchRun, tau_u: np.ndarray, tau_r: np.ndarray) -> None:
-        st, c = r.plant.s, r.ctl
-        values = {"tension_meas_n": st.loadcell_n, "omega_u_rad_s": c.omega_u_meas, "omega_r_rad_s": c.omega_r_meas,
-                  "tension_ref_n": r.tension_sp[k], "line_speed_ref_m_s": r.speed_sp[k],
-                  "omega_u_ref_rad_s": c.omega_ref_u, "omega_r_ref_rad_s": c.omega_ref_r, "tau_u_n_m": tau_u,
-                  "tau_r_n_m": tau_r, "radius_u_m": c.radius_u, "radius_r_m": c.radius_r,
-                  "tension_est_n": c.tension_est}
-        tripped = mon.step(k, values, counts_u=st.counts_u, counts_r=st.counts_r,
-                           transport_a=np.abs(r.speed_sp[k]) * inv_len, rate_est_n_s=c.rate_estimate())
+        st = r.plant.s
+        tripped = mon.observe(k, r.ctl, st.loadcell_n, st.counts_u, st.counts_r, r.tension_sp[k], r.speed_sp[k],
+                              tau_u, tau_r, inv_len) if isinstance(mon, OnlineMonitor) else mon.step(
+            k, monitor_values(r.ctl, st.loadcell_n, r.tension_sp[k], r.speed_sp[k], tau_u, tau_r))
         gate = np.asarray(tripped) > 0.5
         new = gate & (trip_tick < 0)
         trip_tick[new] = k

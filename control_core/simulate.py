@@ -104,18 +104,12 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
         sample_u, sample_r, y = st.counts_u, st.counts_r, st.loadcell_n
         t_sp, v_sp, a_sp = sp.at(t, ctl.radius_r)
         tau_u, tau_r = ctl.step(sample_u, sample_r, y, t_sp, v_sp, a_sp, enabled)
-        if mon is not None:
-            values = {"tension_meas_n": y, "omega_u_rad_s": ctl.omega_u_meas, "omega_r_rad_s": ctl.omega_r_meas,
-                      "tension_ref_n": t_sp, "line_speed_ref_m_s": v_sp, "omega_u_ref_rad_s": ctl.omega_ref_u,
-                      "omega_r_ref_rad_s": ctl.omega_ref_r, "tau_u_n_m": tau_u, "tau_r_n_m": tau_r,
-                      "radius_u_m": ctl.radius_u, "radius_r_m": ctl.radius_r, "tension_est_n": ctl.tension_est}
-            if mon.step(k, values, counts_u=sample_u, counts_r=sample_r, transport_a=abs(v_sp) * inv_len,
-                        rate_est_n_s=ctl.rate_estimate()):
-                # safety gate: a latched trip zeroes both torque commands on the tick it is declared
-                if trip_tick < 0:
-                    trip_tick = k
-                tau_u = tau_r = 0.0
-                enabled = 0.0
+        if mon is not None and mon.observe(k, ctl, y, sample_u, sample_r, t_sp, v_sp, tau_u, tau_r, inv_len):
+            # safety gate: a latched trip zeroes both torque commands on the tick it is declared
+            if trip_tick < 0:
+                trip_tick = k
+            tau_u = tau_r = 0.0
+            enabled = 0.0
         sim.step(tau_u, tau_r)
         # record the state the commands produced, against the references they were computed for
         tr["t_s"][k] = t

@@ -18,6 +18,14 @@ from control_core.monitor.predictor import StackedPredictor
 from control_core.ops import ArrayOps, Ops
 
 
+def monitor_values(ctl: Any, y: Any, t_sp: Any, v_sp: Any, tau_u: Any, tau_r: Any) -> dict[str, Any]:
+    """The dataset row of this tick from the controller's state (``features.COLUMNS`` + ``tension_est_n``)."""
+    return {"tension_meas_n": y, "omega_u_rad_s": ctl.omega_u_meas, "omega_r_rad_s": ctl.omega_r_meas,
+            "tension_ref_n": t_sp, "line_speed_ref_m_s": v_sp, "omega_u_ref_rad_s": ctl.omega_ref_u,
+            "omega_r_ref_rad_s": ctl.omega_ref_r, "tau_u_n_m": tau_u, "tau_r_n_m": tau_r,
+            "radius_u_m": ctl.radius_u, "radius_r_m": ctl.radius_r, "tension_est_n": ctl.tension_est}
+
+
 class OnlineMonitor:
     """GPR predictions (optional) + detector for one session (``ops=FloatOps``) or a batch."""
 
@@ -30,10 +38,18 @@ class OnlineMonitor:
         self.names = predictor.input_names if predictor is not None else ()
         self.bases = tuple(dict.fromkeys(base_column(n) for n in self.names))
         self.prev: dict[str, Any] = {}
+        #: (column in x, source key, from the previous tick?) — resolved once, not per tick
+        self.plan = tuple((j, base_column(n), n.endswith(LAG_SUFFIX)) for j, n in enumerate(self.names))
         n = len(self.names)
         self.x = np.zeros((len(np.atleast_1d(zero)), n)) if self.batched else np.zeros(n)
         self.mean: Any = None
         self.var: Any = None
+
+    def observe(self, k: int, ctl: Any, y: Any, counts_u: Any, counts_r: Any, t_sp: Any, v_sp: Any,
+                tau_u: Any, tau_r: Any, inv_span_m: float) -> Any:
+        """``step`` on the controller's state of this tick; returns the latched-trip flag."""
+        return self.step(k, monitor_values(ctl, y, t_sp, v_sp, tau_u, tau_r), counts_u=counts_u, counts_r=counts_r,
+                         transport_a=abs(v_sp) * inv_span_m, rate_est_n_s=ctl.rate_estimate())
 
     def step(self, k: int, values: dict[str, Any], *, counts_u: Any, counts_r: Any, transport_a: Any,
              rate_est_n_s: Any) -> Any:
@@ -44,9 +60,9 @@ class OnlineMonitor:
         if self.predictor is not None:
             if not self.prev:
                 self.prev = {b: values[b] for b in self.bases}
-            x = self.x
-            for j, name in enumerate(self.names):
-                v = self.prev[name[: -len(LAG_SUFFIX)]] if name.endswith(LAG_SUFFIX) else values[name]
+            x, prev = self.x, self.prev
+            for j, key, lagged in self.plan:
+                v = prev[key] if lagged else values[key]
                 if self.batched:
                     x[:, j] = v
                 else:

@@ -30,7 +30,7 @@ from control_core.control.cascade import CascadeController
 from control_core.control.design import design_cascade
 from control_core.errors import ConfigError, R2RError
 from control_core.monitor.detector import CHANNEL, Cause
-from control_core.monitor.online import OnlineMonitor
+from control_core.monitor.online import OnlineMonitor, monitor_values
 from control_core.monitor.predictor import StackedPredictor
 from control_core.ops import FloatOps
 from control_core.plant.base import Plant
@@ -274,17 +274,11 @@ class LineTick:
         ctl = self.ctl
         tau_u, tau_r = ctl.step(sample.counts_u, sample.counts_r, sample.loadcell_n, t_sp, v_sp, a_sp,
                                 1.0 if running else 0.0)
-        values = {"tension_meas_n": sample.loadcell_n, "omega_u_rad_s": ctl.omega_u_meas,
-                  "omega_r_rad_s": ctl.omega_r_meas,
-                  "tension_ref_n": t_sp, "line_speed_ref_m_s": v_sp, "omega_u_ref_rad_s": ctl.omega_ref_u,
-                  "omega_r_ref_rad_s": ctl.omega_ref_r, "tau_u_n_m": tau_u, "tau_r_n_m": tau_r,
-                  "radius_u_m": ctl.radius_u, "radius_r_m": ctl.radius_r, "tension_est_n": ctl.tension_est}
-        if running:
-            tripped = self.monitor.step(k - self.run_t0_tick, values, counts_u=sample.counts_u,
-                                        counts_r=sample.counts_r, transport_a=abs(v_sp) * self.inv_len,
-                                        rate_est_n_s=ctl.rate_estimate())
-            if tripped:
-                self.trip(int(self.monitor.detector.cause), values)
+        values: dict[str, float] | None = None
+        if running and self.monitor.observe(k - self.run_t0_tick, ctl, sample.loadcell_n, sample.counts_u,
+                                            sample.counts_r, t_sp, v_sp, tau_u, tau_r, self.inv_len):
+            values = monitor_values(ctl, sample.loadcell_n, t_sp, v_sp, tau_u, tau_r)
+            self.trip(int(self.monitor.detector.cause), values)
         # safety gate: nothing but RUNNING/STOPPING may drive the rolls
         if self.state not in (LineState.RUNNING, LineState.STOPPING):
             tau_u = tau_r = 0.0
@@ -306,32 +300,19 @@ class LineTick:
 
     def _fill(self, k: int, y: float, t_sp: float, v_sp: float, tau_u: float, tau_r: float, lateness_us: float,
               compute_us: float) -> None:
-        r, c, det = self.record, self.ctl, self.monitor.detector
-        r["tick"] = k
-        r["t_s"] = k * self.cfg.dt_s
-        r["tension_meas_n"] = y
-        r["tension_est_n"] = c.tension_est
-        r["tension_ref_n"] = t_sp
+        """Write this tick's record in one assignment (field order of ``TELEMETRY_DTYPE``)."""
+        c, det = self.ctl, self.monitor.detector
         st = getattr(self.plant, "state", None)
-        r["tension_true_n"] = st.tension_n(FloatOps) if st is not None else math.nan
-        r["omega_u_rad_s"] = c.omega_u_meas
-        r["omega_r_rad_s"] = c.omega_r_meas
-        r["omega_u_ref_rad_s"] = c.omega_ref_u
-        r["omega_r_ref_rad_s"] = c.omega_ref_r
-        r["tau_u_n_m"] = tau_u
-        r["tau_r_n_m"] = tau_r
-        r["radius_u_m"] = c.radius_u
-        r["radius_r_m"] = c.radius_r
-        r["line_speed_ref_m_s"] = v_sp
-        r["residual_tension_n"], r["residual_omega_u_rad_s"], r["residual_omega_r_rad_s"] = det.residual
-        r["threshold_tension_n"], r["threshold_omega_u_rad_s"], r["threshold_omega_r_rad_s"] = det.threshold
-        r["state"] = int(self.state)
-        r["fault_bits"] = (1 << self.trip_code) if 0 < self.trip_code < 32 else 0
-        r["compute_us"] = compute_us
-        r["lateness_us"] = lateness_us
         in_run = self.state in (LineState.RUNNING, LineState.STOPPING) or (
             self.state is LineState.TRIPPED and k - self.trip_tick < POST_TRIP_S / self.cfg.dt_s)
-        r["run_id"] = self.run_id if in_run else 0
+        res, th = det.residual, det.threshold
+        self.record[()] = (
+            k, k * self.cfg.dt_s, y, c.tension_est, t_sp,
+            st.tension_n(FloatOps) if st is not None else math.nan,
+            c.omega_u_meas, c.omega_r_meas, c.omega_ref_u, c.omega_ref_r, tau_u, tau_r, c.radius_u, c.radius_r,
+            v_sp, res[0], res[1], res[2], th[0], th[1], th[2], int(self.state),
+            (1 << self.trip_code) if 0 < self.trip_code < 32 else 0, compute_us, lateness_us,
+            self.run_id if in_run else 0)
 
     def _publish_idle(self, k: int, lateness_us: float, compute_us: float) -> None:
         self.record["tick"] = k

@@ -147,3 +147,17 @@ def test_fault_injection_is_refused_on_hardware_and_idle_writes_zero() -> None:
 
 def test_recipe_is_validated_like_everywhere_else() -> None:
     assert parse_recipe(_short_recipe()).name == "short"
+
+
+def test_published_record_carries_this_ticks_values_in_the_right_fields() -> None:
+    t, recs = _tick()
+    t.start({"recipe": _short_recipe(10.0), "run_id": 4})
+    for _ in range(1500):
+        t.step()
+    r = recs[-1]
+    assert r["tick"] == 1499 and r["t_s"] == pytest.approx(1.499)
+    assert r["tension_ref_n"] == t.last_sp[0] and r["line_speed_ref_m_s"] == t.last_sp[1]
+    assert r["omega_u_ref_rad_s"] == t.ctl.omega_ref_u and r["omega_r_ref_rad_s"] == t.ctl.omega_ref_r
+    assert r["radius_r_m"] == t.ctl.radius_r and r["tension_est_n"] == t.ctl.tension_est
+    assert r["tension_true_n"] == pytest.approx(1.0, abs=0.05)
+    assert r["state"] == LineState.RUNNING and r["run_id"] == 4 and r["fault_bits"] == 0
