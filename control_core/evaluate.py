@@ -59,11 +59,11 @@ class MonitorFactory:
         return PcaMonitor(self.baseline, n, self.settings.consecutive)
 
 
-def default_settings(predictor: StackedPredictor | None) -> DetectorSettings:
+def default_settings(predictor: StackedPredictor | None, rules: bool = True) -> DetectorSettings:
     m, lim = Monitor(), Limits()
     return DetectorSettings(z=m.z, consecutive=m.consecutive_samples, web_break_tension_n=lim.web_break_tension_n,
                             web_break_ticks=max(1, round(lim.web_break_delay_s / P.CONTROL_DT_S)),
-                            gpr_enabled=predictor is not None, nominal=P.PlantParams())
+                            gpr_enabled=predictor is not None, nominal=P.PlantParams(), rules=rules)
 
 
 def _run_batch(plans: list[SessionPlan], duration_s: float, mismatch: float, factory: MonitorFactory,
@@ -109,13 +109,13 @@ def _run_batch(plans: list[SessionPlan], duration_s: float, mismatch: float, fac
 
 def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mismatch: float = 0.1,
              detector: str = "gpr", predictor: StackedPredictor | None = None, baseline: Any = None,
-             kinds: tuple[str, ...] = FAULT_KINDS, batch_sessions: int = 60,
+             kinds: tuple[str, ...] = FAULT_KINDS, batch_sessions: int = 60, rules: bool = True,
              progress: Callable[[float, str], None] | None = None) -> dict[str, Any]:
     """Run the evaluation and return the JSON of ``r2r evaluate`` (see the module docstring)."""
     report = progress or (lambda f, m: None)
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    factory = MonitorFactory(detector, predictor, default_settings(predictor), baseline)
+    factory = MonitorFactory(detector, predictor, default_settings(predictor, rules), baseline)
     dt = P.CONTROL_DT_S
     # --- healthy -------------------------------------------------------------------------------
     n_healthy = max(1, math.ceil(healthy_hours * 3600.0 / HEALTHY_SESSION_S))
@@ -174,7 +174,7 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
         }
         report(0.5 + 0.5 * (j + 1) / len(kinds), f"fault trials: {kind}")
     wall = time.perf_counter() - t0
-    return {"detector": detector, "healthy_hours": healthy_hours, "false_trips": false_trips,
+    return {"detector": detector, "rules": rules, "healthy_hours": healthy_hours, "false_trips": false_trips,
             "false_trip_causes": false_causes,
             "false_trip_rate_per_hour": false_trips / healthy_hours if healthy_hours > 0 else None,
             "mismatch": mismatch, "seed": seed, "faults": faults_out, "wall_s": round(wall, 2)}

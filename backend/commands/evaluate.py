@@ -20,6 +20,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--preset", choices=["rich", "paper"], default="rich", help="shipped model to use")
     p.add_argument("--monitor-model", default=None, metavar="NPZ", help="trained monitor file")
     p.add_argument("--detector", choices=["gpr", "pca", "threshold"], default="gpr")
+    p.add_argument("--no-rules", action="store_true",
+                   help="GPR residual tests alone, without the rule-based checks (to see what the models add)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
@@ -47,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
             sys.stderr.flush()
 
     res = evaluate(healthy_hours=args.healthy_hours, trials=args.trials, seed=args.seed, mismatch=args.mismatch,
-                   detector=args.detector, predictor=predictor, baseline=baseline, progress=progress)
+                   detector=args.detector, predictor=predictor, baseline=baseline, progress=progress,
+                   rules=not args.no_rules)
     if sys.stderr.isatty():
         sys.stderr.write("\n")
     res["preset"] = args.preset if args.detector == "gpr" else None

@@ -115,6 +115,7 @@ class DetectorSettings:
     web_break_ticks: int = 2
     gpr_enabled: bool = True
     nominal: Any = None  # PlantParams of the controller (enables the torque-plausibility rule)
+    rules: bool = True  # False: the GPR residual tests alone (for comparing what the models contribute)
 
 
 def isolate(cause: int, e_t: float, e_u: float, e_r: float, y_n: float, web_break_n: float) -> str:
@@ -210,6 +211,8 @@ class Detector:
             fire[Cause.GPR_TENSION] = self.n_gpr[0] >= s.consecutive
             fire[Cause.GPR_OMEGA_U] = self.n_gpr[1] >= s.consecutive
             fire[Cause.GPR_OMEGA_R] = self.n_gpr[2] >= s.consecutive
+        if not s.rules:
+            return self._latch(k, fire, armed, y_n)
         # --- web break ---------------------------------------------------------------------------
         low = (y_n < s.web_break_tension_n) * (tension_ref_n >= s.web_break_tension_n + WEB_BREAK_MARGIN_N)
         self.n_web = (self.n_web + 1.0) * low
@@ -263,7 +266,11 @@ class Detector:
         # --- torque plausibility ----------------------------------------------------------------------
         if torque is not None and s.nominal is not None:
             self._torque_rule(fire, omega_u, omega_r, torque)
-        # --- first-out latch (list index = cause = priority) ---------------------------------------
+        return self._latch(k, fire, armed, y_n)
+
+    def _latch(self, k: int, fire: list[Any], armed: float, y_n: Any) -> Any:
+        """First-out latch (list index = cause = priority); returns the latched-trip flag."""
+        ops = self.ops
         if not self.batched and not any(fire):
             return self.tripped
         new_cause: Any = 0.0 * self.cause

@@ -8,8 +8,10 @@
 Watchdogs: the supervisor beats the status block; if its heartbeat does not move for
 ``--supervisor-timeout`` seconds while a run is active the worker trips the line (zero torque). The
 supervisor in turn watches the worker's heartbeat. ``--max-misses`` consecutive deadline misses trip
-the line too. On every exit path the plant's outputs are zeroed and closed; the creator unlinks the
-segments on a clean exit, and the supervisor's ``shm.cleanup`` removes them after a SIGKILL.
+the line too (default 5 on QUANSER; off on the simulator, where a late tick only delays simulated
+time — misses are still counted and published). On every exit path the plant's outputs are zeroed
+and closed; the creator unlinks the segments on a clean exit, and the supervisor's ``shm.cleanup``
+removes them after a SIGKILL.
 """
 
 from __future__ import annotations
@@ -67,7 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--capacity", type=int, default=65_536, help="telemetry ring slots (65,536 = 65 s)")
     p.add_argument("--model", default=None, help="monitor model file (default: the shipped one)")
     p.add_argument("--supervisor-timeout", type=float, default=0.5, metavar="S")
-    p.add_argument("--max-misses", type=int, default=5, help="consecutive deadline misses that trip")
+    p.add_argument("--max-misses", type=int, default=None,
+                   help="consecutive deadline misses that trip the line (default: 5 on quanser; 0 = off, the "
+                   "default on the simulator, whose physics advances with the tick and cannot be hurt by a late one)")
     p.add_argument("--max-ticks", type=int, default=0, help="stop after this many ticks (0 = run forever)")
     return p
 
@@ -77,6 +81,8 @@ class Worker:
         from control_core.monitor.store import resolve_model
 
         self.args = args
+        if args.max_misses is None:
+            args.max_misses = 5 if args.plant == "quanser" else 0
         names = segment_names(args.prefix)
         self.names = names
         self.ring = TelemetryRing.create(names.ring, args.capacity)
@@ -168,7 +174,8 @@ class Worker:
                             LineState.RUNNING, LineState.STOPPING):
                         self.tick.trip(RuntimeCause.SUPERVISOR_LOST)
                     self._publish_status()
-                if getattr(self.pacer, "consecutive_misses", 0) >= self.args.max_misses and self.tick.state in (
+                if self.args.max_misses and getattr(self.pacer, "consecutive_misses", 0) >= self.args.max_misses \
+                        and self.tick.state in (
                         LineState.RUNNING, LineState.STOPPING):
                     self.tick.trip(RuntimeCause.DEADLINE)
                 compute_us = (time.perf_counter_ns() - t0) / 1e3

@@ -38,8 +38,7 @@ def _attach(prefix: str, deadline_s: float = 30.0) -> tuple[StatusBlock, Command
 
 def test_worker_runs_a_recipe_and_trips_on_a_yarn_break() -> None:
     prefix = f"r2rtw{os.getpid()}"
-    # a shared test machine stalls for milliseconds at times: this test is about the data path, not pacing
-    proc = _spawn(prefix, "--supervisor-timeout", "5", "--max-misses", "1000000")
+    proc = _spawn(prefix, "--supervisor-timeout", "5")
     status, commands, ring = _attach(prefix)
     try:
         r = builtin_recipe("paper-fig8").model_dump(mode="json")
