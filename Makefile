@@ -5,7 +5,7 @@ BIN     = $(VENV)/bin
 R2R_PORT ?= 8000
 STAMP   = $(VENV)/.installed
 
-.PHONY: run test test-slow lint typecheck install clean bench
+.PHONY: run test test-slow lint typecheck install clean bench models
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,3 +35,8 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+
+# Regenerate the monitor models shipped in control_core/models (the 900k-sample healthy dataset, ~1.5 min each).
+models: $(STAMP)
+	$(BIN)/r2r train --preset rich --out control_core/models/monitor-rich.npz
+	$(BIN)/r2r train --preset paper --out control_core/models/monitor-paper.npz

@@ -3,8 +3,11 @@
 Nothing is built at import time. The factory wires the engine (no connection yet), the services and
 the routers; the lifespan, when the server starts, resolves the signing key, applies the migrations
 (``alembic upgrade head``), seeds the built-in recipes, creates the first admin if there are no
-users, and marks runs a crash left ``running`` as ``aborted``. The control worker will be spawned
-and supervised here too; until then the line is a ``NoWorkerLineService``.
+users, and marks runs a crash left ``running`` as ``aborted``; then it starts the control worker
+(:class:`~backend.services.supervisor.Supervisor`), the telemetry recorder and the worker-backed line
+service. On exit it stops them in the reverse order: the worker gets SIGTERM (SIGKILL after a
+timeout), the recorder writes what is left of the ring, a run still active is ended ``aborted``.
+A test may inject its own ``line`` service instead; then no worker is started.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from backend import __version__
 from backend.api import API_PREFIX
 from backend.api.errors import install_error_handlers
 from backend.api.router import api_routes, include_routers
+from backend.api.stream import start_stream_hub
 from backend.context import AppContext
 from backend.db.migrate import head_revision, upgrade_head
 from backend.db.session import make_engine, make_sessionmaker, url_kind
@@ -33,10 +37,13 @@ from backend.middleware.audit import AuditMiddleware
 from backend.middleware.metrics import MetricsMiddleware
 from backend.services import bootstrap
 from backend.services.auth import Authenticator
-from backend.services.line import LineService, NoWorkerLineService
+from backend.services.line import LineService
+from backend.services.line_worker import WorkerLineService
 from backend.services.metrics import HttpMetrics, Registry
 from backend.services.passwords import Passwords
 from backend.services.ratelimit import SlidingWindowLimiter
+from backend.services.recorder import Recorder
+from backend.services.supervisor import Supervisor, WorkerConfig
 from backend.services.tokens import TokenSigner
 from backend.settings import Settings, resolve_secret_key
 
@@ -99,24 +106,53 @@ class R2RApp(FastAPI):
         return self.openapi_schema
 
 
+def start_worker(ctx: AppContext) -> None:
+    """Spawn the control worker and start the recorder (blocking; run in a thread, after ``startup``)."""
+    if ctx.supervisor is not None and ctx.recorder is not None:
+        ctx.supervisor.start()
+        ctx.recorder.start()
+
+
+def stop_worker(ctx: AppContext) -> None:
+    """Worker down (SIGTERM, then SIGKILL), recorder drained, an active run ended ``aborted``."""
+    if ctx.supervisor is not None:
+        ctx.supervisor.shutdown()
+    if ctx.recorder is not None:
+        ctx.recorder.stop()
+    if isinstance(ctx.line, WorkerLineService):
+        ctx.line.shutdown()
+
+
 def create_app(settings: Settings, *, line: LineService | None = None,
                passwords: Passwords | None = None) -> FastAPI:
-    """The service for ``settings``. ``line`` replaces the line service (the worker integration, test
-    fakes); ``passwords`` the password hasher (tests use a cheap one)."""
+    """The service for ``settings``: by default the line is the supervised control worker on
+    ``settings.plant`` (``sim`` or ``quanser``). ``line`` replaces it (test fakes, or
+    ``NoWorkerLineService`` for an app without a worker); ``passwords`` the password hasher (tests use
+    a cheap one)."""
     engine = make_engine(settings.database_url)
     registry = Registry()
-    ctx = AppContext(settings=settings, engine=engine, sessions=make_sessionmaker(engine),
+    sessions = make_sessionmaker(engine)
+    supervisor = recorder = None
+    if line is None:
+        supervisor = Supervisor(WorkerConfig(plant=settings.plant, log_path=settings.data_dir / "worker.log"))
+        recorder = Recorder(sessions, supervisor)
+        line = WorkerLineService(sessions, supervisor, recorder, plant=settings.plant)
+    ctx = AppContext(settings=settings, engine=engine, sessions=sessions,
                      passwords=passwords or Passwords(),
                      login_limiter=SlidingWindowLimiter(settings.login_rate_limit, settings.login_rate_window_s),
-                     line=line or NoWorkerLineService(settings.plant), registry=registry,
-                     http_metrics=HttpMetrics(registry))
+                     line=line, registry=registry,
+                     http_metrics=HttpMetrics(registry), supervisor=supervisor, recorder=recorder)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await anyio.to_thread.run_sync(startup, ctx)
+        await anyio.to_thread.run_sync(start_worker, ctx)
+        stream_hub = await start_stream_hub(app)  # live-data WebSocket hub (backend/services/stream.py)
         try:
             yield
         finally:
+            await stream_hub.stop()
+            await anyio.to_thread.run_sync(stop_worker, ctx)
             engine.dispose()
 
     app = R2RApp(title="R2R Supervisor", version=__version__, lifespan=lifespan,

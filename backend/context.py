@@ -12,6 +12,8 @@ from backend.services.line import LineService
 from backend.services.metrics import HttpMetrics, Registry
 from backend.services.passwords import Passwords
 from backend.services.ratelimit import SlidingWindowLimiter
+from backend.services.recorder import Recorder
+from backend.services.supervisor import Supervisor
 from backend.settings import Settings
 
 
@@ -26,6 +28,9 @@ class AppContext:
     registry: Registry
     http_metrics: HttpMetrics
     db_head: str | None = None
+    supervisor: Supervisor | None = None
+    """The control-worker supervisor (None when the app runs without a worker, e.g. an injected line)."""
+    recorder: Recorder | None = None
     _auth: Authenticator | None = field(default=None, repr=False)
 
     @property

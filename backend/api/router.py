@@ -19,10 +19,11 @@ from backend.api import (
     models,
     recipes,
     runs,
+    stream,
     users,
 )
 
-MODULES = (health, auth, users, api_keys, recipes, line, runs, alarms, audit, models, jobs, metrics)
+MODULES = (health, auth, users, api_keys, recipes, line, runs, alarms, audit, models, jobs, metrics, stream)
 
 
 def include_routers(app: FastAPI) -> None:

@@ -14,8 +14,28 @@ class DbStatus(Public):
     detail: str | None = None
 
 
+class RecorderStatus(Public):
+    """The telemetry recorder (``backend.services.recorder.RecorderStats``); counts since start-up."""
+
+    attached: bool
+    generation: int
+    lag_records: int
+    pending_records: int
+    stored_records: int
+    stored_blocks: int
+    stored_bytes: int
+    skipped_records: int
+    dropped_records: int
+    db_errors: int
+    last_error: str | None
+    throughput_records_s: float
+    last_write_ms: float
+    last_flush_age_s: float | None
+
+
 class Health(Public):
     status: Literal["ok", "degraded", "error"]
     worker: WorkerStatus
     db: DbStatus
     version: str
+    recorder: RecorderStatus | None = None

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import datetime as dt
 from typing import Literal
 
 from pydantic import Field, model_validator
@@ -15,6 +16,16 @@ class WorkerStatus(Public):
     tick: int | None
     lateness_us_p99: float | None
     detail: str | None = None
+    compute_us_p99: float | None = None
+    deadline_misses: int | None = None
+    generation: int | None = Field(None, description="bumped at every worker (re)start")
+
+
+class TripStatus(Public):
+    kind: str = Field(description="stable alarm kind of the first-out cause, e.g. yarn_break, worker_lost")
+    cause: str = Field(description="the first-out cause in operator words")
+    at: dt.datetime
+    code: int | None = Field(None, description="the worker's first-out code (None: a supervisor-level trip)")
 
 
 class LineStatus(Public):
@@ -27,6 +38,7 @@ class LineStatus(Public):
     setpoints: dict[str, float]
     worker: WorkerStatus
     detail: str | None
+    trip: TripStatus | None = None
 
 
 class StartRequest(Strict):

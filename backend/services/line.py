@@ -1,16 +1,17 @@
 """The line: one interface the line endpoints call, whatever runs the plant.
 
 The control worker (``control_core.runtime``) owns the line state; the backend only reads it and
-queues commands. :class:`LineService` is that boundary. Until the worker is integrated the app uses
-:class:`NoWorkerLineService`, which says so honestly: state ``idle`` with no worker, and every
-command refused with 409 ``control worker not running``. No run is ever created by it.
+queues commands. :class:`LineService` is that boundary; ``backend.services.line_worker`` implements it
+against the supervised worker. :class:`NoWorkerLineService` is the line with no worker at all (tests,
+tools): state ``idle``, and every command refused with 409 ``control worker not running``.
 
-States the worker will report (documented in docs/API.md): ``idle``, ``starting``, ``running``,
+States (documented in docs/API.md): ``idle``, ``starting``, ``running``,
 ``stopping``, ``tripped`` (latched until reset), ``estopped``.
 """
 
 from __future__ import annotations
 
+import datetime as dt
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -39,6 +40,20 @@ class WorkerHealth:
     tick: int | None = None
     lateness_us_p99: float | None = None
     detail: str | None = None
+    compute_us_p99: float | None = None
+    deadline_misses: int | None = None
+    generation: int | None = None
+
+
+@dataclass(frozen=True)
+class TripInfo:
+    """A latched trip: first-out ``code`` (worker codes; None for supervisor-level trips such as a
+    lost worker), stable alarm ``kind``, the ``cause`` in operator words, and when it latched."""
+
+    kind: str
+    cause: str
+    at: dt.datetime
+    code: int | None = None
 
 
 @dataclass(frozen=True)
@@ -52,6 +67,7 @@ class LineSnapshot:
     trip_cause: str | None = None
     setpoints: dict[str, float] = field(default_factory=dict)
     detail: str | None = None
+    trip: TripInfo | None = None
 
 
 @dataclass(frozen=True)

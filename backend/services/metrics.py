@@ -1,20 +1,36 @@
 """A minimal Prometheus registry and text exposition (format 0.0.4), with no dependency.
 
-Only what the service needs: counters and histograms with labels, rendered as::
+Only what the service needs: counters and histograms with labels, and gauges read when scraped,
+rendered as::
 
     # HELP r2r_http_requests_total HTTP requests by route and status.
     # TYPE r2r_http_requests_total counter
     r2r_http_requests_total{method="GET",route="/api/v1/line",status="200"} 3
+
+Any part of the service adds a gauge without touching this module::
+
+    ctx.registry.register_gauge("r2r_recorder_lag_records", "Records published but not yet stored.",
+                                lambda: recorder.lag_records)
+
+The function runs at every scrape, on the event loop: it must be cheap and must not block (read a
+number another thread keeps up to date). ``None`` means "no value now" (the sample is left out); an
+exception is logged and counted in ``r2r_metrics_gauge_errors_total``, never fails ``/metrics``.
 """
 
 from __future__ import annotations
 
+import logging
 import math
+import re
 import threading
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
+log = logging.getLogger(__name__)
+
 LabelValues = tuple[str, ...]
+GaugeFn = Callable[[], float | None]
+METRIC_NAME_RE = re.compile(r"^[a-zA-Z_:][a-zA-Z0-9_:]*$")
 
 M = TypeVar("M", "Counter", "Histogram", "Gauge")
 
@@ -96,29 +112,48 @@ class Histogram:
 class Gauge:
     """A value read when scraped (``fn`` is called at render time)."""
 
-    def __init__(self, name: str, help_text: str, fn: Callable[[], float | None]) -> None:
-        self.name, self.help, self._fn = name, help_text, fn
+    def __init__(self, name: str, help_text: str, fn: GaugeFn, on_error: Callable[[], None] = lambda: None) -> None:
+        self.name, self.help, self._fn, self._on_error = name, help_text, fn, on_error
 
     def render(self) -> list[str]:
-        value = self._fn()
         out = [f"# HELP {self.name} {self.help}", f"# TYPE {self.name} gauge"]
-        if value is not None:
-            out.append(f"{self.name} {_num(value)}")
+        try:
+            value = self._fn()
+            if value is not None and math.isfinite(float(value)):
+                out.append(f"{self.name} {_num(float(value))}")
+        except Exception:  # a broken gauge must not take /metrics down with it
+            log.exception("gauge %s failed", self.name)
+            self._on_error()
         return out
 
 
 class Registry:
     def __init__(self) -> None:
         self._metrics: list[Counter | Histogram | Gauge] = []
+        self._names: set[str] = set()
+        self.gauge_errors = Counter("r2r_metrics_gauge_errors_total", "Gauge functions that raised when scraped.")
+        self._names.add(self.gauge_errors.name)
 
     def add(self, metric: M) -> M:
+        """Add ``metric``; its name must be a valid Prometheus name not used yet (ValueError)."""
+        if not METRIC_NAME_RE.fullmatch(metric.name):
+            raise ValueError(f"metric name {metric.name!r} is invalid: use [a-zA-Z_:][a-zA-Z0-9_:]*")
+        if metric.name in self._names:
+            raise ValueError(f"metric {metric.name!r} is already registered")
+        self._names.add(metric.name)
         self._metrics.append(metric)
         return metric
+
+    def register_gauge(self, name: str, help_text: str, fn: GaugeFn) -> Gauge:
+        """Expose ``fn()`` as the gauge ``name`` (see the module docstring); returns the gauge."""
+        return self.add(Gauge(name, help_text, fn, on_error=self.gauge_errors.inc))
 
     def render(self) -> str:
         lines: list[str] = []
         for m in self._metrics:
             lines.extend(m.render())
+        if self.gauge_errors.value():
+            lines.extend(self.gauge_errors.render())
         return "\n".join(lines) + "\n"
 
 

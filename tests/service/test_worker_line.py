@@ -144,6 +144,23 @@ def test_a_run_to_completion_is_recorded_sample_for_sample(server: Server) -> No
     assert health["recorder"]["skipped_records"] == 0 and health["recorder"]["dropped_records"] == 0
 
 
+def test_setpoint_and_stop_go_to_the_worker_and_its_refusals_come_back_as_409(server: Server) -> None:
+    s = server
+    assert s.post("/api/v1/line/setpoint", {"tension_n": 1.2}).json()["detail"] == \
+        "setpoint change refused: the line is idle"
+    run_id = s.post("/api/v1/line/start", {"recipe": "paper-fig8"}).json()["run_id"]
+    s.wait_line("running", 2.0)
+    r = s.post("/api/v1/line/setpoint", {"tension_n": 6.0})  # the load cell allows it, paper-fig8 does not
+    assert r.status_code == 409 and "tension_high_n" in r.json()["detail"], r.text
+    r = s.post("/api/v1/line/setpoint", {"tension_n": 1.2})
+    assert r.status_code == 202 and s.line()["setpoints"]["tension_n"] == 1.2
+    assert s.post("/api/v1/line/stop").status_code == 202
+    assert s.line()["state"] in ("running", "stopping")
+    run = s.wait_run(run_id, "stopped", 10.0)
+    assert run["summary"]["end"] == "stopped" and run["trip_cause"] is None
+    assert s.post("/api/v1/line/stop").json()["detail"] == "stop refused: the line is idle"
+
+
 def test_a_killed_worker_trips_the_line_aborts_the_run_and_reset_starts_a_new_one(server: Server) -> None:
     s = server
     before = s.health()["worker"]

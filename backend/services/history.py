@@ -1,0 +1,293 @@
+"""Stored telemetry of a run: window queries, min/max downsampling, CSV, summary metrics.
+
+Reads what :mod:`backend.services.recorder` wrote (blocks of consecutive ticks, see its docstring).
+Time in a query is **run time**: ``t_s`` = seconds since the run's first recorded tick
+(``(tick - first_tick) · 1 ms``); ``tick`` is the worker's own tick counter.
+
+Downsampling rule (``resolution=auto``, when the window holds more than ``max_points`` samples):
+the window's ``N`` samples, in tick order, are cut into ``nb = ceil(N / s)`` consecutive buckets of
+``s = ceil(N / (max_points // 2))`` samples (the last one may be shorter). Each bucket gives exactly
+two points. For every signal column independently, point ``2b`` is the bucket's minimum or maximum,
+whichever occurs first in time, and point ``2b + 1`` the other one (the first occurrence of each when
+values repeat; a NaN counts as the extreme, so missing data shows). ``tick`` and ``t_s`` at those two
+points are the bucket's first and last sample. So every spike of every column is in the answer, in
+time order, and at most ``max_points`` points come back. A window of at most ``max_points`` samples is
+returned as it is (every sample), as is any window with ``resolution=raw`` (at most
+:data:`RAW_MAX_SAMPLES` samples).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any, Final
+
+import numpy as np
+from sqlalchemy import Text, select, type_coerce
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.db.models import TelemetryBlock
+from backend.errors import FieldError
+from backend.services.recorder import BLOCK_RECORDS, COLUMNS, DT_S, decode_columns
+from control_core.runtime.telemetry import LineState
+
+RAW_MAX_SAMPLES: Final = 100_000
+"""Most samples a ``resolution=raw`` window may hold (100 s at 1 kHz); CSV export has no limit."""
+MAX_POINTS_MIN: Final = 2
+MAX_POINTS_MAX: Final = 20_000
+OUTPUT_COLUMNS: Final[tuple[str, ...]] = tuple(name for name, _ in COLUMNS if name != "run_id")
+"""Every stored column except ``run_id`` (constant within a run), ``tick`` and ``t_s`` first."""
+_ACTIVE_STATES: Final = (int(LineState.STARTING), int(LineState.RUNNING), int(LineState.STOPPING))
+
+
+class WindowError(FieldError):
+    """A telemetry query parameter is out of range (→ 422 naming ``field`` and ``limit``)."""
+
+    def __init__(self, field: str, message: str, value: object = None, limit: dict[str, Any] | None = None) -> None:
+        super().__init__(field, message, value)
+        self.limit = limit or {}
+
+
+@dataclass(frozen=True)
+class Extent:
+    """Where a run's stored ticks lie: ``origin_tick`` is run time 0; ``end_tick`` is exclusive."""
+
+    origin_tick: int
+    end_tick: int
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_tick - self.origin_tick) * DT_S
+
+
+@dataclass(frozen=True)
+class Window:
+    """Columns of a window; ``samples`` = records in the window, ``bucket_samples`` 1 when raw."""
+
+    columns: dict[str, np.ndarray]
+    samples: int
+    bucket_samples: int
+
+    @property
+    def points(self) -> int:
+        return len(self.columns["tick"])
+
+
+def extent(session: Session, run_id: int) -> Extent | None:
+    """The run's stored tick range, or None if nothing is stored."""
+    first = session.execute(select(TelemetryBlock.first_tick, TelemetryBlock.t0_s)
+                            .where(TelemetryBlock.run_id == run_id).order_by(TelemetryBlock.first_tick)
+                            .limit(1)).first()
+    if first is None:
+        return None
+    last = session.execute(select(TelemetryBlock.first_tick, TelemetryBlock.n).where(TelemetryBlock.run_id == run_id)
+                           .order_by(TelemetryBlock.first_tick.desc()).limit(1)).one()
+    return Extent(int(first[0]) - round(first[1] / DT_S), int(last[0]) + int(last[1]))
+
+
+def parse_columns(spec: str | None) -> tuple[str, ...]:
+    """``"tension_meas_n,tension_ref_n"`` → those columns plus ``tick`` and ``t_s``; None → all."""
+    if spec is None or not spec.strip():
+        return OUTPUT_COLUMNS
+    asked = [c.strip() for c in spec.split(",") if c.strip()]
+    unknown = [c for c in asked if c not in OUTPUT_COLUMNS]
+    if unknown:
+        raise WindowError("columns", f"unknown column(s) {', '.join(unknown)}; known: {', '.join(OUTPUT_COLUMNS)}",
+                          spec)
+    return tuple(dict.fromkeys(["tick", "t_s", *asked]))
+
+
+def tick_range(ext: Extent, from_s: float, to_s: float | None) -> tuple[int, int]:
+    """``[lo, hi)`` ticks of the window ``[from_s, to_s]`` (run time, both ends included)."""
+    if to_s is not None and to_s < from_s:
+        raise WindowError("to_s", f"must be ≥ from_s = {from_s}", to_s, {"ge": from_s})
+    lo = ext.origin_tick + math.ceil(from_s / DT_S - 1e-6)
+    hi = ext.end_tick if to_s is None else min(ext.end_tick, ext.origin_tick + math.floor(to_s / DT_S + 1e-6) + 1)
+    return lo, max(lo, hi)
+
+
+def _overlapping(lo: int, hi: int) -> Any:
+    return ((TelemetryBlock.first_tick > lo - BLOCK_RECORDS) & (TelemetryBlock.first_tick < hi)
+            & (TelemetryBlock.first_tick + TelemetryBlock.n > lo))
+
+
+def count_samples(session: Session, run_id: int, lo: int, hi: int) -> int:
+    """Samples stored in ``[lo, hi)`` (from the block headers; nothing is decompressed)."""
+    rows = session.execute(select(TelemetryBlock.first_tick, TelemetryBlock.n)
+                           .where((TelemetryBlock.run_id == run_id) & _overlapping(lo, hi))).all()
+    return sum(max(0, min(f + n, hi) - max(f, lo)) for f, n in rows)
+
+
+def iter_blocks(session: Session, run_id: int, lo: int, hi: int, columns: Sequence[str],
+                origin_tick: int) -> Iterator[dict[str, np.ndarray]]:
+    """The window's samples block by block (tick order), ``t_s`` already in run time."""
+    stored = [c for c in columns if c != "t_s"] + (["tick"] if "tick" not in columns else [])
+    # ``columns`` as its JSON text: it is the same list in nearly every block, so parse it once
+    q = (select(TelemetryBlock.first_tick, TelemetryBlock.n, type_coerce(TelemetryBlock.columns, Text),
+                TelemetryBlock.data)
+         .where((TelemetryBlock.run_id == run_id) & _overlapping(lo, hi)).order_by(TelemetryBlock.first_tick))
+    layouts: dict[str, list[list[str]]] = {}
+    for first, n, cols_json, data in session.execute(q).yield_per(64):
+        cols = cols_json if not isinstance(cols_json, str) else layouts.get(cols_json)
+        if cols is None:
+            cols = layouts[cols_json] = json.loads(cols_json)
+        block = decode_columns(data, n, cols, stored)
+        a, b = max(lo, first) - first, min(hi, first + n) - first
+        ticks = block["tick"][a:b]
+        out: dict[str, np.ndarray] = {}
+        for c in columns:
+            if c == "t_s":
+                out[c] = np.round((ticks - origin_tick) * DT_S, 6)
+            elif c in block:
+                out[c] = block[c][a:b]
+            else:  # a column added to the record after this block was written
+                out[c] = np.full(b - a, np.nan)
+        yield out
+
+
+def load(session: Session, run_id: int, lo: int, hi: int, columns: Sequence[str],
+         origin_tick: int) -> dict[str, np.ndarray]:
+    parts = list(iter_blocks(session, run_id, lo, hi, columns, origin_tick))
+    if not parts:
+        return {c: np.zeros(0, dtype=np.int64 if c == "tick" else np.float64) for c in columns}
+    return {c: np.concatenate([p[c] for p in parts]) for c in columns}
+
+
+def _pairs(m: np.ndarray, time_like: bool) -> np.ndarray:
+    """Bucket rows of ``m`` (shape nb × s) → 2·nb points (see the module docstring)."""
+    out = np.empty(2 * m.shape[0], dtype=m.dtype)
+    if time_like:
+        out[0::2], out[1::2] = m[:, 0], m[:, -1]
+        return out
+    imin, imax = m.argmin(axis=1), m.argmax(axis=1)
+    rows = np.arange(m.shape[0])
+    out[0::2] = m[rows, np.minimum(imin, imax)]
+    out[1::2] = m[rows, np.maximum(imin, imax)]
+    return out
+
+
+def minmax(columns: dict[str, np.ndarray], max_points: int) -> tuple[dict[str, np.ndarray], int]:
+    """Downsample to at most ``max_points`` points by min/max per bucket; returns (columns, bucket size)."""
+    n = len(columns["tick"])
+    if n <= max_points:
+        return columns, 1
+    s = math.ceil(n / (max_points // 2))
+    full = (n // s) * s
+    out = {}
+    for name, col in columns.items():
+        time_like = name in ("tick", "t_s")
+        parts = [_pairs(col[:full].reshape(-1, s), time_like)]
+        if full < n:
+            parts.append(_pairs(col[full:].reshape(1, -1), time_like))
+        out[name] = np.concatenate(parts)
+    return out, s
+
+
+def window(session: Session, run_id: int, *, from_s: float, to_s: float | None, max_points: int,
+           raw: bool, columns: Sequence[str]) -> Window:
+    """The window as the telemetry endpoint serves it (WindowError for a raw window that is too big)."""
+    ext = extent(session, run_id)
+    if ext is None:
+        return Window(load(session, run_id, 0, 0, columns, 0), 0, 1)
+    lo, hi = tick_range(ext, from_s, to_s)
+    samples = count_samples(session, run_id, lo, hi)
+    if raw and samples > RAW_MAX_SAMPLES:
+        raise WindowError("to_s", f"the window from_s = {from_s} to to_s = {to_s} holds {samples} samples; "
+                          f"resolution=raw returns at most {RAW_MAX_SAMPLES} ({RAW_MAX_SAMPLES * DT_S:.0f} s): "
+                          "narrow the window or use resolution=auto with max_points", to_s,
+                          {"max_samples": RAW_MAX_SAMPLES})
+    cols = load(session, run_id, lo, hi, columns, ext.origin_tick)
+    if raw:
+        return Window(cols, samples, 1)
+    reduced, bucket = minmax(cols, max_points)
+    return Window(reduced, samples, bucket)
+
+
+def column_json(col: np.ndarray) -> str:
+    """One column as a JSON array (NaN and ±inf → null). Encoded column by column so that no single
+    C call holds the GIL for long (the supervisor's heartbeat thread must keep running)."""
+    values = col.tolist()
+    if col.dtype.kind == "f" and not np.isfinite(col).all():
+        values = [v if math.isfinite(v) else None for v in values]
+    return json.dumps(values, allow_nan=False, separators=(",", ":"))
+
+
+def to_json(columns: dict[str, np.ndarray]) -> str:
+    """Column-major JSON: ``{"tick": [...], "t_s": [...], "tension_meas_n": [...], ...}``."""
+    return "{" + ",".join(f"{json.dumps(name)}:{column_json(col)}" for name, col in columns.items()) + "}"
+
+
+def iter_csv(sessions: sessionmaker[Session], run_id: int, *, from_s: float, to_s: float | None,
+             columns: Sequence[str]) -> Iterator[str]:
+    """The window as CSV (a header line, then one line per sample), one chunk per block; own session,
+    because it runs after the request's session is gone. NaN is written as an empty field."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    yield buf.getvalue()
+    with sessions() as session:
+        ext = extent(session, run_id)
+        if ext is None:
+            return
+        lo, hi = tick_range(ext, from_s, to_s)
+        for block in iter_blocks(session, run_id, lo, hi, columns, ext.origin_tick):
+            buf.seek(0)
+            buf.truncate()
+            writer.writerows(zip(*(_csv_values(block[c]) for c in columns), strict=True))
+            yield buf.getvalue()
+
+
+def _csv_values(col: np.ndarray) -> list[Any]:
+    values: list[Any] = col.tolist()
+    if col.dtype.kind == "f" and not np.isfinite(col).all():
+        values = [v if math.isfinite(v) else "" for v in values]
+    return values
+
+
+def summarize_run(session: Session, run_id: int) -> dict[str, Any]:
+    """Summary metrics of a run from its recorded data, accumulated block by block.
+
+    ``duration_s`` counts the ticks the line was running (starting, running or stopping) · 1 ms;
+    ``recorded_s`` every stored tick (a tripped run keeps its coast-down). Tension errors are
+    ``tension_meas_n − tension_ref_n`` over the running ticks (``tension_true_error_*``: the simulator's
+    true tension, absent on hardware). ``gaps`` counts breaks in the tick sequence (0 = nothing lost).
+    """
+    ext = extent(session, run_id)
+    if ext is None:
+        return {"records_stored": 0, "duration_s": 0.0, "recorded_s": 0.0, "gaps": 0}
+    cols = ("tick", "state", "tension_meas_n", "tension_ref_n", "tension_true_n")
+    n = active = gaps = 0
+    last_tick: int | None = None
+    err_max = err_sq = true_max = true_sq = 0.0
+    true_n = 0
+    for b in iter_blocks(session, run_id, ext.origin_tick, ext.end_tick, cols, ext.origin_tick):
+        ticks = b["tick"]
+        if len(ticks) == 0:
+            continue
+        gaps += int(np.count_nonzero(np.diff(ticks) != 1)) + int(last_tick is not None and ticks[0] != last_tick + 1)
+        last_tick = int(ticks[-1])
+        n += len(ticks)
+        run = np.isin(b["state"], _ACTIVE_STATES)
+        active += int(run.sum())
+        err = (b["tension_meas_n"] - b["tension_ref_n"])[run]
+        if len(err):
+            err_max, err_sq = max(err_max, float(np.abs(err).max())), err_sq + float(np.square(err).sum())
+        true_err = (b["tension_true_n"] - b["tension_ref_n"])[run]
+        true_err = true_err[np.isfinite(true_err)]
+        if len(true_err):
+            true_max = max(true_max, float(np.abs(true_err).max()))
+            true_sq += float(np.square(true_err).sum())
+            true_n += len(true_err)
+    summary: dict[str, Any] = {"records_stored": n, "duration_s": round(active * DT_S, 3),
+                               "recorded_s": round(n * DT_S, 3), "gaps": gaps}
+    if active:
+        summary |= {"tension_error_max_abs_n": round(err_max, 6),
+                    "tension_error_rms_n": round(math.sqrt(err_sq / active), 6)}
+    if true_n:
+        summary |= {"tension_true_error_max_abs_n": round(true_max, 6),
+                    "tension_true_error_rms_n": round(math.sqrt(true_sq / true_n), 6)}
+    return summary

@@ -1,0 +1,397 @@
+"""The line, backed by the supervised control worker (``LineService`` of ``backend.services.line``).
+
+Commands become worker commands (``START``/``STOP``/``ESTOP``/``RESET``/``SETPOINT``/``INJECT_FAULT``)
+and wait for the worker's acknowledgement; a refusal is an ``InterlockError`` (409) with the worker's
+reason and changes nothing — a refused start deletes the run row it had created and gives the recipe
+version back its previous ``used`` flag.
+
+Run bookkeeping follows the worker's status, as the supervisor reports its changes (on the
+supervisor's dispatcher thread, never a request thread):
+
+* running → idle: the run ends ``completed`` (the profile ran out) or ``stopped`` (a stop command);
+* → tripped: the run ends ``tripped`` with the first-out cause; an alarm of a stable kind per cause
+  (:data:`TRIP_KINDS`) is raised with the worker's cause text and the values at the trip tick;
+* worker lost: the line is ``tripped`` (a supervisor-level latch), alarm ``worker_lost``, the run ends
+  ``aborted``; its telemetry up to the death is kept (the recorder drains the dead worker's ring).
+
+Each ended run gets summary metrics computed from its recorded data (``history.summarize_run``).
+``reset`` clears a latched trip once every alarm raised for it is acknowledged: it sends ``RESET`` to
+the worker, or, after a lost worker, starts a fresh one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+from dataclasses import dataclass
+from typing import Any, Final, Literal
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.db.base import utcnow
+from backend.db.models import Alarm, RecipeVersion, Run
+from backend.services import alarms, history, runs
+from backend.services.alarms import Priority
+from backend.services.line import (
+    LineSnapshot,
+    LineStateName,
+    ResolvedRecipe,
+    Setpoint,
+    TripInfo,
+    WorkerHealth,
+)
+from backend.services.recorder import Recorder
+from backend.services.supervisor import StatusChanged, Supervisor, SupervisorEvent, WorkerLost, WorkerUnavailableError
+from control_core.errors import InterlockError
+from control_core.monitor.detector import Cause
+from control_core.plant.faults import FaultKind
+from control_core.runtime.shm import CommandKind, StatusSnapshot
+from control_core.runtime.telemetry import LineState
+from control_core.runtime.tick import RuntimeCause
+
+log = logging.getLogger(__name__)
+
+STATE_NAMES: Final[dict[LineState, LineStateName]] = {
+    LineState.IDLE: "idle", LineState.STARTING: "starting", LineState.RUNNING: "running",
+    LineState.STOPPING: "stopping", LineState.TRIPPED: "tripped", LineState.FAULTED_WORKER: "tripped"}
+_RUN_STATES: Final = (LineState.STARTING, LineState.RUNNING, LineState.STOPPING)
+_TRIP_STATES: Final = (LineState.TRIPPED, LineState.FAULTED_WORKER)
+
+TRIP_KINDS: Final[dict[str, Priority]] = {
+    "yarn_break": "high", "unwinder_power_loss": "high", "rewinder_power_loss": "high",
+    "loadcell_stuck": "high", "loadcell_drift": "high", "encoder_loss_unwinder": "high",
+    "encoder_loss_rewinder": "high", "monitor_trip": "high", "estop": "high", "supervisor_lost": "high",
+    "deadline": "high", "plant_io": "critical", "worker_lost": "critical"}
+"""Alarm kind of every trip cause, with its priority."""
+_RUNTIME_KINDS: Final = {RuntimeCause.ESTOP: "estop", RuntimeCause.SUPERVISOR_LOST: "supervisor_lost",
+                         RuntimeCause.DEADLINE: "deadline", RuntimeCause.PLANT_IO: "plant_io"}
+# The status block carries the first-out code and the cause text, not the isolated fault kind: the
+# text (control_core.runtime.tick.cause_text) names it, the detector code is the fallback.
+_TEXT_KINDS: Final = (("Yarn break", "yarn_break"), ("Load cell frozen", "loadcell_stuck"),
+                      ("Load cell drifting", "loadcell_drift"),
+                      ("Encoder lost on the unwinder", "encoder_loss_unwinder"),
+                      ("Encoder lost on the rewinder", "encoder_loss_rewinder"),
+                      ("Unwinder drive power loss", "unwinder_power_loss"),
+                      ("Rewinder drive power loss", "rewinder_power_loss"))
+_CODE_KINDS: Final = {Cause.ENCODER_STOPPED_U: "encoder_loss_unwinder",
+                      Cause.ENCODER_STOPPED_R: "encoder_loss_rewinder", Cause.LOADCELL_FROZEN: "loadcell_stuck",
+                      Cause.WEB_BREAK: "yarn_break",
+                      Cause.LOADCELL_DRIFT: "loadcell_drift"}
+START_TIMEOUT_S: Final = 2.0
+FLUSH_TIMEOUT_S: Final = 3.0
+
+
+def trip_kind(code: int, cause_text: str) -> str:
+    """The stable alarm kind of a worker trip (first-out ``code`` and the worker's cause text)."""
+    if code in _RUNTIME_KINDS:
+        return _RUNTIME_KINDS[RuntimeCause(code)]
+    for prefix, kind in _TEXT_KINDS:
+        if cause_text.startswith(prefix):
+            return kind
+    return _CODE_KINDS.get(code, "monitor_trip")  # type: ignore[call-overload]
+
+
+@dataclass(frozen=True)
+class ActiveRun:
+    run_id: int
+    recipe: str
+    version: int
+    seen_running: bool = False
+
+
+@dataclass(frozen=True)
+class LatchedTrip:
+    info: TripInfo
+    alarm_ids: tuple[int, ...]
+    worker_lost: bool = False
+
+
+class WorkerLineService:
+    """``LineService`` on a :class:`Supervisor` and a :class:`Recorder` (see the module docstring)."""
+
+    def __init__(self, sessions: sessionmaker[Session], supervisor: Supervisor, recorder: Recorder, *,
+                 plant: Literal["sim", "quanser"]) -> None:
+        self.sessions = sessions
+        self.supervisor = supervisor
+        self.recorder = recorder
+        self.plant = plant
+        self._lock = threading.RLock()  # commands and event handling; state() reads without it
+        self._active: ActiveRun | None = None
+        self._trip: LatchedTrip | None = None
+        self._setpoints: dict[str, float] = {}
+        self._seen: tuple[int, LineState] | None = None  # (generation, state) last handled
+        supervisor.subscribe(self._on_event)
+        recorder.on_alarm = self._recorder_alarm
+        recorder.on_clear = self._recorder_clear
+
+    # --- reading ----------------------------------------------------------------------------------
+    def worker_health(self) -> WorkerHealth:
+        sup, snap = self.supervisor, self.supervisor.status()
+        if snap is None:
+            lost = sup.lost
+            detail = f"control worker lost (pid {lost.pid}: {lost.reason})" if lost else "control worker not running"
+            return WorkerHealth(alive=False, pid=lost.pid if lost else None, detail=detail,
+                                generation=sup.generation)
+        return WorkerHealth(alive=True, pid=snap.worker_pid, tick=snap.tick,
+                            lateness_us_p99=round(snap.lateness_p99_us, 1),
+                            compute_us_p99=round(snap.compute_p99_us, 1), deadline_misses=snap.deadline_misses,
+                            generation=sup.generation)
+
+    def state(self) -> LineSnapshot:
+        snap, trip, active = self.supervisor.status(), self._trip, self._active
+        worker = self.worker_health()
+        if trip is not None or snap is None:
+            name: LineStateName = "tripped" if trip is not None or self.supervisor.lost else "idle"
+        elif active is not None and not active.seen_running and snap.state is LineState.IDLE:
+            name = "starting"  # START acknowledged; the next status snapshot will say running
+        else:
+            name = STATE_NAMES.get(snap.state, "tripped")
+        detail = None if snap is not None else worker.detail
+        if trip is None and snap is not None and snap.state in _TRIP_STATES:
+            detail = "trip being recorded"
+        recipe = (active.recipe, active.version) if active else (None, None)
+        return LineSnapshot(state=name, run_id=active.run_id if active else None, plant=self.plant, worker=worker,
+                            recipe=recipe[0], recipe_version=recipe[1],
+                            trip_cause=trip.info.kind if trip else None, trip=trip.info if trip else None,
+                            setpoints=dict(self._setpoints) if active else {}, detail=detail)
+
+    # --- commands ---------------------------------------------------------------------------------
+    def _send(self, what: str, kind: CommandKind, payload: dict[str, Any] | None = None,
+              timeout_s: float = 2.0) -> str:
+        try:
+            result = self.supervisor.command(kind, payload, timeout_s)
+        except WorkerUnavailableError as exc:
+            raise InterlockError(f"{what} refused: {exc}") from exc
+        except TimeoutError as exc:
+            raise InterlockError(f"{what} refused: {exc}") from exc
+        if not result.ok:  # the worker says "<command> refused: <reason>"; keep the reason
+            raise InterlockError(f"{what} refused: {result.message.split(' refused: ', 1)[-1]}")
+        return result.message
+
+    def _require_worker_state(self, what: str, allowed: tuple[LineState, ...]) -> StatusSnapshot:
+        if self._trip is not None:
+            raise InterlockError(f"{what} refused: the line is tripped ({self._trip.info.kind}) — "
+                                 "acknowledge its alarms and reset first")
+        snap = self.supervisor.status()
+        if snap is None:
+            raise InterlockError(f"{what} refused: {self.worker_health().detail}")
+        if snap.state not in allowed:
+            raise InterlockError(f"{what} refused: the line is {STATE_NAMES.get(snap.state, 'tripped')}")
+        return snap
+
+    def start(self, recipe: ResolvedRecipe, started_by: str) -> int:
+        what = f"start of {recipe.name} v{recipe.version}"
+        with self._lock:
+            self._require_worker_state(what, (LineState.IDLE,))
+            if self._active is not None:
+                raise InterlockError(f"{what} refused: run {self._active.run_id} is still being closed")
+            with self.sessions() as session:
+                version = session.get(RecipeVersion, recipe.version_id)
+                was_used = bool(version.used) if version is not None else False
+                run = runs.create_run(session, recipe, started_by=started_by, plant=self.plant)
+                run_id = run.id
+            payload = {"recipe": recipe.recipe.model_dump(mode="json"), "run_id": run_id, "version": recipe.version}
+            try:
+                self._send(what, CommandKind.START, payload, START_TIMEOUT_S)
+            except InterlockError:
+                self._undo_start(run_id, recipe.version_id, was_used)
+                raise
+            self._active = ActiveRun(run_id, recipe.name, recipe.version)
+            first = recipe.recipe.profile[0]
+            self._setpoints = {"tension_n": first.tension_n, "line_speed_m_s": first.line_speed_m_s}
+            return run_id
+
+    def _undo_start(self, run_id: int, version_id: int, was_used: bool) -> None:
+        """A refused start changes nothing: remove the run row, restore the version's ``used`` flag."""
+        with self.sessions() as session:
+            run = session.get(Run, run_id)
+            if run is not None:
+                session.delete(run)
+            version = session.get(RecipeVersion, version_id)
+            if version is not None and not was_used:
+                version.used = False
+            session.commit()
+
+    def stop(self) -> None:
+        with self._lock:
+            self._require_worker_state("stop", (LineState.RUNNING,))
+            self._send("stop", CommandKind.STOP)
+
+    def estop(self) -> None:
+        """Always accepted: with no worker running no drive is powered, so the line is already stopped."""
+        with self._lock:
+            if self.supervisor.status() is None:
+                return
+            self._send("e-stop", CommandKind.ESTOP)
+
+    def set_setpoint(self, setpoint: Setpoint) -> None:
+        with self._lock:
+            self._require_worker_state("setpoint change", (LineState.RUNNING,))
+            payload = {k: v for k, v in (("tension_n", setpoint.tension_n),
+                                         ("line_speed_m_s", setpoint.line_speed_m_s)) if v is not None}
+            self._send("setpoint change", CommandKind.SETPOINT, payload)
+            self._setpoints.update(payload)
+
+    def inject_fault(self, kind: FaultKind) -> None:
+        what = f"fault injection ({kind.value})"
+        if self.plant != "sim":
+            raise InterlockError(f"{what} refused: only possible on the simulated plant, this line runs "
+                                 f"--plant {self.plant}")
+        with self._lock:
+            self._require_worker_state(what, (*_RUN_STATES, LineState.IDLE))
+            self._send(what, CommandKind.INJECT_FAULT, {"kind": kind.value})
+
+    def reset(self) -> None:
+        with self._lock:
+            snap, trip = self.supervisor.status(), self._trip
+            if trip is None:
+                if snap is not None and snap.state in _TRIP_STATES:
+                    raise InterlockError("reset refused: the trip is still being recorded; try again")
+                now = STATE_NAMES.get(snap.state, "idle") if snap is not None else "idle"
+                raise InterlockError(f"reset refused: the line is {now}, not tripped")
+            with self.sessions() as session:
+                pending = session.scalars(select(Alarm).where(Alarm.id.in_(trip.alarm_ids),
+                                                              Alarm.acknowledged.is_(False))).all()
+                if pending:
+                    names = ", ".join(f"{a.id} ({a.kind})" for a in pending)
+                    raise InterlockError(f"reset refused: acknowledge alarm{'s' if len(pending) > 1 else ''} "
+                                         f"{names} first")
+            if trip.worker_lost:
+                self.supervisor.restart()  # WorkerStartError is an InterlockError: 409 with the reason
+            else:
+                self._send("reset", CommandKind.RESET)
+            with self.sessions() as session:
+                for alarm_id in trip.alarm_ids:
+                    alarms.clear_alarm(session, alarm_id)
+            self._trip = None
+            self._seen = None
+
+    # --- events from the supervisor (dispatcher thread) -------------------------------------------
+    def _on_event(self, event: SupervisorEvent) -> None:
+        if isinstance(event, WorkerLost):
+            self._on_worker_lost(event)
+        elif isinstance(event, StatusChanged):
+            self._on_status(event.generation, event.snapshot)
+
+    def _on_status(self, generation: int, snap: StatusSnapshot) -> None:
+        ended: tuple[int, str] | None = None
+        with self._lock:
+            previous = self._seen
+            self._seen = (generation, snap.state)
+            active = self._active
+            if active is not None and snap.state in _RUN_STATES and not active.seen_running:
+                self._active = active = dataclasses.replace(active, seen_running=True)
+            if snap.state in _TRIP_STATES:
+                if previous is not None and previous[0] == generation and previous[1] in _TRIP_STATES:
+                    return
+                if self._trip is not None and not self._trip.worker_lost:
+                    return  # already latched: nothing new
+                ended = self._latch_worker_trip(snap)
+            elif snap.state is LineState.IDLE and active is not None and active.seen_running:
+                state = "completed" if snap.cause_text == "completed" else "stopped"
+                self._active = None
+                ended = (active.run_id, state)
+                with self.sessions() as session:
+                    self._end_run(session, active.run_id, state)
+        if ended is not None:
+            self._summarize(ended[0])
+
+    def _latch_worker_trip(self, snap: StatusSnapshot) -> tuple[int, str] | None:
+        self.recorder.flush(FLUSH_TIMEOUT_S)  # so the trip tick's record is read
+        kind = trip_kind(snap.first_out_code, snap.cause_text)
+        cause = snap.cause_text or f"Line tripped (first-out code {snap.first_out_code})"
+        info = TripInfo(kind=kind, cause=cause, at=utcnow(), code=snap.first_out_code)
+        active, self._active = self._active, None
+        record = self.recorder.trip_record()
+        values: dict[str, Any] = {"first_out_code": snap.first_out_code}
+        if record is not None:
+            values |= {"tick": record.tick, **{k: round(v, 6) for k, v in record.values.items()}}
+        with self.sessions() as session:
+            alarm = alarms.raise_alarm(session, kind, cause, TRIP_KINDS.get(kind, "high"), values=values,
+                                       run_id=active.run_id if active else None)
+            if active is not None:
+                self._end_run(session, active.run_id, "tripped", trip_cause=kind,
+                              detail={"code": snap.first_out_code, "cause": cause, "values": values,
+                                      "alarm_id": alarm.id})
+        self._trip = LatchedTrip(info, (alarm.id,))
+        log.warning("line tripped: %s (%s)%s", cause, kind, f", run {active.run_id}" if active else "")
+        return (active.run_id, "tripped") if active else None
+
+    def _on_worker_lost(self, event: WorkerLost) -> None:
+        self.recorder.flush(FLUSH_TIMEOUT_S)  # the recorder drains the dead worker's ring first
+        with self._lock:
+            active, self._active = self._active, None
+            pid = event.pid if event.pid is not None else "?"
+            run_part = f", run {active.run_id} aborted" if active else ""
+            message = f"Control worker lost (pid {pid}): line stopped{run_part}"
+            if event.during_start:
+                message = "Control worker could not be started: line stopped"
+            values: dict[str, Any] = {"pid": event.pid, "reason": event.reason, "exit_code": event.exit_code,
+                                      "generation": event.generation,
+                                      "removed_segments": list(event.removed_segments)}
+            with self.sessions() as session:
+                alarm = alarms.raise_alarm(session, "worker_lost", f"{message} ({event.reason})",
+                                           TRIP_KINDS["worker_lost"], values=values,
+                                           run_id=active.run_id if active else None)
+                if active is not None:
+                    self._end_run(session, active.run_id, "aborted", trip_cause="worker_lost",
+                                  detail={"code": None, "cause": message, "values": values, "alarm_id": alarm.id})
+            previous = self._trip
+            info = previous.info if previous is not None else TripInfo(kind="worker_lost", cause=message, at=event.at)
+            ids = (previous.alarm_ids if previous is not None else ()) + (alarm.id,)
+            self._trip = LatchedTrip(info, ids, worker_lost=True)
+            self._seen = None
+        if active is not None:
+            self._summarize(active.run_id)
+
+    # --- runs and alarms --------------------------------------------------------------------------
+    @staticmethod
+    def _end_run(session: Session, run_id: int, state: str, *, trip_cause: str | None = None,
+                 detail: dict[str, Any] | None = None) -> None:
+        run = session.get(Run, run_id)
+        if run is None or run.state != "running":
+            return
+        run.state, run.ended_at = state, utcnow()
+        if trip_cause is not None:
+            run.trip_cause, run.trip_detail = trip_cause, detail
+        session.commit()
+
+    def _summarize(self, run_id: int) -> None:
+        """Summary metrics from the recorded data (after the recorder has written what it read)."""
+        self.recorder.flush(FLUSH_TIMEOUT_S)
+        with self.sessions() as session:
+            run = session.get(Run, run_id)
+            if run is None:
+                return
+            summary = history.summarize_run(session, run_id)
+            summary["end"] = run.state
+            summary["trip_cause"] = run.trip_cause
+            if run.ended_at is not None and run.started_at is not None:
+                summary["wall_duration_s"] = round((run.ended_at - run.started_at).total_seconds(), 3)
+            run.summary = summary
+            session.commit()
+
+    def shutdown(self) -> None:
+        """At service shutdown: a run still active is ended ``aborted`` (cause ``service_shutdown``)."""
+        with self._lock:
+            active, self._active = self._active, None
+            if active is None:
+                return
+            with self.sessions() as session:
+                self._end_run(session, active.run_id, "aborted", trip_cause="service_shutdown",
+                              detail={"code": None, "cause": "the service was shut down during the run"})
+        self._summarize(active.run_id)
+
+    def _recorder_alarm(self, kind: str, message: str, priority: str, values: dict[str, Any]) -> None:
+        with self.sessions() as session:
+            active = self._active
+            alarms.raise_alarm(session, kind, message, priority,  # type: ignore[arg-type]
+                               values=values, run_id=active.run_id if active else None)
+
+    def _recorder_clear(self, kind: str) -> None:
+        with self.sessions() as session:
+            for alarm in session.scalars(select(Alarm).where(Alarm.kind == kind, Alarm.active.is_(True))):
+                alarm.active, alarm.cleared_at = False, utcnow()
+            session.commit()
