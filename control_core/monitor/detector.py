@@ -150,6 +150,14 @@ class Detector:
         self.batched = not isinstance(zero, float)
         self.dt_s = dt_s
         self._flags: list[Any] = [False] * len(Cause)
+        self._no_flags = [False] * len(Cause)
+        n = settings.nominal
+        #: per axis: (J_core, B, τc, sign of the yarn torque, cause) and the material term of J(R)
+        self._axes = () if n is None else (
+            (n.j_core_u_kg_m2, n.b_u_n_m_s, n.coulomb_u_n_m, 1.0, Cause.TORQUE_U),
+            (n.j_core_r_kg_m2, n.b_r_n_m_s, n.coulomb_r_n_m, -1.0, Cause.TORQUE_R))
+        self._material = 0.0 if n is None else 0.5 * np.pi * n.package_density_kg_m3 * n.winding_width_m
+        self._core4 = 0.0 if n is None else n.core_radius_m**4
         z = zero + 0.0
         self.n_gpr = [z + 0.0, z + 0.0, z + 0.0]
         self.n_web = z + 0.0
@@ -199,8 +207,7 @@ class Detector:
         ops, s = self.ops, self.s
         armed = 1.0 if k * self.dt_s >= ARM_AFTER_S else 0.0
         fire: list[Any] = self._flags
-        for i in range(len(fire)):
-            fire[i] = False
+        fire[:] = self._no_flags
         # --- GPR residual tests ------------------------------------------------------------------
         if mean is not None and s.gpr_enabled:
             for i in range(3):
@@ -286,13 +293,10 @@ class Detector:
         return self.tripped
 
     def _torque_rule(self, fire: list[Any], omega_u: Any, omega_r: Any, torque: tuple[Any, Any, Any, Any, Any]) -> None:
-        ops, n, dt, lam = self.ops, self.s.nominal, self.dt_s, self.lam
+        ops, dt, lam, mat, core4 = self.ops, self.dt_s, self.lam, self._material, self._core4
         tau_u, tau_r, r_u, r_r, t_hat = torque
-        mat = 0.5 * np.pi * n.package_density_kg_m3 * n.winding_width_m
-        core4 = n.core_radius_m**4
-        for i, (w, tau_now, radius, j_core, b, coul, sign, cause) in enumerate((
-                (omega_u, tau_u, r_u, n.j_core_u_kg_m2, n.b_u_n_m_s, n.coulomb_u_n_m, 1.0, Cause.TORQUE_U),
-                (omega_r, tau_r, r_r, n.j_core_r_kg_m2, n.b_r_n_m_s, n.coulomb_r_n_m, -1.0, Cause.TORQUE_R))):
+        for i, (j_core, b, coul, sign, cause) in enumerate(self._axes):
+            w, tau_now, radius = (omega_u, tau_u, r_u) if i == 0 else (omega_r, tau_r, r_r)
             w_prev = self.prev_w[i]
             if w_prev is not None:
                 r2 = radius * radius

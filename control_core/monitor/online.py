@@ -61,18 +61,15 @@ class OnlineMonitor:
             if not self.prev:
                 self.prev = {b: values[b] for b in self.bases}
             x, prev = self.x, self.prev
-            for j, key, lagged in self.plan:
-                v = prev[key] if lagged else values[key]
-                if self.batched:
-                    x[:, j] = v
-                else:
-                    x[j] = v
             if self.batched:
+                for j, key, lagged in self.plan:
+                    x[:, j] = prev[key] if lagged else values[key]
                 m, s2 = self.predictor.predict_batch(x)
                 mean, var = (m[:, 0], m[:, 1], m[:, 2]), (s2[:, 0], s2[:, 1], s2[:, 2])
             else:
+                x[:] = [prev[key] if lagged else values[key] for _, key, lagged in self.plan]
                 m, s2 = self.predictor.predict(x)
-                mean, var = (float(m[0]), float(m[1]), float(m[2])), (float(s2[0]), float(s2[1]), float(s2[2]))
+                mean, var = m.tolist(), s2.tolist()
             meas = (values["tension_meas_n"], values["omega_u_rad_s"], values["omega_r_rad_s"])
             for b in self.bases:
                 self.prev[b] = values[b]
