@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import sys
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
@@ -106,6 +106,26 @@ class R2RApp(FastAPI):
         return self.openapi_schema
 
 
+def register_recorder_gauges(registry: Registry, recorder: Recorder) -> None:
+    """Recorder health on ``/metrics``: lag behind the ring, what was stored, skipped and dropped."""
+    for name, help_text, field in (
+        ("r2r_recorder_lag_records", "Records published by the worker, not yet read by the recorder.", "lag_records"),
+        ("r2r_recorder_stored_records", "Telemetry records stored since start.", "stored_records"),
+        ("r2r_recorder_skipped_records", "Records lost to ring overruns since start.", "skipped_records"),
+        ("r2r_recorder_dropped_records", "Records dropped after database write failures since start.",
+         "dropped_records"),
+        ("r2r_recorder_db_errors", "Database write errors of the recorder since start.", "db_errors"),
+    ):
+        registry.register_gauge(name, help_text, _stat_reader(recorder, field))
+
+
+def _stat_reader(recorder: Recorder, field: str) -> Callable[[], float]:
+    def read() -> float:
+        return float(getattr(recorder.stats(), field))
+
+    return read
+
+
 def start_worker(ctx: AppContext) -> None:
     """Spawn the control worker and start the recorder (blocking; run in a thread, after ``startup``)."""
     if ctx.supervisor is not None and ctx.recorder is not None:
@@ -137,6 +157,8 @@ def create_app(settings: Settings, *, line: LineService | None = None,
         supervisor = Supervisor(WorkerConfig(plant=settings.plant, log_path=settings.data_dir / "worker.log"))
         recorder = Recorder(sessions, supervisor)
         line = WorkerLineService(sessions, supervisor, recorder, plant=settings.plant)
+    if recorder is not None:
+        register_recorder_gauges(registry, recorder)
     ctx = AppContext(settings=settings, engine=engine, sessions=sessions,
                      passwords=passwords or Passwords(),
                      login_limiter=SlidingWindowLimiter(settings.login_rate_limit, settings.login_rate_window_s),

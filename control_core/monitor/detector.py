@@ -8,8 +8,9 @@ Per tick ``k`` (floats for one session, arrays for a batch; PAPER-NOTES "GPR fau
 
 Rules beside the model, each with its own persistence (ticks):
 
-* **web break** — load cell below ``limits.web_break_tension_n`` for ``web_break_delay_s`` while the
-  set point is at least ``WEB_BREAK_MARGIN_N`` above that level (so noise cannot reach it);
+* **web break** — load cell below ``max(limits.web_break_tension_n, 0.35·T_ref)`` for
+  ``web_break_delay_s`` while the set point is at least ``WEB_BREAK_MIN_REF_N`` = 0.3 N (≈ 5.5σ of
+  the load-cell noise: two healthy readings in a row that far down have probability ≈ 5e-8);
 * **encoder stopped** — the counts of a roll do not change for ``ENCODER_STOP_TICKS`` ticks while that
   roll was turning faster than ``ENCODER_MIN_SPEED_RAD_S`` (3+ counts a tick: a zero increment is
   impossible from a healthy encoder);
@@ -48,6 +49,7 @@ yarn break whatever the speed residuals say.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
@@ -82,7 +84,8 @@ CHANNEL = {
     Cause.LOADCELL_DRIFT: "loadcell", Cause.TORQUE_U: "omega_u", Cause.TORQUE_R: "omega_r",
 }
 
-WEB_BREAK_MARGIN_N = 0.3
+WEB_BREAK_FRACTION = 0.35
+WEB_BREAK_MIN_REF_N = 0.3
 ENCODER_STOP_TICKS = 2
 ENCODER_MIN_SPEED_RAD_S = 2.0
 FROZEN_TICKS = 10
@@ -204,6 +207,9 @@ class Detector:
         ``torque``: ``(τ_u, τ_r, R̂_u, R̂_r, T̂)`` of this tick (commands computed now, applied next) for
         the torque-plausibility rule; ``None`` disables it.
         """
+        if not self.batched:
+            return self._step_scalar(k, y_n, counts_u, counts_r, omega_u, omega_r, omega_ref_u, omega_ref_r,
+                                     tension_ref_n, speed_ref_m_s, transport_a, rate_est_n_s, mean, var, meas, torque)
         ops, s = self.ops, self.s
         armed = 1.0 if k * self.dt_s >= ARM_AFTER_S else 0.0
         fire: list[Any] = self._flags
@@ -221,7 +227,8 @@ class Detector:
         if not s.rules:
             return self._latch(k, fire, armed, y_n)
         # --- web break ---------------------------------------------------------------------------
-        low = (y_n < s.web_break_tension_n) * (tension_ref_n >= s.web_break_tension_n + WEB_BREAK_MARGIN_N)
+        level = ops.maximum(s.web_break_tension_n, WEB_BREAK_FRACTION * tension_ref_n)
+        low = (y_n < level) * (tension_ref_n >= WEB_BREAK_MIN_REF_N)
         self.n_web = (self.n_web + 1.0) * low
         fire[Cause.WEB_BREAK] = self.n_web >= s.web_break_ticks
         # --- encoders stopped while turning --------------------------------------------------------
@@ -274,6 +281,84 @@ class Detector:
         if torque is not None and s.nominal is not None:
             self._torque_rule(fire, omega_u, omega_r, torque)
         return self._latch(k, fire, armed, y_n)
+
+    def _step_scalar(self, k: int, y_n: float, counts_u: float, counts_r: float, omega_u: float, omega_r: float,
+                     omega_ref_u: float, omega_ref_r: float, tension_ref_n: float, speed_ref_m_s: float,
+                     transport_a: float, rate_est_n_s: float | None, mean: Any, var: Any, meas: Any,
+                     torque: tuple[Any, Any, Any, Any, Any] | None) -> float:
+        """``step`` for one session written with plain branches (the tick's form, ≈ 3× faster).
+
+        Same tests, thresholds and first-out order as the array path; ``tests/monitor`` runs both on
+        the same input streams and requires identical decisions.
+        """
+        s = self.s
+        fire = self._flags
+        fire[:] = self._no_flags
+        if mean is not None and s.gpr_enabled:
+            res, thr, cnt = self.residual, self.threshold, self.n_gpr
+            for i in range(3):
+                e = meas[i] - mean[i]
+                th = s.z * math.sqrt(var[i])
+                if th < s.floors[i]:
+                    th = s.floors[i]
+                res[i], thr[i] = e, th
+                cnt[i] = cnt[i] + 1.0 if abs(e) > th else 0.0
+                fire[Cause.GPR_TENSION + i] = cnt[i] >= s.consecutive
+        if s.rules:
+            level = max(s.web_break_tension_n, WEB_BREAK_FRACTION * tension_ref_n)
+            low = y_n < level and tension_ref_n >= WEB_BREAK_MIN_REF_N
+            self.n_web = self.n_web + 1.0 if low else 0.0
+            fire[Cause.WEB_BREAK] = self.n_web >= s.web_break_ticks
+            if counts_u == self.prev_counts_u and (self.n_enc_u > 0 or abs(omega_u) > ENCODER_MIN_SPEED_RAD_S):
+                self.n_enc_u += 1.0
+            else:
+                self.n_enc_u = 0.0
+            if counts_r == self.prev_counts_r and (self.n_enc_r > 0 or abs(omega_r) > ENCODER_MIN_SPEED_RAD_S):
+                self.n_enc_r += 1.0
+            else:
+                self.n_enc_r = 0.0
+            self.prev_counts_u, self.prev_counts_r = counts_u, counts_r
+            fire[Cause.ENCODER_STOPPED_U] = self.n_enc_u >= ENCODER_STOP_TICKS
+            fire[Cause.ENCODER_STOPPED_R] = self.n_enc_r >= ENCODER_STOP_TICKS
+            self.n_frozen = self.n_frozen + 1.0 if y_n == self.prev_y else 0.0
+            self.prev_y = y_n
+            fire[Cause.LOADCELL_FROZEN] = self.n_frozen >= FROZEN_TICKS - 1
+            same = tension_ref_n == self.prev_ref_t and speed_ref_m_s == self.prev_ref_v
+            self.steady_s = self.steady_s + self.dt_s if same else 0.0
+            self.prev_ref_t, self.prev_ref_v = tension_ref_n, speed_ref_m_s
+            if rate_est_n_s is not None:
+                self._drift_scalar(fire, rate_est_n_s, transport_a * tension_ref_n)
+            wrong_u = omega_u * omega_ref_u < 0 and abs(omega_u) > WRONG_WAY_MIN_RAD_S \
+                and abs(omega_ref_u) > WRONG_WAY_MIN_RAD_S
+            wrong_r = omega_r * omega_ref_r < 0 and abs(omega_r) > WRONG_WAY_MIN_RAD_S \
+                and abs(omega_ref_r) > WRONG_WAY_MIN_RAD_S
+            self.n_wrong_u = self.n_wrong_u + 1.0 if wrong_u else 0.0
+            self.n_wrong_r = self.n_wrong_r + 1.0 if wrong_r else 0.0
+            fire[Cause.WRONG_WAY_U] = self.n_wrong_u >= WRONG_WAY_TICKS
+            fire[Cause.WRONG_WAY_R] = self.n_wrong_r >= WRONG_WAY_TICKS
+            if torque is not None and s.nominal is not None:
+                self._torque_rule(fire, omega_u, omega_r, torque)
+        if self.tripped or not any(fire) or k * self.dt_s < ARM_AFTER_S:
+            return self.tripped
+        cause = fire.index(True)
+        self.cause, self.trip_tick, self.tripped = float(cause), float(k), 1.0
+        self.at_trip_residual = list(self.residual)
+        self.at_trip_y = y_n
+        return self.tripped
+
+    def _drift_scalar(self, fire: list[Any], d_hat: float, x: float) -> None:
+        learned = self.learn_s >= DRIFT_LEARN_S
+        rho = self.s_dx / max(self.s_xx, 1e-9) if learned else 0.0
+        limit = DRIFT_BASE_N_S + (DRIFT_LEARNED_FRACTION if learned else DRIFT_STIFFNESS_FRACTION) * x
+        steady = self.steady_s >= DRIFT_STEADY_S
+        if steady:
+            self.n_drift = self.n_drift + 1.0 if abs(d_hat - rho * x) > limit else 0.0
+            if x > DRIFT_LEARN_MIN_N_S and self.n_drift == 0:
+                k_l = self.dt_s / DRIFT_LEARN_TAU_S
+                self.s_dx += k_l * (d_hat * x - self.s_dx)
+                self.s_xx += k_l * (x * x - self.s_xx)
+                self.learn_s += self.dt_s
+        fire[Cause.LOADCELL_DRIFT] = self.n_drift >= DRIFT_TICKS
 
     def _latch(self, k: int, fire: list[Any], armed: float, y_n: Any) -> Any:
         """First-out latch (list index = cause = priority); returns the latched-trip flag."""

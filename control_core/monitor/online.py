@@ -71,8 +71,7 @@ class OnlineMonitor:
                 m, s2 = self.predictor.predict(x)
                 mean, var = m.tolist(), s2.tolist()
             meas = (values["tension_meas_n"], values["omega_u_rad_s"], values["omega_r_rad_s"])
-            for b in self.bases:
-                self.prev[b] = values[b]
+            self.prev = values  # a fresh dict every tick: last tick's is this tick's lag
         self.mean, self.var = mean, var
         return self.detector.step(
             k, y_n=values["tension_meas_n"], counts_u=counts_u, counts_r=counts_r,

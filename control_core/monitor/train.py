@@ -61,7 +61,7 @@ class TrainConfig:
     n_restarts: int = 2
     coarse_max_iter: int = 30
     max_iter: int = 12
-    n_inducing: int = 150
+    n_inducing: int = 80
     holdout_fraction: float = 0.1
     kmeans_sample: int = 40_000
     presample: int = 30_000
