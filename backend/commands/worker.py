@@ -16,15 +16,6 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import signal
+    from control_core.runtime.worker import run_worker
 
-    from control_core.runtime.worker import Worker
-
-    worker = Worker(args)
-
-    def _stop(signum: int, frame: Any) -> None:
-        worker.stop_requested = True
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
-    return worker.run()
+    return run_worker(args)

@@ -196,8 +196,8 @@ class Worker:
                 seg.close()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def run_worker(args: argparse.Namespace) -> int:
+    """Create the worker, stop it cleanly on SIGTERM/SIGINT, run until then."""
     worker = Worker(args)
 
     def _stop(signum: int, frame: Any) -> None:
@@ -206,6 +206,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     return worker.run()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_worker(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":
