@@ -5,31 +5,18 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
 import sqlite3
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import pytest
+from worker_helpers import free_port, r2r_command
 
 REPO = Path(__file__).resolve().parents[2]
 ADMIN_PW = "e2e-admin-password"
-
-
-def r2r_command() -> list[str]:
-    exe = Path(sys.executable).with_name("r2r")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "backend.cli"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 class Server:
