@@ -9,6 +9,8 @@ Taper (recipe ``rewind_taper_pct``)::
 
 from __future__ import annotations
 
+import numpy as np
+
 from control_core import params as P
 from control_core.recipe import ProfileTable, Recipe, profile_table
 
@@ -46,7 +48,11 @@ class SetpointGenerator:
             tension *= 1.0 - 0.01 * taper * (radius_r_m - self.core_m) / self.span_m
         return tension, speed, accel
 
-    def settling(self, t_s: float) -> bool:
-        """Whether ``t_s`` lies in a settling window (excluded from steady-state metrics)."""
+    def settling_mask(self, t_s: np.ndarray) -> np.ndarray:
+        """True where ``t_s`` lies in a settling window ``[t_i, t_i + ramp_s + SETTLE_S)`` (excluded from
+        steady-state metrics)."""
         tb = self.table
-        return any(start <= t_s < until for start, until in zip(tb.segment_start_s, tb.settle_until_s, strict=True))
+        mask = np.zeros(t_s.shape, dtype=bool)
+        for start, until in zip(tb.segment_start_s, tb.settle_until_s, strict=True):
+            mask |= (t_s >= start) & (t_s < until)
+        return mask

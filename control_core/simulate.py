@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -92,7 +92,6 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
     mon = OnlineMonitor(predictor, detector_settings(recipe, predictor, nom), FloatOps, dt_s=dt) \
         if recipe.monitor.enabled else None
     tr = {k: np.empty(n_ticks) for k in TRACE_FIELDS}
-    steady = np.zeros(n_ticks, dtype=bool)
     st = plant.state
     sim = plant.sim
     enabled = 1.0
@@ -131,10 +130,8 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
         tr["radius_r_true_m"][k] = st.radius_r
         tr["line_speed_ref_m_s"][k] = v_sp
     wall = time.perf_counter() - wall0
-    for k in range(n_ticks):
-        steady[k] = not sp.settling(k * dt)
+    steady = ~sp.settling_mask(tr["t_s"])
     tr["steady"] = steady.astype(float)
-    tr["tension_true_n"] *= 1.0 - st.broken if not faults else 1.0
     summary = _summary(recipe, tr, steady, dur, dt, n_ticks, seed, wall, faults)
     if mon is not None:
         _fill_trip(summary, mon, trip_tick, dt, faults, tr)
@@ -142,9 +139,8 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
 
 
 def _with_core(nom: P.PlantParams, core_m: float) -> P.PlantParams:
-    from dataclasses import replace
-
     return replace(nom, core_radius_m=core_m)
+
 
 
 def _summary(recipe: Recipe, tr: dict[str, np.ndarray], steady: np.ndarray, dur: float, dt: float,
