@@ -150,6 +150,12 @@ class StackedPredictor:
         self._mean = self._R[:, 0, 0]
         self._var = np.empty(K)
 
+    def compiled_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(centre (n,), G₂ (K·M', 2n+1), C (K, M'+1, M'), s (K,), floor (K,))`` for the compiled tick
+        (``control_core.monitor.compiled.predict_into``), C-contiguous."""
+        return (np.ascontiguousarray(self._centre), self._G2, np.ascontiguousarray(self._C),
+                np.ascontiguousarray(self._s), np.ascontiguousarray(self._floor))
+
     def pack(self, values: dict[str, float]) -> np.ndarray:
         """A raw feature vector ``(n_inputs,)`` from a name → value mapping (setup / tests, not the tick)."""
         missing = [n for n in self.input_names if n not in values]

@@ -241,6 +241,13 @@ class PlantSim:
         self._faults: list[tuple[float, FaultSpec, Any]] = []  # (time, spec, session mask or None)
         self._next_fault_s = math.inf
         self._pending_brakes: list[tuple[float, str, Any, float]] = []
+        # one session on floats: the compiled twin of integrate_tick + measure (plant.compiled)
+        self._consts: np.ndarray | None = None
+        if not batch:
+            from control_core.plant.compiled import plant_constants, warm_up
+
+            self._consts = plant_constants(self.c, self.sensor)
+            warm_up()
         self._measure()
 
     # --- faults -------------------------------------------------------------------------------
@@ -299,12 +306,33 @@ class PlantSim:
         """Hold the torque commands for one tick, advance the physics, take the next measurement."""
         if self.s.t_s + 1e-12 >= self._next_fault_s:
             self._apply_due_faults()
+        if self._consts is not None:
+            self._step_compiled(float(tau_u_cmd), float(tau_r_cmd))
+            return
         integrate_tick(self.s, self.c, tau_u_cmd, tau_r_cmd, self.brake_torque, self.ops, self.n_sub, self.h)
         s = self.s
         self.tick += 1
         s.t_s = self.tick * self.dt_s
         s.drift_bias_n = s.drift_bias_n + s.drift_rate_n_s * self.dt_s
         self._measure()
+
+    def _step_compiled(self, tau_u_cmd: float, tau_r_cmd: float) -> None:
+        """``step`` for one session through ``plant.compiled.plant_tick`` (same operations, one call)."""
+        from control_core.plant.compiled import plant_tick
+
+        assert self._consts is not None
+        s = self.s
+        self.tick += 1
+        s.t_s = self.tick * self.dt_s
+        s.drift_bias_n = s.drift_bias_n + s.drift_rate_n_s * self.dt_s
+        noise = float(self._noise.next()[0])
+        (s.tau_u, s.tau_r, s.omega_u, s.omega_r, s.theta_u, s.theta_r, s.span_n, s.radius_u, s.radius_r,
+         s.counts_u, s.counts_r, s.loadcell_n) = plant_tick(
+            self._consts, self.n_sub, self.h, tau_u_cmd, tau_r_cmd, float(s.power_u), float(s.power_r),
+            float(s.brake_u * self.brake_torque[0]), float(s.brake_r * self.brake_torque[1]), float(s.broken),
+            s.tau_u, s.tau_r, s.omega_u, s.omega_r, s.theta_u, s.theta_r, s.span_n, s.radius_u, s.radius_r,
+            float(s.enc_lost_u), float(s.enc_lost_r), float(s.stuck), s.counts_u, s.counts_r, s.loadcell_n, noise,
+            s.t_s, self.hum_phase, s.drift_bias_n)
 
     @property
     def tension_n(self) -> Any:

@@ -26,9 +26,11 @@ from typing import Any
 import numpy as np
 
 from control_core import params as P
+from control_core.control import compiled as CC
 from control_core.control.cascade import CascadeController
 from control_core.control.design import design_cascade
 from control_core.errors import ConfigError, R2RError
+from control_core.monitor.compiled import DET_RES, CompiledDetector, CompiledMonitor
 from control_core.monitor.detector import CHANNEL, Cause
 from control_core.monitor.online import OnlineMonitor, monitor_values
 from control_core.monitor.predictor import StackedPredictor
@@ -95,6 +97,9 @@ class TickSettings:
     supervisor_timeout_s: float = 0.5
     max_consecutive_misses: int = 5
     simulated: bool = True
+    compiled: bool = True
+    """Run estimate → control → monitor as one numba-compiled call (``control.compiled``); ``False`` runs
+    the Python reference classes (the same equations, ~3× slower)."""
 
 
 class LineTick:
@@ -131,6 +136,8 @@ class LineTick:
         self.override: tuple[float, float, float, float, float, float] | None = None
         self.stop_from: tuple[float, float, float] | None = None
         self._idle_controller()
+        if self.compiled:
+            self._warm_up()
 
     # --- set-up --------------------------------------------------------------------------------
     def _idle_controller(self) -> None:
@@ -141,14 +148,34 @@ class LineTick:
 
     def _build(self, r: Recipe) -> None:
         nominal = replace(r.plant_params(), core_radius_m=r.rolls.core_radius_m)
-        self.ctl = CascadeController(design_cascade(nominal, r.control, self.cfg.dt_s),
-                                     radius_u0_m=r.rolls.unwinder_radius_m, radius_r0_m=r.rolls.rewinder_radius_m,
-                                     tension0_n=r.profile[0].tension_n, ops=FloatOps)
+        design = design_cascade(nominal, r.control, self.cfg.dt_s)
+        start = {"radius_u0_m": r.rolls.unwinder_radius_m, "radius_r0_m": r.rolls.rewinder_radius_m,
+                 "tension0_n": r.profile[0].tension_n}
+        predictor = self.predictor if r.monitor.enabled else None
+        settings = detector_settings(r, self.predictor)
+        self.compiled = self.cfg.compiled and CC.supports(design)
+        self.ctl: CascadeController | CC.CompiledCascade
+        self.monitor: OnlineMonitor | CompiledMonitor
+        if self.compiled:
+            self.ctl = ctl = CC.CompiledCascade(design, **start)
+            self.monitor = mon = CompiledMonitor(predictor, settings, self.cfg.dt_s)
+            self._kernel_args: tuple[Any, ...] = (
+                ctl.vals, mon.prev, mon.src, mon.lag, mon.x, mon.xa, *mon.arrays, mon.mean, mon.var, mon.has_model,
+                mon.detector.st, mon.detector.cfg)
+        else:
+            self.ctl = CascadeController(design, ops=FloatOps, **start)
+            self.monitor = OnlineMonitor(predictor, settings, FloatOps, dt_s=self.cfg.dt_s)
         self.sp = SetpointGenerator(r)
-        self.monitor = OnlineMonitor(self.predictor if r.monitor.enabled else None,
-                                     detector_settings(r, self.predictor), FloatOps, dt_s=self.cfg.dt_s)
+        self.duration_s = r.duration_s
         self.inv_len = 1.0 / nominal.span_length_m
         self.last_sp = (r.profile[0].tension_n, 0.0, 0.0)
+
+    def _warm_up(self) -> None:
+        """Compile the tick's kernel (or load it from numba's on-disk cache) before the first real tick,
+        on copies of the state so nothing of the line changes."""
+        assert isinstance(self.ctl, CC.CompiledCascade)
+        args: tuple[Any, ...] = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self._kernel_args)
+        CC.control_and_monitor(0, True, self.ctl.st.copy(), self.ctl.cfg, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 1.0, *args)
 
     # --- commands (applied between ticks) ------------------------------------------------------
     def start(self, payload: dict[str, Any]) -> str:
@@ -272,11 +299,18 @@ class LineTick:
         t_run = (k - self.run_t0_tick) * self.cfg.dt_s
         t_sp, v_sp, a_sp = self._setpoints(t_run) if running else (self.last_sp[0], 0.0, 0.0)
         ctl = self.ctl
-        tau_u, tau_r = ctl.step(sample.counts_u, sample.counts_r, sample.loadcell_n, t_sp, v_sp, a_sp,
-                                1.0 if running else 0.0)
         values: dict[str, float] | None = None
-        if running and self.monitor.observe(k - self.run_t0_tick, ctl, sample.loadcell_n, sample.counts_u,
-                                            sample.counts_r, t_sp, v_sp, tau_u, tau_r, self.inv_len):
+        if isinstance(ctl, CC.CompiledCascade):
+            tau_u, tau_r, tripped = CC.control_and_monitor(
+                k - self.run_t0_tick, running, ctl.st, ctl.cfg, float(sample.counts_u), float(sample.counts_r),
+                sample.loadcell_n, t_sp, v_sp, a_sp, 1.0 if running else 0.0, *self._kernel_args)
+        else:
+            tau_u, tau_r = ctl.step(sample.counts_u, sample.counts_r, sample.loadcell_n, t_sp, v_sp, a_sp,
+                                    1.0 if running else 0.0)
+            tripped = running and isinstance(self.monitor, OnlineMonitor) and self.monitor.observe(
+                k - self.run_t0_tick, ctl, sample.loadcell_n, sample.counts_u, sample.counts_r, t_sp, v_sp, tau_u,
+                tau_r, self.inv_len)
+        if tripped:
             values = monitor_values(ctl, sample.loadcell_n, t_sp, v_sp, tau_u, tau_r)
             self.trip(int(self.monitor.detector.cause), values)
         # safety gate: nothing but RUNNING/STOPPING may drive the rolls
@@ -289,7 +323,7 @@ class LineTick:
             tau_u = tau_r = 0.0
         self.last_sp = (t_sp, v_sp, a_sp)
         if self.state is LineState.RUNNING and self.stop_from is None and self.override is None \
-                and self.recipe is not None and t_run >= self.recipe.duration_s:
+                and self.recipe is not None and t_run >= self.duration_s:
             self._begin_stop("completed")
         if self.state is LineState.STOPPING and self.stop_from is not None and v_sp == 0.0 \
                 and t_run - self.stop_from[0] >= abs(self.stop_from[2]) / STOP_DECEL_M_S2 + STOP_HOLD_S:
@@ -305,12 +339,20 @@ class LineTick:
         st = getattr(self.plant, "state", None)
         in_run = self.state in (LineState.RUNNING, LineState.STOPPING) or (
             self.state is LineState.TRIPPED and k - self.trip_tick < POST_TRIP_S / self.cfg.dt_s)
-        res, th = det.residual, det.threshold
+        if isinstance(c, CC.CompiledCascade) and isinstance(det, CompiledDetector):
+            # one conversion each instead of a property read per field
+            _, w_u, w_r, _, _, w_ref_u, w_ref_r, _, _, r_u, r_r, t_est = c.vals.tolist()
+            rt = det.st[DET_RES: DET_RES + 6].tolist()  # residuals, then thresholds
+        else:
+            t_est, w_u, w_r, w_ref_u, w_ref_r = c.tension_est, c.omega_u_meas, c.omega_r_meas, c.omega_ref_u, \
+                c.omega_ref_r
+            r_u, r_r = c.radius_u, c.radius_r
+            rt = [*det.residual, *det.threshold]
         self.record[()] = (
-            k, k * self.cfg.dt_s, y, c.tension_est, t_sp,
+            k, k * self.cfg.dt_s, y, t_est, t_sp,
             st.tension_n(FloatOps) if st is not None else math.nan,
-            c.omega_u_meas, c.omega_r_meas, c.omega_ref_u, c.omega_ref_r, tau_u, tau_r, c.radius_u, c.radius_r,
-            v_sp, res[0], res[1], res[2], th[0], th[1], th[2], int(self.state),
+            w_u, w_r, w_ref_u, w_ref_r, tau_u, tau_r, r_u, r_r,
+            v_sp, rt[0], rt[1], rt[2], rt[3], rt[4], rt[5], int(self.state),
             (1 << self.trip_code) if 0 < self.trip_code < 32 else 0, compute_us, lateness_us,
             self.run_id if in_run else 0)
 
