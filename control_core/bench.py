@@ -1,12 +1,18 @@
 """``r2r bench``: what the 1 kHz loop costs, measured in one run so the numbers compare as ratios.
 
-* ``tick_us`` — the full worker tick (sense → estimate → three GPR predictions with variance +
-  detector → control → safety gate → actuate on the simulator → ring write) over ``ticks`` ticks.
-* ``monitor_us`` — the stacked predictor alone (mean + variance of all three models) on the feature
-  vectors of that run; ``sklearn_monitor_us`` — scikit-learn's ``predict(return_std=True)`` for the
-  same three models on the same vectors (conditioned on their training subsets: same cost class).
+* ``tick_us`` — the full worker tick as the worker runs it (sense → estimate → three GPR predictions
+  with variance + detector → control → safety gate → actuate on the simulator → ring write; the
+  numba-compiled kernels of ``*.compiled``) over ``ticks`` ticks; ``python_tick_us`` — the same tick
+  on the Python reference classes (``TickSettings(compiled=False)``), ``compiled_speedup`` the ratio.
+* ``monitor_us`` — the compiled stacked predictor alone (mean + variance of all three models) on the
+  feature vectors of that run; ``numpy_monitor_us`` — the numpy ``StackedPredictor`` on the same
+  vectors; ``sklearn_monitor_us`` — scikit-learn's ``predict(return_std=True)`` for the same three
+  models (conditioned on their training subsets: same cost class).
 * ``realtime_factor`` — simulated seconds per wall second of the headless tick loop.
-* ``lateness_us`` / ``deadline_misses`` — the real-time rate keeper at 1 kHz for ``realtime_s``.
+* ``lateness_us`` / ``deadline_misses`` — the worker's real-time loop (``runtime.realtime`` set-up,
+  the rate keeper at 1 kHz, the full tick with the monitor) for ``realtime_s``; ``cpu_steal_ms`` is the
+  time the hypervisor ran something else on this VM's CPUs meanwhile (``/proc/stat``), and
+  ``stall_ticks`` the ticks that found the loop more than one period late.
 * ``dataset_s`` / ``train_s`` — generating the 900k-sample healthy dataset and training (``--train``).
 """
 
@@ -21,10 +27,12 @@ from typing import Any
 import numpy as np
 
 from control_core.monitor.artifact import MonitorArtifact
+from control_core.monitor.compiled import predict_into
 from control_core.recipe import builtin_recipe
 from control_core.runtime.pacing import RateKeeper, TimingStats
+from control_core.runtime.realtime import Canary, coincident, cpu_steal_ms, realtime_section
 from control_core.runtime.shm import TelemetryRing
-from control_core.runtime.tick import LineTick
+from control_core.runtime.tick import LineTick, TickSettings
 from control_core.runtime.worker import sim_plant_factory
 
 
@@ -73,16 +81,26 @@ def bench(artifact: MonitorArtifact | None, *, ticks: int = 100_000, monitor_cal
     out["ticks"] = ticks
     out["tick_us"] = _pct(times / 1e3)
     out["realtime_factor"] = round(ticks * tick.cfg.dt_s / wall, 2)
+    report(0.5, "reference (Python) tick")
+    out["python_tick_us"] = _pct(_python_tick(predictor, max(ticks // 5, 1000)) / 1e3)
+    out["compiled_speedup"] = round(out["python_tick_us"]["p50"] / out["tick_us"]["p50"], 1)
     out["monitor"] = {"preset": artifact.features.preset if artifact else None,
                       "inducing_points": [int(m.folded.G.shape[0]) for m in artifact.models] if artifact else None}
     if predictor is not None and artifact is not None:
         X = np.array(features)
+        centre, G2, C, s, floor = predictor.compiled_arrays()
+        xa, mean, var = np.zeros(2 * predictor.n_inputs + 1), np.zeros(3), np.zeros(3)
         mt = np.empty(len(X))
+        nt = np.empty(len(X))
         for i, x in enumerate(X):
             t0 = time.perf_counter_ns()
+            predict_into(x, centre, G2, C, s, floor, xa, mean, var)
+            t1 = time.perf_counter_ns()
             predictor.predict(x)
-            mt[i] = time.perf_counter_ns() - t0
+            nt[i] = time.perf_counter_ns() - t1
+            mt[i] = t1 - t0
         out["monitor_us"] = _pct(mt / 1e3)
+        out["numpy_monitor_us"] = _pct(nt / 1e3)
         report(0.6, "scikit-learn predict(return_std=True)")
         from control_core.monitor.train import sklearn_reference
 
@@ -94,27 +112,67 @@ def bench(artifact: MonitorArtifact | None, *, ticks: int = 100_000, monitor_cal
             st[i] = time.perf_counter_ns() - t0
         out["sklearn_monitor_us"] = _pct(st / 1e3)
         out["monitor_speedup_p50"] = round(out["sklearn_monitor_us"]["p50"] / out["monitor_us"]["p50"], 1)
+        out["numpy_monitor_speedup_p50"] = round(out["sklearn_monitor_us"]["p50"] / out["numpy_monitor_us"]["p50"], 1)
     report(0.7, "real-time pacing")
-    out.update(_pacing(realtime_s))
+    out.update(pacing_run(realtime_s, predictor))
     if train:
         out.update(_train_timing(report))
     report(1.0, "done")
     return out
 
 
-def _pacing(seconds: float) -> dict[str, Any]:
-    """The real-time rate keeper at 1 kHz running the simulated tick without a monitor."""
-    stats = TimingStats()
-    keeper = RateKeeper(1e-3, stats=stats)
-    tick = LineTick(sim_plant_factory, predictor=None, publish=lambda r: None)
-    late = np.empty(int(seconds * 1000))
-    for k in range(len(late)):
+def _python_tick(predictor: Any, ticks: int) -> np.ndarray:
+    """Per-tick time [ns] of the reference tick (Python classes, no compiled kernels)."""
+    tick = LineTick(sim_plant_factory, predictor=predictor, publish=lambda r: None,
+                    settings=TickSettings(compiled=False))
+    times = np.empty(ticks)
+    for k in range(ticks):
         if k % 1000 == 0:
             _fig9_loop(tick)
-        late[k] = keeper.wait() * 1e6
+        t0 = time.perf_counter_ns()
         tick.step()
-    return {"lateness_us": _pct(late), "deadline_misses": int(keeper.deadline_misses),
-            "max_consecutive_misses": int(keeper.max_consecutive_misses), "realtime_s": seconds}
+        times[k] = time.perf_counter_ns() - t0
+    return times
+
+
+def pacing_run(seconds: float, predictor: Any, *, fifo: bool = True) -> dict[str, Any]:
+    """The worker's real-time loop at 1 kHz (same set-up and tick) on the simulator, into a ring.
+
+    With two or more CPUs it runs pinned to CPU 0 while a :class:`Canary` paces an empty loop on CPU 1:
+    a miss of ours that overlaps a miss of the canary's is a stall of the whole machine. ``fifo=False``
+    declines SCHED_FIFO (the worker's ``--no-fifo``).
+    """
+    name = f"r2rpace{os.getpid()}"
+    ring = TelemetryRing.create(name, 4096)
+    two = (os.cpu_count() or 1) >= 2
+    try:
+        tick = LineTick(sim_plant_factory, predictor=predictor, publish=ring.write)
+        canary = Canary(seconds + 0.5, 1) if two else None
+        with realtime_section(fifo=fifo, cpu=0 if two else None) as setup:
+            keeper = RateKeeper(1e-3, stats=TimingStats())
+            late = np.empty(int(seconds * 1000))
+            ours: list[tuple[int, int]] = []
+            steal0 = cpu_steal_ms()
+            for k in range(len(late)):
+                if k % 1000 == 0:
+                    _fig9_loop(tick)
+                before, misses = keeper.wake_ns, keeper.deadline_misses
+                late[k] = keeper.wait() * 1e6
+                if keeper.deadline_misses != misses:
+                    ours.append((before, keeper.wake_ns))
+                tick.step()
+            steal = cpu_steal_ms() - steal0
+        theirs = canary.stalls(seconds + 30.0) if canary is not None else []
+    finally:
+        ring.close()
+    out: dict[str, Any] = {
+        "lateness_us": _pct(late), "deadline_misses": int(keeper.deadline_misses),
+        "max_consecutive_misses": int(keeper.max_consecutive_misses), "realtime_s": seconds,
+        "cpu_steal_ms": round(steal, 1), "realtime_setup": setup}
+    if canary is not None:
+        out["canary_deadline_misses"] = len(theirs)
+        out["misses_during_canary_stall"] = coincident(ours, theirs)
+    return out
 
 
 def _train_timing(report: Callable[[float, str], None]) -> dict[str, Any]:

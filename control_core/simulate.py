@@ -25,9 +25,11 @@ from typing import Any
 import numpy as np
 
 from control_core import params as P
+from control_core.control import compiled as CC
 from control_core.control.cascade import CascadeController
 from control_core.control.design import design_cascade
 from control_core.errors import ConfigError
+from control_core.monitor.compiled import CompiledMonitor
 from control_core.monitor.detector import CHANNEL, Cause, DetectorSettings
 from control_core.monitor.online import OnlineMonitor
 from control_core.monitor.predictor import StackedPredictor
@@ -54,7 +56,7 @@ class SimulationResult:
 def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int = 0, mismatch: float = 0.0,
                    faults: Sequence[FaultSpec] = (), tension_filter: str | None = None,
                    nominal: P.PlantParams | None = None, keep_trace: bool = False,
-                   predictor: StackedPredictor | None = None) -> SimulationResult:
+                   predictor: StackedPredictor | None = None, compiled: bool = True) -> SimulationResult:
     """Run one headless closed-loop session and measure it.
 
     Args:
@@ -68,6 +70,9 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
         tension_filter: override of ``recipe.control.tension_filter`` ("raw" = ``--no-kalman``).
         keep_trace: keep per-tick arrays (for plots and tests).
         predictor: the GPR monitor's stacked predictor (``None``: the rule-based checks only).
+        compiled: run controller and monitor as the worker does, through the compiled kernels
+            (``control.compiled``; the paper's ``kalman3`` filter has none); ``False``: the Python
+            reference classes (same results, ≈ 2.5× slower).
     """
     dt = P.CONTROL_DT_S
     dur = recipe.duration_s if duration_s is None else duration_s
@@ -86,11 +91,21 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
     for f in faults:
         plant.inject_fault(f)
     design = design_cascade(nom, recipe.control, dt, tension_filter)
-    ctl = CascadeController(design, radius_u0_m=rolls.unwinder_radius_m, radius_r0_m=rolls.rewinder_radius_m,
-                            tension0_n=t0_n, ops=FloatOps)
+    start = {"radius_u0_m": rolls.unwinder_radius_m, "radius_r0_m": rolls.rewinder_radius_m, "tension0_n": t0_n}
+    settings = detector_settings(recipe, predictor, nom)
+    monitored = recipe.monitor.enabled
+    # the worker's compiled kernels where the design has them (control.compiled), else the reference classes
+    ctl: CascadeController | CC.CompiledCascade
+    mon: OnlineMonitor | CompiledMonitor
+    if compiled and CC.supports(design):
+        ctl = CC.CompiledCascade(design, **start)
+        mon = CompiledMonitor(predictor, settings, dt)
+        kernel_args = ctl.kernel_args(mon)
+        cst, ccfg = ctl.st, ctl.cfg
+    else:
+        ctl = CascadeController(design, ops=FloatOps, **start)
+        mon = OnlineMonitor(predictor, settings, FloatOps, dt_s=dt)
     sp = SetpointGenerator(recipe)
-    mon = OnlineMonitor(predictor, detector_settings(recipe, predictor, nom), FloatOps, dt_s=dt) \
-        if recipe.monitor.enabled else None
     tr = {k: np.empty(n_ticks) for k in TRACE_FIELDS}
     st = plant.state
     sim = plant.sim
@@ -102,8 +117,14 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
         t = k * dt
         sample_u, sample_r, y = st.counts_u, st.counts_r, st.loadcell_n
         t_sp, v_sp, a_sp = sp.at(t, ctl.radius_r)
-        tau_u, tau_r = ctl.step(sample_u, sample_r, y, t_sp, v_sp, a_sp, enabled)
-        if mon is not None and mon.observe(k, ctl, y, sample_u, sample_r, t_sp, v_sp, tau_u, tau_r, inv_len):
+        if isinstance(ctl, CC.CompiledCascade):
+            tau_u, tau_r, tripped = CC.control_and_monitor(k, monitored, cst, ccfg, sample_u, sample_r, y, t_sp, v_sp,
+                                                           a_sp, enabled, *kernel_args)
+        else:
+            tau_u, tau_r = ctl.step(sample_u, sample_r, y, t_sp, v_sp, a_sp, enabled)
+            tripped = monitored and isinstance(mon, OnlineMonitor) and mon.observe(
+                k, ctl, y, sample_u, sample_r, t_sp, v_sp, tau_u, tau_r, inv_len)
+        if tripped:
             # safety gate: a latched trip zeroes both torque commands on the tick it is declared
             if trip_tick < 0:
                 trip_tick = k
@@ -133,7 +154,7 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
     steady = ~sp.settling_mask(tr["t_s"])
     tr["steady"] = steady.astype(float)
     summary = _summary(recipe, tr, steady, dur, dt, n_ticks, seed, wall, faults)
-    if mon is not None:
+    if monitored:
         _fill_trip(summary, mon, trip_tick, dt, faults, tr)
     return SimulationResult(summary=summary, trace=tr if keep_trace else {})
 
@@ -211,7 +232,7 @@ def detector_settings(recipe: Recipe, predictor: StackedPredictor | None,
                             gpr_enabled=predictor is not None, nominal=nom)
 
 
-def _fill_trip(summary: dict[str, Any], mon: OnlineMonitor, trip_tick: int, dt: float,
+def _fill_trip(summary: dict[str, Any], mon: OnlineMonitor | CompiledMonitor, trip_tick: int, dt: float,
                faults: Sequence[FaultSpec], tr: dict[str, np.ndarray]) -> None:
     det = mon.detector
     if trip_tick < 0:

@@ -17,6 +17,7 @@ and returns the filter's model-error state ``d̂`` (``nan`` when the filter has 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -273,6 +274,12 @@ class CompiledCascade:
         self.cfg = controller_config(design, radius_u0_m, radius_r0_m)
         self.st = controller_state(design, radius_u0_m, radius_r0_m, tension0_n)
         self.vals = np.zeros(len(MC.VALUE_NAMES))
+
+    def kernel_args(self, monitor: MC.CompiledMonitor) -> tuple[Any, ...]:
+        """The arguments of :func:`control_and_monitor` after ``en``: this controller's ``vals`` and the
+        monitor's buffers, constants and detector state (all shared, not copied)."""
+        return (self.vals, monitor.prev, monitor.src, monitor.lag, monitor.x, monitor.xa, *monitor.arrays,
+                monitor.mean, monitor.var, monitor.has_model, monitor.detector.st, monitor.detector.cfg)
 
     def _get(self, i: int) -> float:
         return float(self.st[i])

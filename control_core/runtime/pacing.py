@@ -29,6 +29,12 @@ Sleeper = Callable[[float], None]
 
 _NS_PER_S: Final = 1_000_000_000
 
+DEFAULT_SPIN_S: Final = 1e-4
+"""Spin window before each deadline. Under SCHED_FIFO (``runtime.realtime``) a sleeping loop wakes
+within ~50 µs nearly always, so 100 µs of spinning covers it while keeping the busy-wait to ~10 % of
+a core — spinning 300 µs took a third of one of this machine's two cores from the service (its
+stream cadence dropped visibly) for no fewer deadline misses (docs/BENCHMARKS.md)."""
+
 
 class Histogram:
     """Counts of non-negative values [µs] in bins of at most ``resolution_us`` or ``relative`` width.
@@ -199,7 +205,7 @@ class RateKeeper:
         clock: Clock = time.perf_counter_ns,
         sleeper: Sleeper = time.sleep,
         *,
-        spin_s: float = 3e-4,
+        spin_s: float = DEFAULT_SPIN_S,
         stats: TimingStats | None = None,
     ) -> None:
         self._period_ns = _check_period(period_s)
@@ -228,6 +234,11 @@ class RateKeeper:
         self.skipped_periods = 0
         self.last_compute_s = 0.0
         self.last_lateness_s = 0.0
+
+    @property
+    def wake_ns(self) -> int:
+        """Clock value when the last ``wait()`` returned (the start of the current tick)."""
+        return self._wake_ns
 
     @property
     def next_deadline_ns(self) -> int:

@@ -159,9 +159,7 @@ class LineTick:
         if self.compiled:
             self.ctl = ctl = CC.CompiledCascade(design, **start)
             self.monitor = mon = CompiledMonitor(predictor, settings, self.cfg.dt_s)
-            self._kernel_args: tuple[Any, ...] = (
-                ctl.vals, mon.prev, mon.src, mon.lag, mon.x, mon.xa, *mon.arrays, mon.mean, mon.var, mon.has_model,
-                mon.detector.st, mon.detector.cfg)
+            self._kernel_args = ctl.kernel_args(mon)
         else:
             self.ctl = CascadeController(design, ops=FloatOps, **start)
             self.monitor = OnlineMonitor(predictor, settings, FloatOps, dt_s=self.cfg.dt_s)

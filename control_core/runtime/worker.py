@@ -28,7 +28,8 @@ from typing import Any
 from control_core.errors import R2RError
 from control_core.plant.base import Plant
 from control_core.recipe import Recipe
-from control_core.runtime.pacing import RateKeeper, TimingStats, Unpaced
+from control_core.runtime.pacing import DEFAULT_SPIN_S, RateKeeper, TimingStats, Unpaced
+from control_core.runtime.realtime import prepare_realtime
 from control_core.runtime.shm import CommandChannel, CommandKind, StatusBlock, TelemetryRing, segment_names
 from control_core.runtime.telemetry import LineState
 from control_core.runtime.tick import LineTick, RuntimeCause, TickSettings
@@ -73,6 +74,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="consecutive deadline misses that trip the line (default: 5 on quanser; 0 = off, the "
                    "default on the simulator, whose physics advances with the tick and cannot be hurt by a late one)")
     p.add_argument("--max-ticks", type=int, default=0, help="stop after this many ticks (0 = run forever)")
+    p.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_S * 1e6, metavar="US",
+                   help="real-time pacing: spin this long before each deadline instead of sleeping (0–1000)")
+    p.add_argument("--no-fifo", action="store_true",
+                   help="do not ask for SCHED_FIFO (by default taken when permitted; see runtime.realtime)")
+    p.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU")
     return p
 
 
@@ -98,13 +104,16 @@ class Worker:
                                                    simulated=args.plant == "sim"))
         self.stats = TimingStats()
         period = self.tick.cfg.dt_s
-        self.pacer: RateKeeper | Unpaced = RateKeeper(period, stats=self.stats) if args.pacing == "realtime" \
-            else Unpaced(period, stats=self.stats)
+        self.pacer: RateKeeper | Unpaced = RateKeeper(period, spin_s=args.spin_us * 1e-6, stats=self.stats) \
+            if args.pacing == "realtime" else Unpaced(period, stats=self.stats)
         self.stop_requested = False
         self.status.update(state=LineState.IDLE, worker_pid=os.getpid(), model_id=self.model_id, tripped=False)
         message = getattr(self.tick.plant, "watchdog_message", "")
         if message:
             print(f"r2r worker: {message}", file=sys.stderr, flush=True)
+        if args.pacing == "realtime" or args.plant == "quanser":
+            applied = prepare_realtime(fifo=not args.no_fifo, cpu=args.cpu)
+            print(f"r2r worker: real-time set-up {json.dumps(applied)}", file=sys.stderr, flush=True)
 
     def _apply_commands(self) -> None:
         for cmd in self.commands.poll():

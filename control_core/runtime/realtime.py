@@ -1,0 +1,124 @@
+"""Process set-up for a real-time tick loop, and what the machine did to it.
+
+:func:`prepare_realtime` is called once by the worker after start-up (everything imported, the
+kernels compiled) and before its first paced tick:
+
+* ``gc.freeze()`` after a full collection: the ~10⁵ objects of start-up (numpy, numba, the models)
+  move to a permanent generation, so an automatic collection never walks them inside a tick; the
+  tick itself allocates almost nothing the cyclic collector tracks.
+* ``SCHED_FIFO`` at a middle priority when the process may have it (root or ``CAP_SYS_NICE``): the
+  tick pre-empts ordinary processes of this machine. Linux's real-time throttling
+  (``sched_rt_runtime_us``, 95 % by default) still bounds a runaway loop. Refused: the loop runs at
+  normal priority and the reason is reported.
+* optional CPU affinity (``cpu``): keep the loop on one core.
+
+:func:`cpu_steal_ms` reads the time the hypervisor gave this VM's CPUs to someone else
+(``/proc/stat``, "steal"): a stall no in-guest measure can prevent shows up there.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
+from typing import Any
+
+FIFO_PRIORITY = 50
+
+
+def prepare_realtime(*, fifo: bool = True, cpu: int | None = None) -> dict[str, Any]:
+    """Apply the set-up above; returns what was applied (and why not, where refused)."""
+    gc.collect()
+    gc.freeze()
+    applied: dict[str, Any] = {"gc_frozen_objects": gc.get_freeze_count()}
+    if fifo:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FIFO_PRIORITY))
+            applied["scheduler"] = f"SCHED_FIFO {FIFO_PRIORITY}"
+        except (OSError, AttributeError) as exc:
+            applied["scheduler"] = f"SCHED_OTHER (SCHED_FIFO refused: {exc})"
+    else:
+        applied["scheduler"] = "SCHED_OTHER"
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            applied["cpu"] = cpu
+        except (OSError, ValueError) as exc:
+            applied["cpu"] = f"not pinned ({exc})"
+    return applied
+
+
+def cpu_steal_ms() -> float:
+    """Cumulative CPU steal time of all CPUs [ms] (``nan`` where ``/proc/stat`` has none)."""
+    try:
+        with open("/proc/stat") as fh:
+            fields = fh.readline().split()
+    except OSError:
+        return float("nan")
+    if len(fields) < 9 or fields[0] != "cpu":
+        return float("nan")
+    return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
+
+
+@contextmanager
+def realtime_section(*, fifo: bool = True, cpu: int | None = None) -> Iterator[dict[str, Any]]:
+    """:func:`prepare_realtime` for a block of a longer-lived process (``r2r bench``): the scheduling
+    policy and the CPU affinity are restored on exit."""
+    policy = os.sched_getscheduler(0)
+    param = os.sched_getparam(0)
+    affinity = os.sched_getaffinity(0)
+    try:
+        yield prepare_realtime(fifo=fifo, cpu=cpu)
+    finally:
+        with suppress(OSError):
+            os.sched_setscheduler(0, policy, param)
+        os.sched_setaffinity(0, affinity)
+
+
+_CANARY = """
+import json, os, sys, time
+from control_core.runtime.pacing import RateKeeper
+seconds, cpu = float(sys.argv[1]), int(sys.argv[2])
+try:
+    os.sched_setaffinity(0, {cpu})
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+except OSError:
+    pass
+keeper = RateKeeper(1e-3)
+stalls = []
+for _ in range(int(seconds * 1000)):
+    before, misses = keeper.wake_ns, keeper.deadline_misses
+    keeper.wait()
+    if keeper.deadline_misses != misses:
+        stalls.append((before, keeper.wake_ns))
+print(json.dumps(stalls))
+"""
+
+
+class Canary:
+    """A bare pacing loop (no tick) in its own process on another CPU, at the same priority, whose
+    deadline misses mark stalls of the machine rather than of the tick (see ``coincident``)."""
+
+    def __init__(self, seconds: float, cpu: int) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-c", _CANARY, str(seconds), str(cpu)],
+                                     stdout=subprocess.PIPE, text=True)
+
+    def stalls(self, timeout_s: float) -> list[tuple[int, int]]:
+        """The canary's missed intervals ``(wake before, wake after)`` [ns, ``perf_counter_ns``]."""
+        out, _ = self.proc.communicate(timeout=timeout_s)
+        return [(int(a), int(b)) for a, b in json.loads(out or "[]")]
+
+
+def coincident(ours: list[tuple[int, int]], theirs: list[tuple[int, int]]) -> int:
+    """How many of ``ours`` intervals overlap one of ``theirs`` (both sorted by start)."""
+    n, j = 0, 0
+    for a, b in ours:
+        while j < len(theirs) and theirs[j][1] < a:
+            j += 1
+        if j < len(theirs) and theirs[j][0] <= b:
+            n += 1
+    return n
