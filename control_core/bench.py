@@ -10,9 +10,11 @@
   models (conditioned on their training subsets: same cost class).
 * ``realtime_factor`` — simulated seconds per wall second of the headless tick loop.
 * ``lateness_us`` / ``deadline_misses`` — the worker's real-time loop (``runtime.realtime`` set-up,
-  the rate keeper at 1 kHz, the full tick with the monitor) for ``realtime_s``; ``cpu_steal_ms`` is the
-  time the hypervisor ran something else on this VM's CPUs meanwhile (``/proc/stat``), and
-  ``stall_ticks`` the ticks that found the loop more than one period late.
+  the rate keeper at 1 kHz, the full tick with the monitor) for ``realtime_s``, split into
+  ``late_wake_misses`` (woken more than a period late) and ``long_tick_misses`` (a tick that took
+  longer than a period); ``canary_deadline_misses`` / ``misses_during_canary_stall`` — an empty
+  pacing loop on the other CPU and how many of our misses overlap one of its own (a stall of the
+  machine); ``cpu_steal_ms`` — what the hypervisor reports it took from this VM (``/proc/stat``).
 * ``dataset_s`` / ``train_s`` — generating the 900k-sample healthy dataset and training (``--train``).
 """
 
@@ -151,6 +153,7 @@ def pacing_run(seconds: float, predictor: Any, *, fifo: bool = True) -> dict[str
         with realtime_section(fifo=fifo, cpu=0 if two else None) as setup:
             keeper = RateKeeper(1e-3, stats=TimingStats())
             late = np.empty(int(seconds * 1000))
+            compute = np.empty(len(late))
             ours: list[tuple[int, int]] = []
             steal0 = cpu_steal_ms()
             for k in range(len(late)):
@@ -158,6 +161,7 @@ def pacing_run(seconds: float, predictor: Any, *, fifo: bool = True) -> dict[str
                     _fig9_loop(tick)
                 before, misses = keeper.wake_ns, keeper.deadline_misses
                 late[k] = keeper.wait() * 1e6
+                compute[k] = keeper.last_compute_s * 1e6
                 if keeper.deadline_misses != misses:
                     ours.append((before, keeper.wake_ns))
                 tick.step()
@@ -168,7 +172,10 @@ def pacing_run(seconds: float, predictor: Any, *, fifo: bool = True) -> dict[str
     out: dict[str, Any] = {
         "lateness_us": _pct(late), "deadline_misses": int(keeper.deadline_misses),
         "max_consecutive_misses": int(keeper.max_consecutive_misses), "realtime_s": seconds,
-        "cpu_steal_ms": round(steal, 1), "realtime_setup": setup}
+        "cpu_steal_ms": round(steal, 1), "realtime_setup": setup,
+        # a miss is a wake-up more than a period late, or a tick (plus loop) that took longer than one
+        "late_wake_misses": int(np.count_nonzero(late > 1000.0)),
+        "long_tick_misses": int(np.count_nonzero(compute > 1000.0))}
     if canary is not None:
         out["canary_deadline_misses"] = len(theirs)
         out["misses_during_canary_stall"] = coincident(ours, theirs)

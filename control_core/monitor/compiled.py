@@ -5,7 +5,8 @@ the three models) and :meth:`control_core.monitor.detector.Detector._step_scalar
 tests, rules, first-out latch), written over flat ``float64`` state and settings vectors so that one
 compiled call does a whole tick with no Python objects in between. The Python classes stay the
 reference and the batch path; ``tests/monitor/test_monitor_compiled.py`` runs both on the same input
-streams and requires identical decisions and residuals equal to 1e-9.
+streams and requires identical decisions, means within 1e-9 of their scale and variances within 1e-9
+of the prior variance ``s`` (BLAS sums in another order than numpy's ``matmul``).
 
 Layouts (indices are module constants; ``DET_*`` names the detector state, ``CFG_*`` its settings)::
 
@@ -29,7 +30,7 @@ import numpy as np
 
 from control_core.jit import kernel, pymax
 from control_core.monitor import detector as D
-from control_core.monitor.detector import Cause, DetectorSettings, isolate
+from control_core.monitor.detector import DetectorSettings, isolate
 from control_core.monitor.predictor import StackedPredictor
 
 VALUE_NAMES = ("tension_meas_n", "omega_u_rad_s", "omega_r_rad_s", "tension_ref_n", "line_speed_ref_m_s",
@@ -301,15 +302,13 @@ class CompiledDetector:
         r = self.at_trip_residual
         return isolate(int(self.cause), r[0], r[1], r[2], self.at_trip_y, self.s.web_break_tension_n)
 
-    def first_out(self) -> Cause:
-        return Cause(int(self.cause))
-
 
 class CompiledMonitor:
     """Buffers and constants of :func:`monitor_step` for one session (the worker's monitor).
 
-    ``predictor=None`` runs the rules alone (as ``OnlineMonitor``). ``step_args(k, ...)`` is not
-    offered: the caller passes the buffers straight to the compiled call (see ``runtime.tick``).
+    ``predictor=None`` runs the rules alone (as ``OnlineMonitor``). The worker passes these buffers
+    straight to ``control.compiled.control_and_monitor`` (``CompiledCascade.kernel_args``); ``step``
+    runs the monitor alone on a ``vals`` the caller filled (tests, tools).
     """
 
     def __init__(self, predictor: StackedPredictor | None, settings: DetectorSettings, dt_s: float) -> None:
