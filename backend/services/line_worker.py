@@ -45,11 +45,9 @@ from backend.services.line import (
 from backend.services.recorder import Recorder
 from backend.services.supervisor import StatusChanged, Supervisor, SupervisorEvent, WorkerLost, WorkerUnavailableError
 from control_core.errors import InterlockError
-from control_core.monitor.detector import Cause
 from control_core.plant.faults import FaultKind
 from control_core.runtime.shm import CommandKind, StatusSnapshot
 from control_core.runtime.telemetry import LineState
-from control_core.runtime.tick import RuntimeCause
 
 log = logging.getLogger(__name__)
 
@@ -65,32 +63,14 @@ TRIP_KINDS: Final[dict[str, Priority]] = {
     "encoder_loss_rewinder": "high", "monitor_trip": "high", "estop": "high", "supervisor_lost": "high",
     "deadline": "high", "plant_io": "critical", "worker_lost": "critical"}
 """Alarm kind of every trip cause, with its priority."""
-_RUNTIME_KINDS: Final = {RuntimeCause.ESTOP: "estop", RuntimeCause.SUPERVISOR_LOST: "supervisor_lost",
-                         RuntimeCause.DEADLINE: "deadline", RuntimeCause.PLANT_IO: "plant_io"}
-# The status block carries the first-out code and the cause text, not the isolated fault kind: the
-# text (control_core.runtime.tick.cause_text) names it, the detector code is the fallback.
-_TEXT_KINDS: Final = (("Yarn break", "yarn_break"), ("Load cell frozen", "loadcell_stuck"),
-                      ("Load cell drifting", "loadcell_drift"),
-                      ("Encoder lost on the unwinder", "encoder_loss_unwinder"),
-                      ("Encoder lost on the rewinder", "encoder_loss_rewinder"),
-                      ("Unwinder drive power loss", "unwinder_power_loss"),
-                      ("Rewinder drive power loss", "rewinder_power_loss"))
-_CODE_KINDS: Final = {Cause.ENCODER_STOPPED_U: "encoder_loss_unwinder",
-                      Cause.ENCODER_STOPPED_R: "encoder_loss_rewinder", Cause.LOADCELL_FROZEN: "loadcell_stuck",
-                      Cause.WEB_BREAK: "yarn_break",
-                      Cause.LOADCELL_DRIFT: "loadcell_drift"}
 START_TIMEOUT_S: Final = 2.0
 FLUSH_TIMEOUT_S: Final = 3.0
 
 
-def trip_kind(code: int, cause_text: str) -> str:
-    """The stable alarm kind of a worker trip (first-out ``code`` and the worker's cause text)."""
-    if code in _RUNTIME_KINDS:
-        return _RUNTIME_KINDS[RuntimeCause(code)]
-    for prefix, kind in _TEXT_KINDS:
-        if cause_text.startswith(prefix):
-            return kind
-    return _CODE_KINDS.get(code, "monitor_trip")  # type: ignore[call-overload]
+def trip_kind(snap: StatusSnapshot) -> str:
+    """The stable alarm kind of a worker trip: the worker's own ``fault_kind`` (the isolated fault
+    kind, or the runtime cause; ``control_core.runtime.tick.trip_kind``)."""
+    return snap.fault_kind if snap.fault_kind in TRIP_KINDS else "monitor_trip"
 
 
 @dataclass(frozen=True)
@@ -300,7 +280,7 @@ class WorkerLineService:
 
     def _latch_worker_trip(self, snap: StatusSnapshot) -> tuple[int, str] | None:
         self.recorder.flush(FLUSH_TIMEOUT_S)  # so the trip tick's record is read
-        kind = trip_kind(snap.first_out_code, snap.cause_text)
+        kind = trip_kind(snap)
         cause = snap.cause_text or f"Line tripped (first-out code {snap.first_out_code})"
         info = TripInfo(kind=kind, cause=cause, at=utcnow(), code=snap.first_out_code)
         active, self._active = self._active, None

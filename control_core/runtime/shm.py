@@ -480,12 +480,14 @@ class RingReader(_RingBase):
 _S_FINGERPRINT, _S_SEQ, _S_WORKER_HB, _S_SUPERVISOR_HB, _S_TICK = 2, 3, 4, 5, 6
 TEXT_BYTES: Final = 120
 ID_BYTES: Final = 64
+KIND_BYTES: Final = 32
 STATUS_DTYPE: Final = np.dtype(
     [
         ("state", np.int32),
         ("tripped", np.uint8),
         ("first_out_code", np.int32),
         ("cause_text", f"S{TEXT_BYTES}"),
+        ("fault_kind", f"S{KIND_BYTES}"),
         ("recipe_id", f"S{ID_BYTES}"),
         ("recipe_version", np.int64),
         ("model_id", f"S{ID_BYTES}"),
@@ -514,6 +516,7 @@ class StatusSnapshot:
     tripped: bool
     first_out_code: int
     cause_text: str
+    fault_kind: str
     recipe_id: str
     recipe_version: int
     model_id: str
@@ -601,6 +604,7 @@ class StatusBlock(_Segment):
         tripped: bool | None = None,
         first_out_code: int | None = None,
         cause_text: str | None = None,
+        fault_kind: str | None = None,
         recipe_id: str | None = None,
         recipe_version: int | None = None,
         model_id: str | None = None,
@@ -611,7 +615,8 @@ class StatusBlock(_Segment):
     ) -> None:
         """Worker side: change the given fields as one atomic update (others keep their values).
 
-        Strings are stored as UTF-8 truncated to their field (``cause_text`` 120 bytes, ids 64).
+        Strings are stored as UTF-8 truncated to their field (``cause_text`` 120 bytes, ids 64,
+        ``fault_kind`` — the isolated kind of the latched trip, an alarm kind of the service — 32).
         ``timing`` sets the compute p50/p99/max and lateness p99/max fields.
         """
         changes: dict[str, object] = {}
@@ -626,6 +631,8 @@ class StatusBlock(_Segment):
             changes["first_out_code"] = first_out_code
         if cause_text is not None:
             changes["cause_text"] = _fit_utf8(cause_text, TEXT_BYTES)
+        if fault_kind is not None:
+            changes["fault_kind"] = _fit_utf8(fault_kind, KIND_BYTES)
         if recipe_id is not None:
             changes["recipe_id"] = _fit_utf8(recipe_id, ID_BYTES)
         if recipe_version is not None:
@@ -705,7 +712,7 @@ class StatusBlock(_Segment):
             if tries > 16:
                 time.sleep(0 if tries < 64 else 50e-6)
         fields = dict(zip(STATUS_DTYPE.names or (), record.item(), strict=True))  # NULs stripped
-        for key in ("cause_text", "recipe_id", "model_id"):
+        for key in ("cause_text", "fault_kind", "recipe_id", "model_id"):
             fields[key] = fields[key].decode("utf-8", "replace")
         fields["state"] = LineState(fields["state"])
         fields["tripped"] = bool(fields["tripped"])

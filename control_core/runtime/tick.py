@@ -89,6 +89,19 @@ def cause_text(code: int, detector: Any = None, values: dict[str, float] | None 
     return f"Fault monitor tripped on {CHANNEL.get(c, 'monitor')}"
 
 
+RUNTIME_KINDS = {RuntimeCause.ESTOP: "estop", RuntimeCause.SUPERVISOR_LOST: "supervisor_lost",
+                 RuntimeCause.DEADLINE: "deadline", RuntimeCause.PLANT_IO: "plant_io"}
+
+
+def trip_kind(code: int, detector: Any) -> str:
+    """The trip's kind as the service names its alarms: the isolated fault kind (DESIGN.md §3.1) for
+    a monitor trip, ``monitor_trip`` when isolation has no kind for it, else the runtime cause."""
+    if code in RUNTIME_KINDS:
+        return RUNTIME_KINDS[RuntimeCause(code)]
+    kind = detector.isolation() if detector is not None else "none"
+    return "monitor_trip" if kind in ("none", "unknown") else str(kind)
+
+
 @dataclass(frozen=True)
 class TickSettings:
     """Worker settings fixed at start-up."""
@@ -130,6 +143,7 @@ class LineTick:
         self.trip_code = 0
         self.trip_tick = -1
         self.trip_text = ""
+        self.trip_kind = ""
         self.end_reason = ""
         self.record = np.zeros((), dtype=TELEMETRY_DTYPE)
         self.record["tension_true_n"] = math.nan
@@ -190,7 +204,7 @@ class LineTick:
         self._build(recipe)
         self.run_id, self.run_t0_tick = run_id, self.tick
         self.override = self.stop_from = None
-        self.trip_code, self.trip_text, self.end_reason = 0, "", ""
+        self.trip_code, self.trip_text, self.trip_kind, self.end_reason = 0, "", "", ""
         self.state = LineState.RUNNING
         return f"run {run_id} started with {recipe.name} v{self.recipe_version}"
 
@@ -209,7 +223,7 @@ class LineTick:
             raise ConfigError(f"reset refused: the line is {self.state.name.lower()}, not tripped")
         self.monitor.detector.reset()
         self.state = LineState.IDLE
-        self.trip_code, self.trip_text = 0, ""
+        self.trip_code, self.trip_text, self.trip_kind = 0, "", ""
         return "trip reset: line idle"
 
     def setpoint(self, payload: dict[str, Any]) -> str:
@@ -257,6 +271,7 @@ class LineTick:
         self.trip_code = int(code)
         self.trip_tick = self.tick
         self.trip_text = cause_text(int(code), self.monitor.detector, values)
+        self.trip_kind = trip_kind(int(code), self.monitor.detector)
         self.state = LineState.TRIPPED
         self.end_reason = "tripped"
         self.plant.zero_outputs()

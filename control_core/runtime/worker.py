@@ -156,8 +156,8 @@ class Worker:
         t = self.tick
         r = t.recipe
         self.status.update(state=t.state, tripped=t.state is LineState.TRIPPED, first_out_code=t.trip_code,
-                           cause_text=t.trip_text or t.end_reason, recipe_id=r.name if r else "",
-                           recipe_version=t.recipe_version, model_id=self.model_id,
+                           cause_text=t.trip_text or t.end_reason, fault_kind=t.trip_kind,
+                           recipe_id=r.name if r else "", recipe_version=t.recipe_version, model_id=self.model_id,
                            timing=self.stats.summary(), deadline_misses=getattr(self.pacer, "deadline_misses", 0),
                            consecutive_misses=getattr(self.pacer, "consecutive_misses", 0))
 

@@ -18,7 +18,6 @@ from backend.services import history
 from backend.services.line_worker import trip_kind
 from backend.services.recorder import BlockWriter, decode_columns, encode_columns, make_blocks
 from control_core.runtime.telemetry import TELEMETRY_DTYPE, LineState, empty_records
-from control_core.runtime.tick import cause_text
 
 
 def records(first_tick: int, n: int, run_id: int = 1, seed: int = 0) -> np.ndarray:
@@ -99,13 +98,36 @@ def test_raw_windows_are_capped_and_name_the_limit(sessions: sessionmaker[Sessio
 
 
 def test_every_trip_cause_has_a_stable_alarm_kind() -> None:
-    from control_core.monitor.detector import Cause
-    from control_core.runtime.tick import RuntimeCause
+    """The worker names the kind (isolated fault or runtime cause); the service passes it through."""
+    import dataclasses
 
-    assert trip_kind(RuntimeCause.ESTOP, cause_text(RuntimeCause.ESTOP)) == "estop"
-    assert trip_kind(RuntimeCause.SUPERVISOR_LOST, "") == "supervisor_lost"
-    assert trip_kind(Cause.WEB_BREAK, "Yarn break detected: tension 0.02 N, expected 1.00 N") == "yarn_break"
-    assert trip_kind(Cause.GPR_OMEGA_U, "Unwinder drive power loss suspected (omega_u residual out of band)") \
-        == "unwinder_power_loss"
-    assert trip_kind(Cause.LOADCELL_FROZEN, "") == "loadcell_stuck"
-    assert trip_kind(Cause.GPR_TENSION, "Fault monitor tripped on tension") == "monitor_trip"
+    from control_core.monitor.detector import Cause, Detector, DetectorSettings
+    from control_core.ops import FloatOps
+    from control_core.runtime.shm import StatusSnapshot
+    from control_core.runtime.telemetry import LineState
+    from control_core.runtime.tick import RuntimeCause
+    from control_core.runtime.tick import trip_kind as worker_kind
+
+    det = Detector(DetectorSettings(z=3.89, consecutive=2), FloatOps)
+    for code, kind in ((RuntimeCause.ESTOP, "estop"), (RuntimeCause.SUPERVISOR_LOST, "supervisor_lost"),
+                       (RuntimeCause.DEADLINE, "deadline"), (RuntimeCause.PLANT_IO, "plant_io")):
+        assert worker_kind(code, det) == kind
+    cases = [(Cause.WEB_BREAK, (-0.9, 0.0, 0.0), 0.01, "yarn_break"),
+             (Cause.GPR_TENSION, (-0.9, 0.0, 0.0), 0.02, "yarn_break"),
+             (Cause.GPR_TENSION, (0.5, 0.0, 0.0), 1.5, "unwinder_power_loss"),
+             (Cause.GPR_OMEGA_U, (0.0, -2.0, 0.0), 1.0, "unwinder_power_loss"),
+             (Cause.TORQUE_R, (0.0, 0.0, 2.0), 1.0, "rewinder_power_loss"),
+             (Cause.LOADCELL_FROZEN, (0.0, 0.0, 0.0), 1.0, "loadcell_stuck"),
+             (Cause.LOADCELL_DRIFT, (0.0, 0.0, 0.0), 1.0, "loadcell_drift"),
+             (Cause.ENCODER_STOPPED_U, (0.0, 0.0, 0.0), 1.0, "encoder_loss_unwinder"),
+             (Cause.ENCODER_STOPPED_R, (0.0, 0.0, 0.0), 1.0, "encoder_loss_rewinder"),
+             (Cause.NONE, (0.0, 0.0, 0.0), 1.0, "monitor_trip")]
+    for cause, residuals, y, kind in cases:
+        det.cause, det.at_trip_residual, det.at_trip_y = float(cause), list(residuals), y
+        assert worker_kind(int(cause), det) == kind, cause
+    blank = {f.name: 0 for f in dataclasses.fields(StatusSnapshot)}
+    snap = StatusSnapshot(**{**blank, "state": LineState.TRIPPED, "tripped": True, "cause_text": "",
+                             "recipe_id": "", "model_id": "", "fault_kind": "yarn_break"})
+    assert trip_kind(snap) == "yarn_break"
+    assert trip_kind(dataclasses.replace(snap, fault_kind="")) == "monitor_trip"  # a worker that named none
+    assert trip_kind(dataclasses.replace(snap, fault_kind="bogus")) == "monitor_trip"
