@@ -92,7 +92,7 @@ class Worker:
         names = segment_names(args.prefix)
         self.names = names
         self.ring = TelemetryRing.create(names.ring, args.capacity)
-        self.status = StatusBlock.create(names.status)
+        self.status = StatusBlock.create(names.status, worker_pid=0)  # the pid is published once ready
         self.commands = CommandChannel.create(names.commands)
         artifact = resolve_model(args.model)
         self.model_id = artifact.dataset_hash[:12] if artifact is not None else ""
@@ -107,13 +107,14 @@ class Worker:
         self.pacer: RateKeeper | Unpaced = RateKeeper(period, spin_s=args.spin_us * 1e-6, stats=self.stats) \
             if args.pacing == "realtime" else Unpaced(period, stats=self.stats)
         self.stop_requested = False
-        self.status.update(state=LineState.IDLE, worker_pid=os.getpid(), model_id=self.model_id, tripped=False)
         message = getattr(self.tick.plant, "watchdog_message", "")
         if message:
             print(f"r2r worker: {message}", file=sys.stderr, flush=True)
         if args.pacing == "realtime" or args.plant == "quanser":
+            # before the pid is published: the full collection takes ~0.1 s, which must not be ticks
             applied = prepare_realtime(fifo=not args.no_fifo, cpu=args.cpu)
             print(f"r2r worker: real-time set-up {json.dumps(applied)}", file=sys.stderr, flush=True)
+        self.status.update(state=LineState.IDLE, worker_pid=os.getpid(), model_id=self.model_id, tripped=False)
 
     def _apply_commands(self) -> None:
         for cmd in self.commands.poll():
