@@ -21,8 +21,7 @@ from control_core.runtime.shm.segment import (
     _MAGIC_COMMANDS,
     _VERSION,
     HEADER_BYTES,
-    _attach_segment,
-    _check_header,
+    _attach_checked,
     _create_segment,
     _fit_utf8,
     _header,
@@ -146,18 +145,12 @@ class CommandChannel(_Segment[_CommandViews]):
     @classmethod
     def attach(cls, name: str) -> Self:
         """Attach to an existing channel; a receiver resumes after the last command taken."""
-        shm = _attach_segment(name)
-        try:
-            header = _header(shm)
-            _check_header(name, header, _MAGIC_COMMANDS)
+        def check(header: np.ndarray, shm: SharedMemory) -> None:
             slot_bytes = _command_slot_dtype(int(header[_C_PAYLOAD_BYTES])).itemsize
             if shm.size < HEADER_BYTES + int(header[_C_SLOTS]) * slot_bytes:
                 raise SharedMemoryError(f"command channel {name!r} is smaller than its header says")
-            del header
-        except BaseException:
-            shm.close()
-            raise
-        return cls(shm, owner=False)
+
+        return cls(_attach_checked(name, _MAGIC_COMMANDS, check), owner=False)
 
     def __init__(self, shm: SharedMemory, *, owner: bool) -> None:
         super().__init__(shm, owner=owner)

@@ -16,8 +16,7 @@ from control_core.runtime.shm.segment import (
     _MAGIC_RING,
     _VERSION,
     HEADER_BYTES,
-    _attach_segment,
-    _check_header,
+    _attach_checked,
     _create_segment,
     _header,
     _Segment,
@@ -157,21 +156,15 @@ class RingReader(_RingBase):
         """
         if start not in ("oldest", "latest"):
             raise ConfigError(f"start={start!r} must be 'oldest' or 'latest'")
-        shm = _attach_segment(name)
-        try:
-            header = _header(shm)
-            _check_header(name, header, _MAGIC_RING)
+        def check(header: np.ndarray, shm: SharedMemory) -> None:
             if int(header[_R_FINGERPRINT]) != dtype_fingerprint(TELEMETRY_DTYPE):
                 raise SharedMemoryError(f"ring {name!r} was written with another telemetry record layout")
             if int(header[_R_SLOT_BYTES]) != SLOT_DTYPE.itemsize:
                 raise SharedMemoryError(f"ring {name!r} has {int(header[_R_SLOT_BYTES])}-byte slots")
             if shm.size < HEADER_BYTES + int(header[_R_CAPACITY]) * SLOT_DTYPE.itemsize:
                 raise SharedMemoryError(f"ring {name!r} is smaller than its header says")
-            del header
-        except BaseException:
-            shm.close()
-            raise
-        return cls(shm, start=start)
+
+        return cls(_attach_checked(name, _MAGIC_RING, check), start=start)
 
     def __init__(self, shm: SharedMemory, *, start: Literal["oldest", "latest"]) -> None:
         super().__init__(shm, owner=False)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import re
 import threading
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from multiprocessing import resource_tracker
 from multiprocessing.shared_memory import SharedMemory
@@ -202,3 +202,18 @@ def _check_header(name: str, header: np.ndarray, magic: int) -> None:
 def _fit_utf8(text: str, size: int) -> bytes:
     """``text`` as UTF-8, truncated to ``size`` bytes without splitting a character."""
     return text.encode("utf-8")[:size].decode("utf-8", "ignore").encode("utf-8")
+
+
+def _attach_checked(name: str, magic: int, check: Callable[[np.ndarray, SharedMemory], None]) -> SharedMemory:
+    """Attach ``name``, verify the common header (``magic``, version) and run ``check(header, shm)``
+    for the kind's own layout; on any failure the mapping is closed before the error propagates."""
+    shm = _attach_segment(name)
+    try:
+        header = _header(shm)
+        _check_header(name, header, magic)
+        check(header, shm)
+        del header
+    except BaseException:
+        shm.close()
+        raise
+    return shm

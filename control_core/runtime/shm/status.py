@@ -18,8 +18,7 @@ from control_core.runtime.shm.segment import (
     _MAGIC_STATUS,
     _VERSION,
     HEADER_BYTES,
-    _attach_segment,
-    _check_header,
+    _attach_checked,
     _create_segment,
     _fit_utf8,
     _header,
@@ -128,17 +127,11 @@ class StatusBlock(_Segment[_StatusViews]):
     @classmethod
     def attach(cls, name: str) -> Self:
         """Attach to an existing block (never unlinks it)."""
-        shm = _attach_segment(name)
-        try:
-            header = _header(shm)
-            _check_header(name, header, _MAGIC_STATUS)
+        def check(header: np.ndarray, shm: SharedMemory) -> None:
             if int(header[_S_FINGERPRINT]) != dtype_fingerprint(STATUS_DTYPE):
                 raise SharedMemoryError(f"status block {name!r} has another layout")
-            del header
-        except BaseException:
-            shm.close()
-            raise
-        return cls(shm, owner=False)
+
+        return cls(_attach_checked(name, _MAGIC_STATUS, check), owner=False)
 
     def __init__(self, shm: SharedMemory, *, owner: bool) -> None:
         super().__init__(shm, owner=owner)
