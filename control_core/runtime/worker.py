@@ -17,6 +17,7 @@ removes them after a SIGKILL.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -62,6 +63,16 @@ def quanser_plant_factory() -> Any:
     return factory
 
 
+def _spin_us(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--spin-us {text!r}: not a number") from None
+    if not 0.0 <= value <= 1000.0:
+        raise argparse.ArgumentTypeError(f"--spin-us {value:g}: must be within 0–1000 µs (the 1 ms tick period)")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="r2r worker", description=__doc__.split("\n")[0])
     p.add_argument("--prefix", required=True, help="shared-memory name prefix")
@@ -74,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="consecutive deadline misses that trip the line (default: 5 on quanser; 0 = off, the "
                    "default on the simulator, whose physics advances with the tick and cannot be hurt by a late one)")
     p.add_argument("--max-ticks", type=int, default=0, help="stop after this many ticks (0 = run forever)")
-    p.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_S * 1e6, metavar="US",
+    p.add_argument("--spin-us", type=_spin_us, default=DEFAULT_SPIN_S * 1e6, metavar="US",
                    help="real-time pacing: spin this long before each deadline instead of sleeping (0–1000)")
     p.add_argument("--no-fifo", action="store_true",
                    help="do not ask for SCHED_FIFO (by default taken when permitted; see runtime.realtime)")
@@ -84,16 +95,34 @@ def build_parser() -> argparse.ArgumentParser:
 
 class Worker:
     def __init__(self, args: argparse.Namespace) -> None:
-        from control_core.monitor.store import resolve_model
-
         self.args = args
         if args.max_misses is None:
             args.max_misses = 5 if args.plant == "quanser" else 0
         names = segment_names(args.prefix)
         self.names = names
-        self.ring = TelemetryRing.create(names.ring, args.capacity)
-        self.status = StatusBlock.create(names.status, worker_pid=0)  # the pid is published once ready
-        self.commands = CommandChannel.create(names.commands)
+        # a start-up that fails leaves no segment behind and the plant's outputs at zero
+        with contextlib.ExitStack() as undo:
+            self.ring = TelemetryRing.create(names.ring, args.capacity)
+            undo.callback(self.ring.close)
+            self.status = StatusBlock.create(names.status, worker_pid=0)  # the pid is published once ready
+            undo.callback(self.status.close)
+            self.commands = CommandChannel.create(names.commands)
+            undo.callback(self.commands.close)
+            undo.callback(self._close_plant)
+            self._set_up(args)
+            undo.pop_all()
+
+    def _close_plant(self) -> None:
+        tick = getattr(self, "tick", None)
+        if tick is not None:
+            try:
+                tick.plant.zero_outputs()
+            finally:
+                tick.plant.close()
+
+    def _set_up(self, args: argparse.Namespace) -> None:
+        from control_core.monitor.store import resolve_model
+
         artifact = resolve_model(args.model)
         self.model_id = artifact.dataset_hash[:12] if artifact is not None else ""
         factory = quanser_plant_factory() if args.plant == "quanser" else sim_plant_factory

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from control_core.recipe import builtin_recipe
 from control_core.runtime.shm import CommandChannel, CommandKind, RingReader, StatusBlock, cleanup, segment_names
@@ -87,3 +88,16 @@ def test_sigkilled_worker_leaves_no_segment_after_cleanup() -> None:
     # the dead worker's resource tracker may unlink some of them first; cleanup takes what is left
     cleanup(names.all())
     assert not any(n.startswith(prefix) for n in os.listdir("/dev/shm"))
+
+
+def test_failed_start_up_leaves_no_segment_and_names_the_problem(tmp_path: Path) -> None:
+    from control_core.errors import R2RError
+    from control_core.runtime.worker import Worker, build_parser
+
+    prefix = f"r2rbad{os.getpid()}"
+    missing = tmp_path / "missing.npz"
+    with pytest.raises(R2RError, match="does not exist"):
+        Worker(build_parser().parse_args(["--prefix", prefix, "--model", str(missing)]))
+    assert not any(n.startswith(prefix) for n in os.listdir("/dev/shm"))
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--prefix", prefix, "--spin-us", "5000"])
