@@ -24,6 +24,7 @@ import numpy as np
 from control_core import params as P
 from control_core.control.cascade import MEASURED_SPEED_BANDWIDTH_HZ
 from control_core.control.design import CascadeDesign
+from control_core.errors import ConfigError
 from control_core.estimation.kalman import LowPass, RandomWalk1
 from control_core.estimation.radius import RadiusModel
 from control_core.estimation.velocity import RAD_PER_COUNT, AlphaBeta
@@ -269,7 +270,8 @@ class CompiledCascade:
 
     def __init__(self, design: CascadeDesign, *, radius_u0_m: float, radius_r0_m: float, tension0_n: float) -> None:
         if not supports(design):
-            raise ValueError(f"tension_filter = {design.tension_filter!r}: not compiled (use CascadeController)")
+            raise ConfigError(f"tension_filter = {design.tension_filter!r}: not compiled (one of {sorted(FILTERS)}; "
+                              "use CascadeController)")
         self.d = design
         self.cfg = controller_config(design, radius_u0_m, radius_r0_m)
         self.st = controller_state(design, radius_u0_m, radius_r0_m, tension0_n)

@@ -307,7 +307,7 @@ class PlantSim:
         if self.s.t_s + 1e-12 >= self._next_fault_s:
             self._apply_due_faults()
         if self._consts is not None:
-            self._step_compiled(float(tau_u_cmd), float(tau_r_cmd))
+            self._step_compiled(self._consts, float(tau_u_cmd), float(tau_r_cmd))
             return
         integrate_tick(self.s, self.c, tau_u_cmd, tau_r_cmd, self.brake_torque, self.ops, self.n_sub, self.h)
         s = self.s
@@ -316,11 +316,10 @@ class PlantSim:
         s.drift_bias_n = s.drift_bias_n + s.drift_rate_n_s * self.dt_s
         self._measure()
 
-    def _step_compiled(self, tau_u_cmd: float, tau_r_cmd: float) -> None:
+    def _step_compiled(self, consts: np.ndarray, tau_u_cmd: float, tau_r_cmd: float) -> None:
         """``step`` for one session through ``plant.compiled.plant_tick`` (same operations, one call)."""
         from control_core.plant.compiled import plant_tick
 
-        assert self._consts is not None
         s = self.s
         self.tick += 1
         s.t_s = self.tick * self.dt_s
@@ -328,7 +327,7 @@ class PlantSim:
         noise = float(self._noise.next()[0])
         (s.tau_u, s.tau_r, s.omega_u, s.omega_r, s.theta_u, s.theta_r, s.span_n, s.radius_u, s.radius_r,
          s.counts_u, s.counts_r, s.loadcell_n) = plant_tick(
-            self._consts, self.n_sub, self.h, tau_u_cmd, tau_r_cmd, float(s.power_u), float(s.power_r),
+            consts, self.n_sub, self.h, tau_u_cmd, tau_r_cmd, float(s.power_u), float(s.power_r),
             float(s.brake_u * self.brake_torque[0]), float(s.brake_r * self.brake_torque[1]), float(s.broken),
             s.tau_u, s.tau_r, s.omega_u, s.omega_r, s.theta_u, s.theta_r, s.span_n, s.radius_u, s.radius_r,
             float(s.enc_lost_u), float(s.enc_lost_r), float(s.stuck), s.counts_u, s.counts_r, s.loadcell_n, noise,

@@ -185,7 +185,8 @@ class LineTick:
     def _warm_up(self) -> None:
         """Compile the tick's kernel (or load it from numba's on-disk cache) before the first real tick,
         on copies of the state so nothing of the line changes."""
-        assert isinstance(self.ctl, CC.CompiledCascade)
+        if not isinstance(self.ctl, CC.CompiledCascade):
+            return
         args: tuple[Any, ...] = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self._kernel_args)
         CC.control_and_monitor(0, True, self.ctl.st.copy(), self.ctl.cfg, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 1.0, *args)
 

@@ -9,6 +9,7 @@ import pytest
 from control_core.control.cascade import CascadeController
 from control_core.control.compiled import CompiledCascade, supports
 from control_core.control.design import design_cascade
+from control_core.errors import ConfigError
 from control_core.ops import FloatOps
 from control_core.plant.model import SimulatedPlant
 from control_core.recipe import builtin_recipe
@@ -49,5 +50,5 @@ def test_kalman3_is_not_compiled() -> None:
     r = builtin_recipe("paper-fig9")
     design = design_cascade(r.plant_params(), r.control, 1e-3, tension_filter="kalman3")
     assert not supports(design)
-    with pytest.raises(ValueError, match="kalman3"):
+    with pytest.raises(ConfigError, match="kalman3"):
         CompiledCascade(design, radius_u0_m=0.07, radius_r0_m=0.03, tension0_n=0.5)
