@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from control_core.monitor.artifact import MonitorArtifact
-from control_core.monitor.compiled import predict_into
+from control_core.monitor.compiled import predict_into, workspace_size
 from control_core.recipe import builtin_recipe
 from control_core.runtime.pacing import RateKeeper, TimingStats
 from control_core.runtime.realtime import Canary, coincident, cpu_steal_ms, realtime_section
@@ -91,12 +91,12 @@ def bench(artifact: MonitorArtifact | None, *, ticks: int = 100_000, monitor_cal
     if predictor is not None and artifact is not None:
         X = np.array(features)
         centre, G2, C, s, floor = predictor.compiled_arrays()
-        xa, mean, var = np.zeros(2 * predictor.n_inputs + 1), np.zeros(3), np.zeros(3)
+        work, mean, var = np.zeros(workspace_size(predictor.n_inputs, G2, C)), np.zeros(3), np.zeros(3)
         mt = np.empty(len(X))
         nt = np.empty(len(X))
         for i, x in enumerate(X):
             t0 = time.perf_counter_ns()
-            predict_into(x, centre, G2, C, s, floor, xa, mean, var)
+            predict_into(x, centre, G2, C, s, floor, work, mean, var)
             t1 = time.perf_counter_ns()
             predictor.predict(x)
             nt[i] = time.perf_counter_ns() - t1

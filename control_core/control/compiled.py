@@ -244,7 +244,7 @@ def _kinematic(st: np.ndarray, c: np.ndarray, y_n: float, stretch_n: float, a: f
 def control_and_monitor(k_run: int, monitored: bool, cst: np.ndarray, ccfg: np.ndarray, counts_u: float,
                         counts_r: float, loadcell_n: float, tension_sp_n: float, speed_sp_m_s: float,
                         accel_sp_m_s2: float, en: float, vals: np.ndarray, prev: np.ndarray, src: np.ndarray,
-                        lag: np.ndarray, x: np.ndarray, xa: np.ndarray, centre: np.ndarray, G2: np.ndarray,
+                        lag: np.ndarray, x: np.ndarray, work: np.ndarray, centre: np.ndarray, G2: np.ndarray,
                         C: np.ndarray, s: np.ndarray, floor: np.ndarray, mean: np.ndarray, var: np.ndarray,
                         has_model: bool, dst: np.ndarray, dcfg: np.ndarray) -> tuple[float, float, float]:
     """The worker tick's estimate → control → monitor in one call; returns ``(τ_u, τ_r, tripped)``.
@@ -255,7 +255,7 @@ def control_and_monitor(k_run: int, monitored: bool, cst: np.ndarray, ccfg: np.n
                           en, vals)
     tripped = 0.0
     if monitored:
-        tripped = MC.monitor_step(k_run, vals, prev, src, lag, x, xa, centre, G2, C, s, floor, mean, var, has_model,
+        tripped = MC.monitor_step(k_run, vals, prev, src, lag, x, work, centre, G2, C, s, floor, mean, var, has_model,
                                   dst, dcfg, counts_u, counts_r, abs(speed_sp_m_s) * ccfg[K_INVL], d_rate,
                                   int(ccfg[K_FILTER]) == 0)
     return cst[S_TAU_U], cst[S_TAU_R], tripped
@@ -280,7 +280,7 @@ class CompiledCascade:
     def kernel_args(self, monitor: MC.CompiledMonitor) -> tuple[Any, ...]:
         """The arguments of :func:`control_and_monitor` after ``en``: this controller's ``vals`` and the
         monitor's buffers, constants and detector state (all shared, not copied)."""
-        return (self.vals, monitor.prev, monitor.src, monitor.lag, monitor.x, monitor.xa, *monitor.arrays,
+        return (self.vals, monitor.prev, monitor.src, monitor.lag, monitor.x, monitor.work, *monitor.arrays,
                 monitor.mean, monitor.var, monitor.has_model, monitor.detector.st, monitor.detector.cfg)
 
     def _get(self, i: int) -> float:

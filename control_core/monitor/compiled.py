@@ -13,7 +13,7 @@ Layouts (indices are module constants; ``DET_*`` names the detector state, ``CFG
     vals  (12,)  this tick's dataset columns, VALUE_NAMES order       [N, rad/s, m/s, N·m, m]
     prev  (12,)  last tick's (the ``*_lag1`` inputs)
     x     (n,)   the predictor's raw feature vector: x_j = (prev if lag_j else vals)[src_j]
-    xa    (2n+1,) = [x − c, (x − c)², 1]
+    xa    (2n+1,) = [x − c, (x − c)², 1]                                  (in a scratch vector)
     q     = exp(G₂·xa)          G₂ (3·M', 2n+1)
     r_k   = C_k·q_k             C (3, M'+1, M'):  μ_k = r_k[0],  σ²_k = max(s_k − |r_k[1:]|², floor_k)
 
@@ -222,20 +222,34 @@ def _torque_rule(st: np.ndarray, cfg: np.ndarray, vals: np.ndarray, first: int) 
     return first
 
 
+def workspace_size(n_inputs: int, G2: np.ndarray, C: np.ndarray) -> int:
+    """Length of :func:`predict_into`'s scratch vector: ``xa (2n+1) | q (K·M') | r (M'+1)``."""
+    return 2 * n_inputs + 1 + G2.shape[0] + C.shape[1]
+
+
 @kernel
 def predict_into(x: np.ndarray, centre: np.ndarray, G2: np.ndarray, C: np.ndarray, s: np.ndarray,
-                 floor: np.ndarray, xa: np.ndarray, mean: np.ndarray, var: np.ndarray) -> None:
-    """Mean and variance of the stacked models into ``mean (K,)``, ``var (K,)`` (module docstring)."""
+                 floor: np.ndarray, work: np.ndarray, mean: np.ndarray, var: np.ndarray) -> None:
+    """Mean and variance of the stacked models into ``mean (K,)``, ``var (K,)`` (module docstring).
+
+    ``work`` (:func:`workspace_size`) holds ``xa``, ``q`` and ``r`` (reused for each model), so a tick
+    allocates nothing; BLAS ``gemv`` writes into it.
+    """
     n = x.shape[0]
+    K, Mp = C.shape[0], C.shape[2]
+    xa = work[: 2 * n + 1]
+    q = work[2 * n + 1: 2 * n + 1 + K * Mp]
+    r = work[2 * n + 1 + K * Mp: 2 * n + 1 + K * Mp + Mp + 1]
     for j in range(n):
         d = x[j] - centre[j]
         xa[j] = d
         xa[n + j] = d * d
     xa[2 * n] = 1.0
-    q = np.exp(np.dot(G2, xa))
-    K, Mp = C.shape[0], C.shape[2]
+    np.dot(G2, xa, q)
+    for i in range(K * Mp):
+        q[i] = math.exp(q[i])
     for k in range(K):
-        r = np.dot(C[k], q[k * Mp: (k + 1) * Mp])
+        np.dot(C[k], q[k * Mp: (k + 1) * Mp], r)
         mean[k] = r[0]
         acc = 0.0
         for i in range(1, Mp + 1):
@@ -246,7 +260,7 @@ def predict_into(x: np.ndarray, centre: np.ndarray, G2: np.ndarray, C: np.ndarra
 
 @kernel
 def monitor_step(k: int, vals: np.ndarray, prev: np.ndarray, src: np.ndarray, lag: np.ndarray, x: np.ndarray,
-                 xa: np.ndarray, centre: np.ndarray, G2: np.ndarray, C: np.ndarray, s: np.ndarray,
+                 work: np.ndarray, centre: np.ndarray, G2: np.ndarray, C: np.ndarray, s: np.ndarray,
                  floor: np.ndarray, mean: np.ndarray, var: np.ndarray, has_model: bool, st: np.ndarray,
                  cfg: np.ndarray, counts_u: float, counts_r: float, transport_a: float, rate_est_n_s: float,
                  has_rate: bool) -> float:
@@ -257,7 +271,7 @@ def monitor_step(k: int, vals: np.ndarray, prev: np.ndarray, src: np.ndarray, la
             st[DET_HAVE_PREV] = 1.0
         for j in range(x.shape[0]):
             x[j] = prev[src[j]] if lag[j] else vals[src[j]]
-        predict_into(x, centre, G2, C, s, floor, xa, mean, var)
+        predict_into(x, centre, G2, C, s, floor, work, mean, var)
         prev[:] = vals
     return detect(k, st, cfg, vals, counts_u, counts_r, transport_a, rate_est_n_s, has_rate, has_model, mean, var)
 
@@ -326,13 +340,13 @@ class CompiledMonitor:
             self.src = np.array([index[base_column(nm)] for nm in names], dtype=np.int64)
             self.lag = np.array([nm.endswith(LAG_SUFFIX) for nm in names], dtype=np.bool_)
             self.x = np.zeros(len(names))
-            self.xa = np.zeros(2 * len(names) + 1)
             self.arrays: tuple[Any, ...] = predictor.compiled_arrays()
+            self.work = np.zeros(workspace_size(len(names), self.arrays[1], self.arrays[2]))
         else:
             self.src = np.zeros(1, dtype=np.int64)
             self.lag = np.zeros(1, dtype=np.bool_)
             self.x = np.zeros(1)
-            self.xa = np.zeros(3)
+            self.work = np.zeros(3)
             self.arrays = (np.zeros(1), np.zeros((3, 3)), np.zeros((3, 2, 1)), np.zeros(3), np.zeros(3))
         self.has_model = predictor is not None
 
@@ -340,6 +354,6 @@ class CompiledMonitor:
              has_rate: bool) -> float:
         """One tick on ``self.vals`` (filled by the caller); returns the latched-trip flag."""
         centre, G2, C, s, floor = self.arrays
-        return float(monitor_step(k, self.vals, self.prev, self.src, self.lag, self.x, self.xa, centre, G2, C, s,
+        return float(monitor_step(k, self.vals, self.prev, self.src, self.lag, self.x, self.work, centre, G2, C, s,
                                   floor, self.mean, self.var, self.has_model, self.detector.st, self.detector.cfg,
                                   counts_u, counts_r, transport_a, rate_est_n_s, has_rate))

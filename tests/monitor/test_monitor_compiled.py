@@ -56,13 +56,13 @@ def test_predictor_kernel_matches_reference(preset: str) -> None:
     pred = artifact.predictor()
     centre, G2, C, s, floor = pred.compiled_arrays()
     rng = np.random.default_rng(3)
-    xa = np.zeros(2 * pred.n_inputs + 1)
+    work = np.zeros(MC.workspace_size(pred.n_inputs, G2, C))
     mean, var = np.zeros(3), np.zeros(3)
     spread = np.abs(centre) * 0.3 + 0.05
     for _ in range(200):
         x = centre + spread * rng.standard_normal(pred.n_inputs)
         m_ref, v_ref = (a.copy() for a in pred.predict(x))
-        MC.predict_into(x, centre, G2, C, s, floor, xa, mean, var)
+        MC.predict_into(x, centre, G2, C, s, floor, work, mean, var)
         # two summation orders of the same float64 products: the mean agrees to 1e-9 of its scale and
         # the variance, a difference s − |Hq|² of nearly equal numbers, to 1e-9 of s
         assert np.abs(mean - m_ref).max() <= 1e-9 * max(1.0, float(np.abs(m_ref).max()))
