@@ -19,6 +19,8 @@ class WorkerStatus(Public):
     compute_us_p99: float | None = None
     deadline_misses: int | None = None
     generation: int | None = Field(None, description="bumped at every worker (re)start")
+    realtime: str | None = Field(None, description="how the worker's loop is scheduled, e.g. 'SCHED_FIFO 50, "
+                                 "GC frozen', or why real-time priority was refused")
 
 
 class TripStatus(Public):

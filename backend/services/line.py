@@ -43,6 +43,7 @@ class WorkerHealth:
     compute_us_p99: float | None = None
     deadline_misses: int | None = None
     generation: int | None = None
+    realtime: str | None = None
 
 
 @dataclass(frozen=True)

@@ -117,7 +117,7 @@ class WorkerLineService:
         return WorkerHealth(alive=True, pid=snap.worker_pid, tick=snap.tick,
                             lateness_us_p99=round(snap.lateness_p99_us, 1),
                             compute_us_p99=round(snap.compute_p99_us, 1), deadline_misses=snap.deadline_misses,
-                            generation=sup.generation)
+                            generation=sup.generation, realtime=snap.realtime or None)
 
     def state(self) -> LineSnapshot:
         snap, trip, active = self.supervisor.status(), self._trip, self._active

@@ -52,6 +52,16 @@ def prepare_realtime(*, fifo: bool = True, cpu: int | None = None) -> dict[str, 
     return applied
 
 
+def describe(applied: dict[str, Any]) -> str:
+    """One line for the status block and the health endpoint, e.g. ``SCHED_FIFO 50, CPU 1, GC frozen``."""
+    parts = [str(applied.get("scheduler", "SCHED_OTHER"))]
+    if isinstance(applied.get("cpu"), int):
+        parts.append(f"CPU {applied['cpu']}")
+    if applied.get("gc_frozen_objects"):
+        parts.append("GC frozen")
+    return ", ".join(parts)
+
+
 def cpu_steal_ms() -> float:
     """Cumulative CPU steal time of all CPUs [ms] (``nan`` where ``/proc/stat`` has none)."""
     try:

@@ -30,7 +30,7 @@ from control_core.errors import R2RError
 from control_core.plant.base import Plant
 from control_core.recipe import Recipe
 from control_core.runtime.pacing import DEFAULT_SPIN_S, RateKeeper, TimingStats, Unpaced
-from control_core.runtime.realtime import prepare_realtime
+from control_core.runtime.realtime import describe, prepare_realtime
 from control_core.runtime.shm import CommandChannel, CommandKind, StatusBlock, TelemetryRing, segment_names
 from control_core.runtime.telemetry import LineState
 from control_core.runtime.tick import LineTick, RuntimeCause, TickSettings
@@ -139,11 +139,14 @@ class Worker:
         message = getattr(self.tick.plant, "watchdog_message", "")
         if message:
             print(f"r2r worker: {message}", file=sys.stderr, flush=True)
+        realtime = "headless (unpaced)"
         if args.pacing == "realtime" or args.plant == "quanser":
             # before the pid is published: the full collection takes ~0.1 s, which must not be ticks
             applied = prepare_realtime(fifo=not args.no_fifo, cpu=args.cpu)
             print(f"r2r worker: real-time set-up {json.dumps(applied)}", file=sys.stderr, flush=True)
-        self.status.update(state=LineState.IDLE, worker_pid=os.getpid(), model_id=self.model_id, tripped=False)
+            realtime = describe(applied)
+        self.status.update(state=LineState.IDLE, worker_pid=os.getpid(), model_id=self.model_id, tripped=False,
+                           realtime=realtime)
 
     def _apply_commands(self) -> None:
         for cmd in self.commands.poll():

@@ -39,7 +39,7 @@ async def test_line_state_without_worker(client: httpx.AsyncClient, headers: Hea
     assert body["state"] == "idle" and body["run_id"] is None and body["plant"] == "sim"
     assert body["worker"] == {"alive": False, "pid": None, "tick": None, "lateness_us_p99": None,
                               "detail": "control worker not running", "compute_us_p99": None,
-                              "deadline_misses": None, "generation": None}
+                              "deadline_misses": None, "generation": None, "realtime": None}
 
 
 async def test_commands_refused_409_without_worker_and_no_run_created(

@@ -133,7 +133,7 @@ async def test_health_without_auth(client: httpx.AsyncClient) -> None:
     assert body["status"] == "degraded"  # serving, but no control worker yet
     assert body["worker"] == {"alive": False, "pid": None, "tick": None, "lateness_us_p99": None,
                               "detail": "control worker not running", "compute_us_p99": None,
-                              "deadline_misses": None, "generation": None}
+                              "deadline_misses": None, "generation": None, "realtime": None}
     assert body["db"] == {"ok": True, "url_kind": "sqlite", "revision": "0001", "head": "0001", "detail": None}
 
 

@@ -199,6 +199,8 @@ def test_a_killed_worker_trips_the_line_aborts_the_run_and_reset_starts_a_new_on
     line = s.wait_line("idle", 5.0)
     after = line["worker"]
     assert after["alive"] and after["pid"] != before["pid"] and after["generation"] == before["generation"] + 1
+    # the worker says how its loop is scheduled (root here: SCHED_FIFO; elsewhere the refusal and why)
+    assert after["realtime"].startswith("SCHED_") and "GC frozen" in after["realtime"]
     assert len(s.shm_segments()) == 3 and s.shm_segments() != segments
     wait_for("the recorder on the new worker's ring",
              lambda: s.health()["recorder"]["generation"] == after["generation"], 5.0)

@@ -40,6 +40,7 @@ STATUS_DTYPE: Final = np.dtype(
         ("first_out_code", np.int32),
         ("cause_text", f"S{TEXT_BYTES}"),
         ("fault_kind", f"S{KIND_BYTES}"),
+        ("realtime", f"S{ID_BYTES}"),
         ("recipe_id", f"S{ID_BYTES}"),
         ("recipe_version", np.int64),
         ("model_id", f"S{ID_BYTES}"),
@@ -69,6 +70,7 @@ class StatusSnapshot:
     first_out_code: int
     cause_text: str
     fault_kind: str
+    realtime: str
     recipe_id: str
     recipe_version: int
     model_id: str
@@ -147,6 +149,7 @@ class StatusBlock(_Segment[_StatusViews]):
         first_out_code: int | None = None,
         cause_text: str | None = None,
         fault_kind: str | None = None,
+        realtime: str | None = None,
         recipe_id: str | None = None,
         recipe_version: int | None = None,
         model_id: str | None = None,
@@ -158,7 +161,8 @@ class StatusBlock(_Segment[_StatusViews]):
         """Worker side: change the given fields as one atomic update (others keep their values).
 
         Strings are stored as UTF-8 truncated to their field (``cause_text`` 120 bytes, ids 64,
-        ``fault_kind`` — the isolated kind of the latched trip, an alarm kind of the service — 32).
+        ``fault_kind`` — the isolated kind of the latched trip, an alarm kind of the service — 32;
+        ``realtime`` — how the worker's loop is scheduled, for the health endpoint — 64).
         ``timing`` sets the compute p50/p99/max and lateness p99/max fields.
         """
         changes: dict[str, object] = {}
@@ -175,6 +179,8 @@ class StatusBlock(_Segment[_StatusViews]):
             changes["cause_text"] = _fit_utf8(cause_text, TEXT_BYTES)
         if fault_kind is not None:
             changes["fault_kind"] = _fit_utf8(fault_kind, KIND_BYTES)
+        if realtime is not None:
+            changes["realtime"] = _fit_utf8(realtime, ID_BYTES)
         if recipe_id is not None:
             changes["recipe_id"] = _fit_utf8(recipe_id, ID_BYTES)
         if recipe_version is not None:
@@ -254,7 +260,7 @@ class StatusBlock(_Segment[_StatusViews]):
             if tries > 16:
                 time.sleep(0 if tries < 64 else 50e-6)
         fields = dict(zip(STATUS_DTYPE.names or (), record.item(), strict=True))  # NULs stripped
-        for key in ("cause_text", "fault_kind", "recipe_id", "model_id"):
+        for key in ("cause_text", "fault_kind", "realtime", "recipe_id", "model_id"):
             fields[key] = fields[key].decode("utf-8", "replace")
         fields["state"] = LineState(fields["state"])
         fields["tripped"] = bool(fields["tripped"])
