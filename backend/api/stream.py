@@ -37,7 +37,8 @@ from backend.context import AppContext
 from backend.deps import SESSION_COOKIE
 from backend.roles import Role
 from backend.services.auth import Principal
-from backend.services.stream import PROTOCOL_VERSION, SIGNALS, StreamClient, StreamHub
+from backend.services.frames import PROTOCOL_VERSION, SIGNALS
+from backend.services.stream import StreamClient, StreamHub
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["stream"])

@@ -10,16 +10,9 @@ import numpy as np
 import pytest
 
 from backend.api.stream import origin_problem
+from backend.services.frames import SIGNALS, FrameBuilder, state_name, summarize, validate_event
 from backend.services.metrics import Registry
-from backend.services.stream import (
-    SIGNALS,
-    FrameBuilder,
-    Outgoing,
-    StreamHub,
-    state_name,
-    summarize,
-    validate_event,
-)
+from backend.services.stream import Outgoing, StreamHub
 from control_core.errors import ConfigError
 from control_core.runtime.telemetry import LineState, empty_records
 

@@ -1,0 +1,109 @@
+"""Display frames and events of the live stream (pure: no I/O, no clock, no threads).
+
+A frame summarises the telemetry records read since the previous one: per signal the minimum, the
+maximum and the last value (:func:`summarize`), so a one-tick spike shows in ``max`` although only one
+frame in 40 ticks reaches the browser. :class:`FrameBuilder` collects records and makes the frame;
+:func:`validate_event` checks what the app publishes. The hub that drives them is
+:mod:`backend.services.stream`; the wire format is docs/API.md "Stream".
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Final
+
+import numpy as np
+from numpy.lib.recfunctions import structured_to_unstructured
+
+from control_core.errors import ConfigError
+from control_core.runtime.telemetry import FIELDS, TELEMETRY_DTYPE, LineState
+
+SIGNALS: Final[tuple[str, ...]] = tuple(f for f in FIELDS if f != "t_s")
+"""The signals of a frame: every floating-point telemetry column except time (units in the names)."""
+EVENT_TYPES: Final = frozenset({"state", "alarm"})
+PROTOCOL_VERSION: Final = 1
+
+SignalSummary = dict[str, float | None]
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None  # JSON has no NaN or infinity
+
+
+def summarize(records: np.ndarray, signals: tuple[str, ...] = SIGNALS) -> dict[str, SignalSummary]:
+    """Per signal, ``{"min", "max", "last"}`` over ``records`` (a 1-D TELEMETRY_DTYPE array).
+
+    ``min = min_k x_k`` and ``max = max_k x_k`` over the records, NaN ignored (``tension_true_n`` is
+    NaN on hardware). ``last`` is the last record's value. A value that is not finite (NaN in every
+    record, or ±inf such as the monitor's threshold while it is not armed) is ``None``: JSON has
+    neither. Empty ``records`` → ``{}``.
+    """
+    if len(records) == 0:
+        return {}
+    cols = structured_to_unstructured(records[list(signals)], dtype=np.float64)  # (n, len(signals))
+    lo = np.fmin.reduce(cols, axis=0).tolist()  # fmin/fmax skip NaN without a warning
+    hi = np.fmax.reduce(cols, axis=0).tolist()
+    last = cols[-1].tolist()
+    return {name: {"min": _finite(a), "max": _finite(b), "last": _finite(c)}
+            for name, a, b, c in zip(signals, lo, hi, last, strict=True)}
+
+
+def state_name(code: int) -> str:
+    """``LineState`` code → lower-case name (``2`` → ``"running"``); unknown codes → ``"unknown_<code>"``."""
+    try:
+        return LineState(code).name.lower()
+    except ValueError:
+        return f"unknown_{code}"
+
+
+class FrameBuilder:
+    """Collects the records between two frames and makes the frame (no I/O, no clock)."""
+
+    def __init__(self) -> None:
+        self._batches: list[np.ndarray] = []
+        self._skipped = 0
+        self._seq = 0
+        self._state: str | None = None
+        self._run_id: int | None = None
+        self._fault_bits: int | None = None
+
+    def add(self, records: np.ndarray, skipped: int = 0) -> None:
+        if len(records):
+            self._batches.append(records)
+        self._skipped += skipped
+
+    def take(self, *, live: bool) -> dict[str, object]:
+        """The frame of everything added since the last call (see docs/API.md "Stream")."""
+        batches, self._batches = self._batches, []
+        records = np.concatenate(batches) if len(batches) > 1 else (batches[0] if batches else
+                                                                    np.zeros(0, TELEMETRY_DTYPE))
+        self._seq += 1
+        frame: dict[str, object] = {"type": "frame", "seq": self._seq, "n": len(records),
+                                    "skipped": self._skipped, "live": live}
+        self._skipped = 0
+        if len(records):
+            last = records[-1]
+            self._state = state_name(int(last["state"]))
+            self._run_id = int(last["run_id"]) or None
+            self._fault_bits = int(last["fault_bits"])
+            frame["t_s"] = [float(records["t_s"][0]), float(last["t_s"])]
+            frame["tick"] = [int(records["tick"][0]), int(last["tick"])]
+            frame["signals"] = summarize(records)
+        else:
+            frame["t_s"], frame["tick"], frame["signals"] = None, None, {}
+        frame.update(state=self._state, run_id=self._run_id, fault_bits=self._fault_bits)
+        return frame
+
+
+def validate_event(event: Mapping[str, object]) -> dict[str, object]:
+    """A copy of ``event`` if it is a valid stream event (module docstring), else ConfigError."""
+    if not isinstance(event, Mapping):
+        raise ConfigError(f"stream event must be a mapping, got {type(event).__name__}")
+    kind = event.get("type")
+    if kind not in EVENT_TYPES:
+        raise ConfigError(f"stream event type={kind!r} is invalid: use one of {sorted(EVENT_TYPES)}")
+    required = "state" if kind == "state" else "kind"
+    if not isinstance(event.get(required), str) or not event[required]:
+        raise ConfigError(f"a {kind} event needs a non-empty string {required!r}; got {event.get(required)!r}")
+    return dict(event)
