@@ -4,8 +4,9 @@ Data path. One reader thread attaches a :class:`~control_core.runtime.shm.RingRe
 worker's telemetry ring (``start="latest"``) and drains it about every millisecond, so it never
 falls behind the 1 kHz tick. Every frame period (default 40 ms = 25 Hz; 20–50 Hz allowed) it turns
 the records read since the previous frame into **one frame**: for every signal the minimum, the
-maximum and the last value over those records (:func:`backend.services.frames.summarize`), so a one-tick spike shows up in
-the frame's ``max`` even though only one frame in 40 ticks reaches the browser. The frame is encoded
+maximum and the last value over those records (``backend.services.frames.summarize``), so a
+one-tick spike shows up in the frame's ``max`` even though only one frame in 40 ticks reaches the
+browser. The frame is encoded
 to JSON once and handed to the event loop, which puts the same string on every client's queue.
 
 Re-attaching. The hub asks ``get_names()`` and ``get_generation()`` (the worker supervisor's segment
