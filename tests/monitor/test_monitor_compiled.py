@@ -16,6 +16,8 @@ from control_core.monitor import compiled as MC
 from control_core.monitor.detector import Detector, DetectorSettings
 from control_core.monitor.store import resolve_model
 from control_core.ops import FloatOps
+from control_core.plant.faults import FaultKind
+from control_core.recipe import builtin_recipe
 from control_core.runtime.tick import LineTick, TickSettings
 from control_core.runtime.worker import sim_plant_factory
 
@@ -69,7 +71,9 @@ def test_predictor_kernel_matches_reference(preset: str) -> None:
         assert np.all(np.abs(var - v_ref) <= 1e-9 * s)
 
 
-def test_compiled_tick_matches_python_tick() -> None:
+@pytest.mark.parametrize("kind", [k.value for k in FaultKind])
+def test_compiled_tick_matches_python_tick(kind: str) -> None:
+    """The worker tick, compiled and on the Python classes, through a run with each fault kind."""
     artifact = resolve_model(None, "rich")
     assert artifact is not None
     records = []
@@ -79,19 +83,18 @@ def test_compiled_tick_matches_python_tick() -> None:
         tick = LineTick(sim_plant_factory, predictor=artifact.predictor(), publish=lambda r, o=out: o.append(r.copy()),
                         settings=TickSettings(compiled=compiled))
         assert tick.compiled is compiled
-        from control_core.recipe import builtin_recipe
-
         tick.start({"recipe": builtin_recipe("paper-fig9").model_dump(mode="json"), "run_id": 1, "seed": 4,
                     "mismatch": 0.1})
-        for k in range(6000):
+        for k in range(9000):
             if k == 5000:
-                tick.inject_fault({"kind": "rewinder_power_loss"})
+                tick.inject_fault({"kind": kind})
             tick.step()
         records.append(np.array(out))
         ticks.append(tick)
     fast, ref = ticks
-    assert ref.state.name == "TRIPPED" and fast.state.name == "TRIPPED"
+    assert ref.state.name == "TRIPPED" and fast.state.name == "TRIPPED", (kind, ref.trip_text)
     assert fast.trip_code == ref.trip_code and fast.trip_tick == ref.trip_tick and fast.trip_text == ref.trip_text
+    assert fast.trip_kind == ref.trip_kind == kind
     a, b = records
     for name in ("tension_meas_n", "tension_est_n", "tau_u_n_m", "tau_r_n_m", "omega_u_rad_s", "radius_r_m",
                  "state", "fault_bits", "run_id"):

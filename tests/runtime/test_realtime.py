@@ -48,3 +48,12 @@ def test_bench_reports_every_contract_key() -> None:
         assert out[key]["p50"] > 0 or key == "lateness_us"
     assert out["realtime_factor"] > 0 and out["deadline_misses"] >= 0 and out["compiled_speedup"] > 0
     assert out["realtime_setup"]["gc_frozen_objects"] > 0
+
+
+def test_describe_names_the_scheduler_pinning_and_gc() -> None:
+    from control_core.runtime.realtime import describe
+
+    assert describe({"scheduler": "SCHED_FIFO 50", "cpu": 1, "gc_frozen_objects": 10}) == \
+        "SCHED_FIFO 50, CPU 1, GC frozen"
+    refused = "SCHED_OTHER (SCHED_FIFO refused: [Errno 1] Operation not permitted)"
+    assert describe({"scheduler": refused, "cpu": "not pinned (bad CPU)", "gc_frozen_objects": 0}) == refused
