@@ -31,9 +31,9 @@ _NS_PER_S: Final = 1_000_000_000
 
 DEFAULT_SPIN_S: Final = 1e-4
 """Spin window before each deadline. Under SCHED_FIFO (``runtime.realtime``) a sleeping loop wakes
-within ~50 µs nearly always, so 100 µs of spinning covers it while keeping the busy-wait to ~10 % of
-a core — spinning 300 µs took a third of one of this machine's two cores from the service (its
-stream cadence dropped visibly) for no fewer deadline misses (docs/BENCHMARKS.md)."""
+within ~50 µs nearly always, so 100 µs of spinning keeps the lateness p99 well under 100 µs while the
+busy-wait takes ~10 % of a core instead of the ~30 % of a 300 µs window — a core the service on a
+two-core machine needs; the deadline misses were no fewer with 300 µs (docs/BENCHMARKS.md)."""
 
 
 class Histogram:
