@@ -53,8 +53,8 @@ def main() -> int:
     ap.add_argument("--hogs", type=int, default=2, help="CPU-bound competitor processes in the loaded cases")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    if (os.cpu_count() or 1) < 2:
-        print("needs two CPUs (the loop on CPU 0, the canary on CPU 1)", file=sys.stderr)
+    if len(os.sched_getaffinity(0)) < 2:
+        print("needs two usable CPUs (the loop on one, the canary on another)", file=sys.stderr)
         return 2
     rows = [run_case(args.seconds, fifo, hogs) for hogs in (0, args.hogs) for fifo in (True, False)]
     if args.json:

@@ -140,17 +140,18 @@ def _python_tick(predictor: Any, ticks: int) -> np.ndarray:
 def pacing_run(seconds: float, predictor: Any, *, fifo: bool = True) -> dict[str, Any]:
     """The worker's real-time loop at 1 kHz (same set-up and tick) on the simulator, into a ring.
 
-    With two or more CPUs it runs pinned to CPU 0 while a :class:`Canary` paces an empty loop on CPU 1:
+    With two or more CPUs it runs pinned to the first while a :class:`Canary` paces an empty loop on the second:
     a miss of ours that overlaps a miss of the canary's is a stall of the whole machine. ``fifo=False``
     declines SCHED_FIFO (the worker's ``--no-fifo``).
     """
     name = f"r2rpace{os.getpid()}"
     ring = TelemetryRing.create(name, 4096)
-    two = (os.cpu_count() or 1) >= 2
+    allowed = sorted(os.sched_getaffinity(0))
+    two = len(allowed) >= 2  # the loop on the first CPU this process may use, the canary on the second
     try:
         tick = LineTick(sim_plant_factory, predictor=predictor, publish=ring.write)
-        canary = Canary(seconds + 0.5, 1) if two else None
-        with realtime_section(fifo=fifo, cpu=0 if two else None) as setup:
+        canary = Canary(seconds + 0.5, allowed[1]) if two else None
+        with realtime_section(fifo=fifo, cpu=allowed[0] if two else None) as setup:
             keeper = RateKeeper(1e-3, stats=TimingStats())
             late = np.empty(int(seconds * 1000))
             compute = np.empty(len(late))

@@ -93,11 +93,12 @@ _CANARY = """
 import json, os, sys, time
 from control_core.runtime.pacing import RateKeeper
 seconds, cpu = float(sys.argv[1]), int(sys.argv[2])
-try:
-    os.sched_setaffinity(0, {cpu})
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-except OSError:
-    pass
+for set_up in (lambda: os.sched_setaffinity(0, {cpu}),
+               lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))):
+    try:
+        set_up()
+    except OSError:
+        pass  # as the loop it watches: pinned and FIFO where permitted
 keeper = RateKeeper(1e-3)
 stalls = []
 for _ in range(int(seconds * 1000)):
