@@ -71,8 +71,8 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
         keep_trace: keep per-tick arrays (for plots and tests).
         predictor: the GPR monitor's stacked predictor (``None``: the rule-based checks only).
         compiled: run controller and monitor as the worker does, through the compiled kernels
-            (``control.compiled``; the paper's ``kalman3`` filter has none); ``False``: the Python
-            reference classes (same results, ≈ 2.5× slower).
+            (``control.compiled``); ``False``: the Python reference classes (same results, ≈ 2.5×
+            slower).
     """
     dt = P.CONTROL_DT_S
     dur = recipe.duration_s if duration_s is None else duration_s

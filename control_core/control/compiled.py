@@ -6,9 +6,8 @@ the same operation order over a flat ``float64`` state vector (``S_*``) and a se
 (``K_*``), so the compiled and the Python controller give the same torques to rounding.
 ``tests/control/test_control_compiled.py`` holds them together over whole runs.
 
-Tension filters: ``kinematic`` (default), ``kalman1``, ``lowpass`` and ``raw``. The paper's 3-state
-``kalman3`` (a comparison filter) is not compiled: :func:`supports` says so and the worker then runs
-the Python controller.
+Tension filters: all of ``CascadeController``'s — ``kinematic`` (default), the paper's ``kalman3``,
+``kalman1``, ``lowpass`` and ``raw``; :func:`supports` guards a design with a filter added later.
 
 :func:`control_step` also writes the monitor's ``vals`` vector (``control_core.monitor.compiled``)
 and returns the filter's model-error state ``d̂`` (``nan`` when the filter has none).
@@ -31,28 +30,34 @@ from control_core.estimation.velocity import RAD_PER_COUNT, AlphaBeta
 from control_core.jit import clip, kernel, pymax
 from control_core.monitor import compiled as MC
 
-FILTERS = {"kinematic": 0, "kalman1": 2, "lowpass": 3, "raw": 4}
+FILTERS = {"kinematic": 0, "kalman3": 1, "kalman1": 2, "lowpass": 3, "raw": 4}
 
 STATE_NAMES = (
     "theta_u", "omega_u", "theta_r", "omega_r", "theta_m_u", "omega_u_meas", "theta_m_r", "omega_r_meas",
     "radius_u", "radius_r", "tension_est", "kk_x0", "kk_x1", "kk_p00", "kk_p01", "kk_p11", "p1", "th_prev_u",
     "th_prev_r", "ratio_residual", "t_filt", "int_fb", "dob_t", "dob_u", "u", "u_lp", "theta_ref_u",
     "theta_ref_r", "int_u", "int_r", "tau_u", "tau_r", "omega_ref_u", "omega_ref_r",
+    "kf_x0", "kf_x1", "kf_x2", "kf_x3", "kf_p00", "kf_p01", "kf_p02", "kf_p03", "kf_p11", "kf_p12", "kf_p13",
+    "kf_p22", "kf_p23", "kf_p33",
 )
-"""The state vector, named as the attributes of ``CascadeController`` (``kk_*``: the kinematic filter)."""
+"""The state vector, named as the attributes of ``CascadeController`` (``kk_*``: the kinematic filter,
+``kf_*``: the paper's Kalman filter ``KalmanState``)."""
 (S_TH_U, S_W_U, S_TH_R, S_W_R, S_THM_U, S_WM_U, S_THM_R, S_WM_R, S_R_U, S_R_R, S_T_EST, S_KX0, S_KX1, S_KP00,
  S_KP01, S_KP11, S_P1, S_THP_U, S_THP_R, S_RATIO, S_TFILT, S_INTFB, S_DOBT, S_DOBU, S_U, S_ULP, S_THREF_U,
- S_THREF_R, S_INT_U, S_INT_R, S_TAU_U, S_TAU_R, S_WREF_U, S_WREF_R) = range(len(STATE_NAMES))
+ S_THREF_R, S_INT_U, S_INT_R, S_TAU_U, S_TAU_R, S_WREF_U, S_WREF_R, S_KF_X0, S_KF_X1, S_KF_X2, S_KF_X3, S_KF_P00,
+ S_KF_P01, S_KF_P02, S_KF_P03, S_KF_P11, S_KF_P12, S_KF_P13, S_KF_P22, S_KF_P23, S_KF_P33) = range(len(STATE_NAMES))
 
 CONFIG_NAMES = (
     "dt", "j_core_u", "j_core_r", "b_u", "b_r", "coul_u", "coul_r", "material", "core_r4", "k_s", "inv_len",
     "vel_alpha", "vel_beta_dt", "meas_alpha", "meas_beta_dt", "r_u0", "r_r0", "half_c", "core", "ratio_tau",
     "ratio_min_w", "kk_r", "kk_q_t", "kk_q_d", "rw_q", "rw_r", "lp_beta", "ff_pole", "dob_pole", "omega_dob",
     "omega_fb", "corr_lim", "corr_pole", "pos_wn", "pos_zeta", "pos_rho", "torque_lim", "filter",
+    "kf_r_t", "kf_r_w", "kf_q_t", "kf_q_w", "kf_q_d", "kf_rate",
 )
 (K_DT, K_JCU, K_JCR, K_BU, K_BR, K_CU, K_CR, K_MAT, K_CR4, K_KS, K_INVL, K_VA, K_VB, K_MA, K_MB, K_RU0, K_RR0,
  K_HALFC, K_CORE, K_RTAU, K_RMIN, K_KKR, K_KKQT, K_KKQD, K_RWQ, K_RWR, K_LPB, K_FFP, K_DOBP, K_WDOB, K_WFB, K_CLIM,
- K_CPOLE, K_WN, K_ZETA, K_RHO, K_TLIM, K_FILTER) = range(len(CONFIG_NAMES))
+ K_CPOLE, K_WN, K_ZETA, K_RHO, K_TLIM, K_FILTER, K_KF_RT, K_KF_RW, K_KF_QT, K_KF_QW, K_KF_QD,
+ K_KF_RATE) = range(len(CONFIG_NAMES))
 
 def supports(design: CascadeDesign) -> bool:
     """Whether :func:`control_step` implements the design's tension filter."""
@@ -80,6 +85,8 @@ def controller_config(d: CascadeDesign, radius_u0_m: float, radius_r0_m: float) 
         "omega_fb": d.omega_fb_rad_s, "corr_lim": d.correction_limit_rad_s, "corr_pole": d.correction_pole,
         "pos_wn": d.pos_omega_n_rad_s, "pos_zeta": d.pos_zeta, "pos_rho": d.pos_integral_ratio,
         "torque_lim": P.TORQUE_LIMIT_N_M, "filter": FILTERS[d.tension_filter],
+        "kf_r_t": d.kalman.r_tension_n2, "kf_r_w": d.kalman.r_omega_rad2_s2, "kf_q_t": d.kalman.q_tension_n2,
+        "kf_q_w": d.kalman.q_omega_rad2_s2, "kf_q_d": d.kalman.q_rate_n2_s2, "kf_rate": float(d.kalman_rate_state),
     }
     return np.array([float(values[name]) for name in CONFIG_NAMES])
 
@@ -91,6 +98,10 @@ def controller_state(d: CascadeDesign, radius_u0_m: float, radius_r0_m: float, t
     st[S_T_EST] = st[S_KX0] = st[S_TFILT] = st[S_DOBT] = tension0_n
     st[S_KP00], st[S_KP11] = d.kinematic.p0_tension_n2, d.kinematic.p0_rate_n2_s2
     st[S_P1] = d.kalman.p0_tension_n2
+    st[S_KF_X0] = tension0_n
+    st[S_KF_P00] = d.kalman.p0_tension_n2
+    st[S_KF_P11] = st[S_KF_P22] = d.kalman.p0_omega_rad2_s2
+    st[S_KF_P33] = d.kalman.p0_rate_n2_s2 if d.kalman_rate_state else 0.0
     return st
 
 
@@ -127,6 +138,17 @@ def control_step(st: np.ndarray, c: np.ndarray, counts_u: float, counts_r: float
         _kinematic(st, c, loadcell_n, stretch, v_take * inv_len, dt)
         t_hat = st[S_KX0]
         d_rate = st[S_KX1]
+    elif filt == 1:
+        v_take = pymax(r_r * w_r, 0.0) + pymax(-r_u * w_u, 0.0)
+        sgn_u = clip(w_u * 2.0, -1.0, 1.0)
+        sgn_r = clip(w_r * 2.0, -1.0, 1.0)
+        rate_state = c[K_KF_RATE] > 0.5
+        _kalman3(st, c, loadcell_n, w_u, w_r, dt, rate_state, v_take * inv_len, k_s * r_u, k_s * r_r, r_u / j_u,
+                 r_r / j_r, b_u / j_u, b_r / j_r, (st[S_TAU_U] - c[K_CU] * sgn_u) / j_u,
+                 (st[S_TAU_R] - c[K_CR] * sgn_r) / j_r)
+        t_hat = st[S_KF_X0]
+        if rate_state:
+            d_rate = st[S_KF_X3]
     elif filt == 2:
         pm = st[S_P1] + c[K_RWQ]
         k = pm / (pm + c[K_RWR])
@@ -218,6 +240,97 @@ def _track(st: np.ndarray, i_th: int, i_w: int, theta_meas: float, accel: float,
 
 
 @kernel
+def _kalman3(st: np.ndarray, c: np.ndarray, y_n: float, w_u: float, w_r: float, dt_s: float, rate_state: bool,
+             m_a: float, m_k_ru: float, m_k_rr: float, m_ru_ju: float, m_rr_jr: float, m_bu_ju: float, m_br_jr: float,
+             m_accel_u: float, m_accel_r: float) -> None:
+    """``estimation.kalman.unrolled_step`` (the paper's filter, with the optional rate state) on the
+    ``kf_*`` slots; ``m_*`` are the ``TensionModel`` coefficients. Equations: see there."""
+    f00 = 1.0 - dt_s * m_a
+    f01 = -dt_s * m_k_ru
+    f02 = dt_s * m_k_rr
+    f03 = dt_s if rate_state else 0.0
+    f10 = dt_s * m_ru_ju
+    f11 = 1.0 - dt_s * m_bu_ju
+    f20 = -dt_s * m_rr_jr
+    f22 = 1.0 - dt_s * m_br_jr
+    x0, x1, x2, x3 = st[S_KF_X0], st[S_KF_X1], st[S_KF_X2], st[S_KF_X3]
+    # x⁻ = F x + u
+    n0 = f00 * x0 + f01 * x1 + f02 * x2 + f03 * x3
+    n1 = f10 * x0 + f11 * x1 + dt_s * m_accel_u
+    n2 = f20 * x0 + f22 * x2 + dt_s * m_accel_r
+    n3 = x3
+    p00, p01, p02, p03 = st[S_KF_P00], st[S_KF_P01], st[S_KF_P02], st[S_KF_P03]
+    p11, p12, p13 = st[S_KF_P11], st[S_KF_P12], st[S_KF_P13]
+    p22, p23, p33 = st[S_KF_P22], st[S_KF_P23], st[S_KF_P33]
+    # M = F P  (rows of F are sparse: F[1] = [f10 f11 0 0], F[2] = [f20 0 f22 0], F[3] = e₃)
+    m00 = f00 * p00 + f01 * p01 + f02 * p02 + f03 * p03
+    m01 = f00 * p01 + f01 * p11 + f02 * p12 + f03 * p13
+    m02 = f00 * p02 + f01 * p12 + f02 * p22 + f03 * p23
+    m03 = f00 * p03 + f01 * p13 + f02 * p23 + f03 * p33
+    m10 = f10 * p00 + f11 * p01
+    m11 = f10 * p01 + f11 * p11
+    m12 = f10 * p02 + f11 * p12
+    m13 = f10 * p03 + f11 * p13
+    m20 = f20 * p00 + f22 * p02
+    m22 = f20 * p02 + f22 * p22
+    m23 = f20 * p03 + f22 * p23
+    # P⁻ = M Fᵀ + Q
+    a00 = m00 * f00 + m01 * f01 + m02 * f02 + m03 * f03 + c[K_KF_QT]
+    a01 = m00 * f10 + m01 * f11
+    a02 = m00 * f20 + m02 * f22
+    a03 = m03
+    a11 = m10 * f10 + m11 * f11 + c[K_KF_QW]
+    a12 = m10 * f20 + m12 * f22
+    a13 = m13
+    a22 = m20 * f20 + m22 * f22 + c[K_KF_QW]
+    a23 = m23
+    a33 = p33 + (c[K_KF_QD] if rate_state else 0.0)
+    # S = H P⁻ Hᵀ + R and its inverse by cofactors
+    s00 = a00 + c[K_KF_RT]
+    s11 = a11 + c[K_KF_RW]
+    s22 = a22 + c[K_KF_RW]
+    c00 = s11 * s22 - a12 * a12
+    c01 = a02 * a12 - a01 * s22
+    c02 = a01 * a12 - a02 * s11
+    c11 = s00 * s22 - a02 * a02
+    c12 = a01 * a02 - s00 * a12
+    c22 = s00 * s11 - a01 * a01
+    inv_det = 1.0 / (s00 * c00 + a01 * c01 + a02 * c02)
+    i00, i01, i02 = c00 * inv_det, c01 * inv_det, c02 * inv_det
+    i11, i12, i22 = c11 * inv_det, c12 * inv_det, c22 * inv_det
+    # K = P⁻Hᵀ S⁻¹  (4×3): rows are [a_r0 a_r1 a_r2]·S⁻¹
+    k00 = a00 * i00 + a01 * i01 + a02 * i02
+    k01 = a00 * i01 + a01 * i11 + a02 * i12
+    k02 = a00 * i02 + a01 * i12 + a02 * i22
+    k10 = a01 * i00 + a11 * i01 + a12 * i02
+    k11 = a01 * i01 + a11 * i11 + a12 * i12
+    k12 = a01 * i02 + a11 * i12 + a12 * i22
+    k20 = a02 * i00 + a12 * i01 + a22 * i02
+    k21 = a02 * i01 + a12 * i11 + a22 * i12
+    k22 = a02 * i02 + a12 * i12 + a22 * i22
+    k30 = a03 * i00 + a13 * i01 + a23 * i02
+    k31 = a03 * i01 + a13 * i11 + a23 * i12
+    k32 = a03 * i02 + a13 * i12 + a23 * i22
+    # x = x⁻ + K (z − H x⁻)
+    e0, e1, e2 = y_n - n0, w_u - n1, w_r - n2
+    st[S_KF_X0] = n0 + k00 * e0 + k01 * e1 + k02 * e2
+    st[S_KF_X1] = n1 + k10 * e0 + k11 * e1 + k12 * e2
+    st[S_KF_X2] = n2 + k20 * e0 + k21 * e1 + k22 * e2
+    st[S_KF_X3] = n3 + k30 * e0 + k31 * e1 + k32 * e2
+    # P = P⁻ − K H P⁻   (H P⁻ = first three rows of P⁻)
+    st[S_KF_P00] = a00 - (k00 * a00 + k01 * a01 + k02 * a02)
+    st[S_KF_P01] = a01 - (k00 * a01 + k01 * a11 + k02 * a12)
+    st[S_KF_P02] = a02 - (k00 * a02 + k01 * a12 + k02 * a22)
+    st[S_KF_P03] = a03 - (k00 * a03 + k01 * a13 + k02 * a23)
+    st[S_KF_P11] = a11 - (k10 * a01 + k11 * a11 + k12 * a12)
+    st[S_KF_P12] = a12 - (k10 * a02 + k11 * a12 + k12 * a22)
+    st[S_KF_P13] = a13 - (k10 * a03 + k11 * a13 + k12 * a23)
+    st[S_KF_P22] = a22 - (k20 * a02 + k21 * a12 + k22 * a22)
+    st[S_KF_P23] = a23 - (k20 * a03 + k21 * a13 + k22 * a23)
+    st[S_KF_P33] = a33 - (k30 * a03 + k31 * a13 + k32 * a23)
+
+
+@kernel
 def _kinematic(st: np.ndarray, c: np.ndarray, y_n: float, stretch_n: float, a: float, dt_s: float) -> None:
     """``estimation.kalman.kinematic_step`` on the ``kk_*`` slots."""
     f00 = 1.0 - a * dt_s
@@ -254,10 +367,11 @@ def control_and_monitor(k_run: int, monitored: bool, cst: np.ndarray, ccfg: np.n
     d_rate = control_step(cst, ccfg, counts_u, counts_r, loadcell_n, tension_sp_n, speed_sp_m_s, accel_sp_m_s2,
                           en, vals)
     tripped = 0.0
+    filt = int(ccfg[K_FILTER])  # the filters with a model-error state d̂ feed the drift rule
     if monitored:
         tripped = MC.monitor_step(k_run, vals, prev, src, lag, x, work, centre, G2, C, s, floor, mean, var, has_model,
                                   dst, dcfg, counts_u, counts_r, abs(speed_sp_m_s) * ccfg[K_INVL], d_rate,
-                                  int(ccfg[K_FILTER]) == 0)
+                                  filt == 0 or (filt == 1 and ccfg[K_KF_RATE] > 0.5))
     return cst[S_TAU_U], cst[S_TAU_R], tripped
 
 
@@ -301,7 +415,11 @@ class CompiledCascade:
 
     def rate_estimate(self) -> float | None:
         """The tension filter's model-error state ``d̂`` [N/s] (``None`` for filters without one)."""
-        return self._get(S_KX1) if self.d.tension_filter == "kinematic" else None
+        if self.d.tension_filter == "kinematic":
+            return self._get(S_KX1)
+        if self.d.tension_filter == "kalman3" and self.d.kalman_rate_state:
+            return self._get(S_KF_X3)
+        return None
 
     def step(self, counts_u: float, counts_r: float, loadcell_n: float, tension_sp_n: float, speed_sp_m_s: float,
              accel_sp_m_s2: float, enabled: float) -> tuple[float, float]:

@@ -19,11 +19,13 @@ COMPARED = ("tension_est", "omega_u", "omega_r", "omega_u_meas", "omega_r_meas",
             "omega_ref_u", "omega_ref_r", "tau_u", "tau_r", "ratio_residual")
 
 
-@pytest.mark.parametrize("tension_filter", ["kinematic", "kalman1", "lowpass", "raw"])
-def test_compiled_controller_matches_reference(tension_filter: str) -> None:
+@pytest.mark.parametrize(("tension_filter", "rate_state"), [("kinematic", True), ("kalman3", True), ("kalman3", False),
+                                                          ("kalman1", True), ("lowpass", True), ("raw", True)])
+def test_compiled_controller_matches_reference(tension_filter: str, rate_state: bool) -> None:
     r = builtin_recipe("paper-fig9")
     nominal = replace(r.plant_params(), core_radius_m=r.rolls.core_radius_m)
-    design = design_cascade(nominal, r.control, 1e-3, tension_filter=tension_filter)
+    design = replace(design_cascade(nominal, r.control, 1e-3, tension_filter=tension_filter),
+                     kalman_rate_state=rate_state)
     start = {"radius_u0_m": r.rolls.unwinder_radius_m, "radius_r0_m": r.rolls.rewinder_radius_m,
              "tension0_n": r.profile[0].tension_n}
     ref = CascadeController(design, ops=FloatOps, **start)
@@ -46,9 +48,9 @@ def test_compiled_controller_matches_reference(tension_filter: str) -> None:
     assert ref.omega_u_meas != 0.0
 
 
-def test_kalman3_is_not_compiled() -> None:
+def test_a_filter_without_a_kernel_is_refused() -> None:
     r = builtin_recipe("paper-fig9")
-    design = design_cascade(r.plant_params(), r.control, 1e-3, tension_filter="kalman3")
+    design = replace(design_cascade(r.plant_params(), r.control, 1e-3), tension_filter="future_filter")
     assert not supports(design)
-    with pytest.raises(ConfigError, match="kalman3"):
+    with pytest.raises(ConfigError, match="future_filter"):
         CompiledCascade(design, radius_u0_m=0.07, radius_r0_m=0.03, tension0_n=0.5)
