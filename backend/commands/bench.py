@@ -9,6 +9,7 @@ from typing import Any
 
 from control_core.bench import bench
 from control_core.monitor.store import resolve_model
+from control_core.runtime.realtime import describe
 
 
 def add_parser(sub: Any) -> None:
@@ -44,6 +45,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     t = res["tick_us"]
     print(f"full tick        p50 {t['p50']} µs  p99 {t['p99']} µs  max {t['max']} µs  over {res['ticks']} ticks")
+    py = res["python_tick_us"]
+    print(f"  Python classes p50 {py['p50']} µs  p99 {py['p99']} µs  (the compiled tick is {res['compiled_speedup']}x "
+          "faster)")
     if "monitor_us" in res:
         print(f"monitor (3 GPR)  p50 {res['monitor_us']['p50']} µs  p99 {res['monitor_us']['p99']} µs;  "
               f"scikit-learn p50 {res['sklearn_monitor_us']['p50']} µs  ({res['monitor_speedup_p50']}x)")
@@ -51,6 +55,11 @@ def run(args: argparse.Namespace) -> int:
     lt = res["lateness_us"]
     print(f"real-time 1 kHz  lateness p50 {lt['p50']} µs  p99 {lt['p99']} µs  max {lt['max']} µs, "
           f"{res['deadline_misses']} deadline misses in {res['realtime_s']} s")
+    print(f"  set-up         {describe(res['realtime_setup'])}; {res['late_wake_misses']} woken late, "
+          f"{res['long_tick_misses']} long ticks")
+    if "canary_deadline_misses" in res:
+        print(f"  machine        an empty pacing loop on another CPU missed {res['canary_deadline_misses']} times; "
+              f"{res['misses_during_canary_stall']} of ours fell in one of its stalls")
     if "train_s" in res:
         print(f"dataset          {res['dataset_rows']} rows in {res['dataset_s']} s; training {res['train_s']} s")
     return 0
