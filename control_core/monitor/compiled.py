@@ -31,13 +31,17 @@ import numpy as np
 from control_core.jit import kernel, pymax
 from control_core.monitor import detector as D
 from control_core.monitor.detector import DetectorSettings, isolate
+from control_core.monitor.features import COLUMNS, LAG_SUFFIX, base_column
 from control_core.monitor.predictor import StackedPredictor
 
-VALUE_NAMES = ("tension_meas_n", "omega_u_rad_s", "omega_r_rad_s", "tension_ref_n", "line_speed_ref_m_s",
-               "omega_u_ref_rad_s", "omega_r_ref_rad_s", "tau_u_n_m", "tau_r_n_m", "radius_u_m", "radius_r_m",
-               "tension_est_n")
-"""The ``vals`` vector (``online.monitor_values`` keys)."""
-V_Y, V_WU, V_WR, V_TREF, V_VREF, V_WREF_U, V_WREF_R, V_TAU_U, V_TAU_R, V_RU, V_RR, V_THAT = range(12)
+VALUE_NAMES: tuple[str, ...] = (*COLUMNS[1:], "tension_est_n")
+"""The ``vals`` vector: the dataset columns of a tick without ``t_s`` (``features.COLUMNS``), then the
+tension estimate — the keys of ``online.monitor_values``."""
+(V_Y, V_WU, V_WR, V_TREF, V_VREF, V_WREF_U, V_WREF_R, V_TAU_U, V_TAU_R, V_RU, V_RR, V_THAT) = (
+    VALUE_NAMES.index(name) for name in (
+        "tension_meas_n", "omega_u_rad_s", "omega_r_rad_s", "tension_ref_n", "line_speed_ref_m_s",
+        "omega_u_ref_rad_s", "omega_r_ref_rad_s", "tau_u_n_m", "tau_r_n_m", "radius_u_m", "radius_r_m",
+        "tension_est_n"))
 
 # --- detector state ----------------------------------------------------------------------------
 DET_N_GPR = 0            # 3 slots
@@ -285,9 +289,7 @@ class CompiledDetector:
         self.cfg = detector_config(settings, dt_s)
         self.st = detector_state()
 
-    tripped = property(lambda self: float(self.st[DET_TRIPPED]))
     cause = property(lambda self: float(self.st[DET_CAUSE]))
-    trip_tick = property(lambda self: float(self.st[DET_TRIP_TICK]))
     at_trip_y = property(lambda self: float(self.st[DET_AT_Y]))
 
     @property
@@ -321,22 +323,19 @@ class CompiledMonitor:
     """Buffers and constants of :func:`monitor_step` for one session (the worker's monitor).
 
     ``predictor=None`` runs the rules alone (as ``OnlineMonitor``). The worker passes these buffers
-    straight to ``control.compiled.control_and_monitor`` (``CompiledCascade.kernel_args``); ``step``
-    runs the monitor alone on a ``vals`` the caller filled (tests, tools).
+    straight to ``control.compiled.control_and_monitor`` (``CompiledCascade.kernel_args``), whose
+    controller half fills the ``vals`` row the monitor reads.
     """
 
     def __init__(self, predictor: StackedPredictor | None, settings: DetectorSettings, dt_s: float) -> None:
         self.detector = CompiledDetector(settings, dt_s)
         self.predictor = predictor
-        self.vals = np.zeros(len(VALUE_NAMES))
         self.prev = np.zeros(len(VALUE_NAMES))
         self.mean = np.zeros(3)
         self.var = np.zeros(3)
         if predictor is not None:
             index = {nm: i for i, nm in enumerate(VALUE_NAMES)}
             names = predictor.input_names
-            from control_core.monitor.features import LAG_SUFFIX, base_column
-
             self.src = np.array([index[base_column(nm)] for nm in names], dtype=np.int64)
             self.lag = np.array([nm.endswith(LAG_SUFFIX) for nm in names], dtype=np.bool_)
             self.x = np.zeros(len(names))
@@ -349,11 +348,3 @@ class CompiledMonitor:
             self.work = np.zeros(3)
             self.arrays = (np.zeros(1), np.zeros((3, 3)), np.zeros((3, 2, 1)), np.zeros(3), np.zeros(3))
         self.has_model = predictor is not None
-
-    def step(self, k: int, counts_u: float, counts_r: float, transport_a: float, rate_est_n_s: float,
-             has_rate: bool) -> float:
-        """One tick on ``self.vals`` (filled by the caller); returns the latched-trip flag."""
-        centre, G2, C, s, floor = self.arrays
-        return float(monitor_step(k, self.vals, self.prev, self.src, self.lag, self.x, self.work, centre, G2, C, s,
-                                  floor, self.mean, self.var, self.has_model, self.detector.st, self.detector.cfg,
-                                  counts_u, counts_r, transport_a, rate_est_n_s, has_rate))

@@ -180,7 +180,36 @@ def _check_period(period_s: float) -> int:
     return round(period_s * _NS_PER_S)
 
 
-class RateKeeper:
+class _PacerBase:
+    """What both pacers share: the period, the clock, the stats sink and the counters."""
+
+    def __init__(self, period_s: float, clock: Clock, stats: TimingStats | None) -> None:
+        self._period_ns = _check_period(period_s)
+        self._clock = clock
+        self.stats = stats
+
+    @property
+    def period_s(self) -> float:
+        """The tick period [s] (headless: the simulation's ``dt``)."""
+        return self._period_ns / _NS_PER_S
+
+    @property
+    def wake_ns(self) -> int:
+        """Clock value when the last ``wait()`` returned (the start of the current tick)."""
+        return self._wake_ns
+
+    def _zero(self) -> None:
+        """Start measuring now, with every counter at zero."""
+        self._wake_ns = self._clock()
+        self.ticks = 0
+        self.deadline_misses = 0
+        self.consecutive_misses = 0
+        self.max_consecutive_misses = 0
+        self.last_compute_s = 0.0
+        self.last_lateness_s = 0.0
+
+
+class RateKeeper(_PacerBase):
     """Drift-free real-time pacing at ``period_s``.
 
     Deadlines are ``d_k = t0 + k·period`` with ``t0`` the clock at construction or :meth:`reset`.
@@ -208,37 +237,19 @@ class RateKeeper:
         spin_s: float = DEFAULT_SPIN_S,
         stats: TimingStats | None = None,
     ) -> None:
-        self._period_ns = _check_period(period_s)
+        super().__init__(period_s, clock, stats)
         if not 0 <= spin_s <= period_s:
             raise ConfigError(f"spin_s={spin_s} is out of range: need 0 <= spin_s <= period_s={period_s}")
         self._spin_ns = round(spin_s * _NS_PER_S)
-        self._clock = clock
         self._sleeper = sleeper
-        self.stats = stats
         self.reset()
-
-    @property
-    def period_s(self) -> float:
-        """The tick period [s]."""
-        return self._period_ns / _NS_PER_S
 
     def reset(self) -> None:
         """Restart the grid at the current time and zero the counters."""
-        self._t0_ns = self._clock()
+        self._zero()
+        self._t0_ns = self._wake_ns
         self._k = 0
-        self._wake_ns = self._t0_ns
-        self.ticks = 0
-        self.deadline_misses = 0
-        self.consecutive_misses = 0
-        self.max_consecutive_misses = 0
         self.skipped_periods = 0
-        self.last_compute_s = 0.0
-        self.last_lateness_s = 0.0
-
-    @property
-    def wake_ns(self) -> int:
-        """Clock value when the last ``wait()`` returned (the start of the current tick)."""
-        return self._wake_ns
 
     @property
     def next_deadline_ns(self) -> int:
@@ -281,7 +292,7 @@ class RateKeeper:
         return self.last_lateness_s
 
 
-class Unpaced:
+class Unpaced(_PacerBase):
     """The :class:`RateKeeper` interface for headless runs: never waits, lateness 0, no misses.
 
     It still measures each tick's compute time (the time between successive ``wait()`` calls).
@@ -290,24 +301,12 @@ class Unpaced:
     def __init__(
         self, period_s: float, clock: Clock = time.perf_counter_ns, *, stats: TimingStats | None = None
     ) -> None:
-        self._period_ns = _check_period(period_s)
-        self._clock = clock
-        self.stats = stats
+        super().__init__(period_s, clock, stats)
         self.reset()
-
-    @property
-    def period_s(self) -> float:
-        """The nominal tick period [s] (the simulation's ``dt``)."""
-        return self._period_ns / _NS_PER_S
 
     def reset(self) -> None:
         """Zero the counters."""
-        self._wake_ns = self._clock()
-        self.ticks = 0
-        self.deadline_misses = 0
-        self.consecutive_misses = 0
-        self.last_compute_s = 0.0
-        self.last_lateness_s = 0.0
+        self._zero()
 
     def wait(self) -> float:
         """Return at once with lateness 0.0, after recording the compute time."""

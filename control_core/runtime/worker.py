@@ -191,8 +191,8 @@ class Worker:
         self.status.update(state=t.state, tripped=t.state is LineState.TRIPPED, first_out_code=t.trip_code,
                            cause_text=t.trip_text or t.end_reason, fault_kind=t.trip_kind,
                            recipe_id=r.name if r else "", recipe_version=t.recipe_version, model_id=self.model_id,
-                           timing=self.stats.summary(), deadline_misses=getattr(self.pacer, "deadline_misses", 0),
-                           consecutive_misses=getattr(self.pacer, "consecutive_misses", 0))
+                           timing=self.stats.summary(), deadline_misses=self.pacer.deadline_misses,
+                           consecutive_misses=self.pacer.consecutive_misses)
 
     def run(self) -> int:
         last_beat = self.status.supervisor_heartbeat
@@ -216,7 +216,7 @@ class Worker:
                             LineState.RUNNING, LineState.STOPPING):
                         self.tick.trip(RuntimeCause.SUPERVISOR_LOST)
                     self._publish_status()
-                if self.args.max_misses and getattr(self.pacer, "consecutive_misses", 0) >= self.args.max_misses \
+                if self.args.max_misses and self.pacer.consecutive_misses >= self.args.max_misses \
                         and self.tick.state in (
                         LineState.RUNNING, LineState.STOPPING):
                     self.tick.trip(RuntimeCause.DEADLINE)

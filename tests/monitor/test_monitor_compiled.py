@@ -101,3 +101,13 @@ def test_compiled_tick_matches_python_tick(kind: str) -> None:
         assert np.array_equal(a[name], b[name]), name
     for name in ("residual_tension_n", "threshold_tension_n", "residual_omega_u_rad_s"):
         assert np.allclose(a[name], b[name], rtol=0, atol=1e-8), name
+
+
+def test_vals_vector_is_the_monitor_row() -> None:
+    from types import SimpleNamespace
+
+    from control_core.monitor.online import monitor_values
+
+    ctl = SimpleNamespace(omega_u_meas=0.0, omega_r_meas=0.0, omega_ref_u=0.0, omega_ref_r=0.0, radius_u=0.0,
+                          radius_r=0.0, tension_est=0.0)
+    assert tuple(monitor_values(ctl, 0.0, 0.0, 0.0, 0.0, 0.0)) == MC.VALUE_NAMES
