@@ -8,6 +8,7 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.services.auth import Authenticator
+from backend.services.events import EventBus
 from backend.services.line import LineService
 from backend.services.metrics import HttpMetrics, Registry
 from backend.services.passwords import Passwords
@@ -31,6 +32,8 @@ class AppContext:
     supervisor: Supervisor | None = None
     """The control-worker supervisor (None when the app runs without a worker, e.g. an injected line)."""
     recorder: Recorder | None = None
+    events: EventBus = field(default_factory=EventBus)
+    """Line, alarm, run, job and model events for every push transport (``backend.services.events``)."""
     _auth: Authenticator | None = field(default=None, repr=False)
 
     @property
