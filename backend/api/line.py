@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, status
+from fastapi import APIRouter, Request, status
 
 from backend.api import API_PREFIX
 from backend.deps import AuditDep, Engineer, LineDep, Operator, SessionDep, Viewer
@@ -16,12 +16,14 @@ from backend.schemas.line import (
     CommandAccepted,
     FaultRequest,
     LineStatus,
+    LineValuesOut,
     SetpointRequest,
     StartAccepted,
     StartRequest,
 )
 from backend.services import recipes
-from backend.services.line import ResolvedRecipe, Setpoint
+from backend.services.line import Setpoint
+from backend.services.line_values import LineValuesReader
 
 router = APIRouter(prefix=f"{API_PREFIX}/line", tags=["line"])
 CONFLICT: dict[int | str, dict[str, Any]] = {
@@ -41,14 +43,23 @@ def get_line(_: Viewer, line: LineDep) -> LineStatus:
     return _status(line)
 
 
+@router.get("/values", summary="The line's current tags in one call (for systems that poll)")
+def get_values(_: Viewer, request: Request) -> LineValuesOut:
+    """Tension (estimated and measured), set points, speeds and references, radii, torques, state,
+    the active run, recipe and monitor model, with the tick and source timestamp of the values."""
+    reader: LineValuesReader = request.app.state.line_values
+    v = reader.read()
+    return LineValuesOut(state=v.state, run_id=v.run_id, recipe=v.recipe, recipe_version=v.recipe_version,
+                         trip_cause=v.trip_cause, model_id=v.model_id, tick=v.tick, t_s=v.t_s,
+                         fault_bits=v.fault_bits, source_timestamp=v.source_timestamp, live=v.live, age_s=v.age_s,
+                         **v.values)
+
+
 @router.post("/start", status_code=status.HTTP_202_ACCEPTED,
              responses={**CONFLICT, 404: {"description": "no such recipe or version"}})
 def start(body: StartRequest, who: Operator, line: LineDep, session: SessionDep,
           audit: AuditDep) -> StartAccepted:
-    stored = (recipes.get_latest(session, body.recipe) if body.version is None
-              else recipes.get_version(session, body.recipe, body.version))
-    resolved = ResolvedRecipe(name=stored.row.name, version=stored.version.version,
-                              version_id=stored.version.id, recipe=stored.recipe)
+    resolved = recipes.resolve(session, body.recipe, body.version)
     audit.changed("line.start", {"state": line.state().state},
                   {"recipe": resolved.name, "version": resolved.version})
     run_id = line.start(resolved, who.name)

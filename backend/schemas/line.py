@@ -71,3 +71,34 @@ class FaultRequest(Strict):
 class CommandAccepted(Public):
     accepted: bool = True
     state: str
+
+
+class LineValuesOut(Public):
+    """``GET /line/values``: the line's current tags in one call (``backend.services.line_values``)."""
+
+    state: Literal["idle", "starting", "running", "stopping", "tripped", "estopped"]
+    run_id: int | None = Field(description="the active run (None: no run)")
+    recipe: str | None = Field(description="the active run's recipe name")
+    recipe_version: int | None = Field(description="the active run's recipe version")
+    trip_cause: str | None = Field(description="stable kind of a latched trip (None: not tripped)")
+    model_id: str | None = Field(description="the fault monitor model the worker runs")
+    tension_est_n: float | None = Field(description="estimated (Kalman-filtered) tension [N]: what the tension "
+                                        "loop controls")
+    tension_meas_n: float | None = Field(description="measured load-cell tension [N]")
+    tension_ref_n: float | None = Field(description="tension set point being tracked now [N] (ramps included)")
+    line_speed_ref_m_s: float | None = Field(description="line speed set point being tracked now [m/s]")
+    omega_u_rad_s: float | None = Field(description="unwinder speed [rad/s]")
+    omega_r_rad_s: float | None = Field(description="rewinder speed [rad/s]")
+    omega_u_ref_rad_s: float | None = Field(description="unwinder speed reference [rad/s]")
+    omega_r_ref_rad_s: float | None = Field(description="rewinder speed reference [rad/s]")
+    radius_u_m: float | None = Field(description="unwinder roll radius (estimate) [m]")
+    radius_r_m: float | None = Field(description="rewinder roll radius (estimate) [m]")
+    tau_u_n_m: float | None = Field(description="unwinder torque command [N·m]")
+    tau_r_n_m: float | None = Field(description="rewinder torque command [N·m]")
+    tick: int | None = Field(description="the worker's tick of these values")
+    t_s: float | None = Field(description="the worker's clock at that tick [s since the worker started]")
+    fault_bits: int | None = Field(description="the fault monitor's bit set at that tick")
+    source_timestamp: dt.datetime | None = Field(description="when the service read the tick from the worker "
+                                                 "(UTC; at most 1 ms after the tick)")
+    live: bool = Field(description="false when the values are not current (no worker, or older than 0.5 s)")
+    age_s: float | None = Field(description="age of the values when this response was built [s]")

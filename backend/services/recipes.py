@@ -19,6 +19,7 @@ from backend.db.base import utcnow
 from backend.db.models import Recipe as RecipeRow
 from backend.db.models import RecipeVersion
 from backend.errors import ConflictError, FieldError, NotFoundError
+from backend.services.line import ResolvedRecipe
 from control_core.recipe import BUILTIN_NAMES, Recipe, builtin_recipe
 
 SYSTEM_USER = "system"
@@ -77,6 +78,14 @@ def get_version(session: Session, name: str, version: int) -> StoredRecipe:
     if v is None:
         raise NotFoundError(f"recipe {name!r} has no version {version}")
     return StoredRecipe(row, v)
+
+
+def resolve(session: Session, name: str, version: int | None = None) -> ResolvedRecipe:
+    """The version a start command names (``None``: the latest), as the line service takes it;
+    NotFoundError if there is no such recipe or version."""
+    stored = get_latest(session, name) if version is None else get_version(session, name, version)
+    return ResolvedRecipe(name=stored.row.name, version=stored.version.version, version_id=stored.version.id,
+                          recipe=stored.recipe)
 
 
 def list_versions(session: Session, name: str) -> list[RecipeVersion]:

@@ -33,7 +33,9 @@ published...}}``. The latest state event is replayed to each new client right af
 
 Threads. Only the reader thread touches shared memory (closing a segment under a concurrent reader
 would read unmapped memory). It leaves a :class:`~control_core.runtime.shm.StatusSnapshot` (immutable)
-in :attr:`StreamHub.status` at every frame; the worker gauges of ``/metrics`` read that.
+in :attr:`StreamHub.status` at every frame; the worker gauges of ``/metrics`` read that. It also
+leaves the newest record it read, with the Unix time it read it, in :attr:`StreamHub.latest` (a
+:class:`LatestRecord`), for the latest-value readers (``GET /line/values``, the OPC UA server).
 """
 
 from __future__ import annotations
@@ -72,6 +74,16 @@ CLOSE_GOING_AWAY: Final = 1001
 
 NamesFn = Callable[[], SegmentNames | None]
 GenerationFn = Callable[[], int]
+
+
+@dataclass(frozen=True)
+class LatestRecord:
+    """The newest telemetry record the reader thread read, and when it read it."""
+
+    record: np.void
+    """One TELEMETRY_DTYPE record (a row of a fresh array the ring copied out; never shared memory)."""
+    read_at_unix_s: float
+    """Unix time [s] of the read (the record was published at most one drain period before)."""
 
 
 @dataclass(frozen=True)
@@ -246,6 +258,8 @@ class StreamHub:
         self._last_state: Outgoing | None = None
         self.status: StatusSnapshot | None = None
         """The worker's status at the last frame (None when not attached); written by the reader thread."""
+        self.latest: LatestRecord | None = None
+        """The newest record read (None before the first); written by the reader thread at every read."""
         self.live = False
         """Whether the reader is attached to a ring."""
         self.frames_built = 0
@@ -382,6 +396,8 @@ class StreamHub:
             while not self._stop.wait(self._drain_s):
                 try:
                     records, skipped = source.read()
+                    if len(records):
+                        self.latest = LatestRecord(records[-1], self._wall_clock())
                     builder.add(records, skipped)
                     if skipped:
                         self.records_skipped.inc(amount=skipped)

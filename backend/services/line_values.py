@@ -1,0 +1,93 @@
+"""The line's current tags in one snapshot: what ``GET /api/v1/line/values`` and the OPC UA server show.
+
+Two sources, read without touching shared memory or the database:
+
+* the line service's :meth:`~backend.services.line.LineService.state` — state, run, recipe and
+  version as ``GET /line`` reports them (a trip latched by the service, such as a lost worker, included);
+* the live-stream hub's newest telemetry record (:attr:`backend.services.stream.StreamHub.latest`) and
+  the worker status it read with it (``model_id``) — the measured values of one control tick.
+
+``source_timestamp`` is when the hub read that record from the ring (UTC); the worker published it
+at most one drain period (1 ms) earlier. ``live`` is False when the hub is not attached to a
+worker's ring or its newest record is older than :data:`STALE_AFTER_S`: the values are then the
+last ones known, not the line's present state.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Final
+
+from backend.services.line import LineService, LineStateName
+from backend.services.stream import StreamHub
+
+STALE_AFTER_S: Final = 0.5
+"""A record older than this [s] is not live (the worker publishes one every 1 ms)."""
+
+VALUE_FIELDS: Final[tuple[str, ...]] = (
+    "tension_est_n", "tension_meas_n", "tension_ref_n", "line_speed_ref_m_s",
+    "omega_u_rad_s", "omega_r_rad_s", "omega_u_ref_rad_s", "omega_r_ref_rad_s",
+    "radius_u_m", "radius_r_m", "tau_u_n_m", "tau_r_n_m")
+"""The telemetry columns a snapshot carries (names and units as in the telemetry record)."""
+
+HubFn = Callable[[], StreamHub | None]
+
+
+@dataclass(frozen=True)
+class LineValues:
+    """One snapshot of the line's tags (module docstring); ``values`` maps :data:`VALUE_FIELDS` to
+    floats (None before the first record, or for a value that is not finite)."""
+
+    state: LineStateName
+    run_id: int | None
+    recipe: str | None
+    recipe_version: int | None
+    trip_cause: str | None
+    model_id: str | None
+    values: dict[str, float | None]
+    tick: int | None
+    t_s: float | None
+    """The worker's clock at that tick [s since the worker started]."""
+    fault_bits: int | None
+    source_timestamp: dt.datetime | None
+    live: bool
+    age_s: float | None
+    """How old the record is [s] at the time of the snapshot."""
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+class LineValuesReader:
+    """Builds :class:`LineValues` from the line service and the stream hub (``hub()`` may be None
+    before the hub exists or in an app without one). ``clock`` gives Unix time [s]."""
+
+    def __init__(self, line: LineService, hub: HubFn, clock: Callable[[], float] = time.time) -> None:
+        self._line, self._hub, self._clock = line, hub, clock
+
+    def read(self) -> LineValues:
+        snap = self._line.state()
+        hub = self._hub()
+        latest = hub.latest if hub is not None else None
+        status = hub.status if hub is not None else None
+        values: dict[str, float | None] = dict.fromkeys(VALUE_FIELDS)
+        tick = t_s = fault_bits = None
+        stamp = age = None
+        live = False
+        if latest is not None:
+            rec = latest.record
+            values = {name: _finite(float(rec[name])) for name in VALUE_FIELDS}
+            tick, t_s, fault_bits = int(rec["tick"]), float(rec["t_s"]), int(rec["fault_bits"])
+            stamp = dt.datetime.fromtimestamp(latest.read_at_unix_s, dt.UTC)
+            age = max(0.0, self._clock() - latest.read_at_unix_s)
+            live = bool(hub is not None and hub.live and age <= STALE_AFTER_S)
+        return LineValues(state=snap.state, run_id=snap.run_id, recipe=snap.recipe,
+                          recipe_version=snap.recipe_version, trip_cause=snap.trip_cause,
+                          model_id=(status.model_id or None) if status is not None else None,
+                          values=values, tick=tick, t_s=t_s, fault_bits=fault_bits, source_timestamp=stamp,
+                          live=live, age_s=None if age is None else round(age, 4))
