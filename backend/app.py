@@ -5,7 +5,8 @@ the routers; the lifespan, when the server starts, resolves the signing key, app
 (``alembic upgrade head``), seeds the built-in recipes, creates the first admin if there are no
 users, and marks runs a crash left ``running`` as ``aborted``; then it starts the control worker
 (:class:`~backend.services.supervisor.Supervisor`), the telemetry recorder and the worker-backed line
-service. On exit it stops them in the reverse order: the worker gets SIGTERM (SIGKILL after a
+service, and the OPC UA server (``backend.services.opcua``, on its own thread). On exit it stops them
+in the reverse order: the worker gets SIGTERM (SIGKILL after a
 timeout), the recorder writes what is left of the ring, a run still active is ended ``aborted``.
 A test may inject its own ``line`` service instead; then no worker is started.
 """
@@ -17,7 +18,7 @@ import sys
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import anyio.to_thread
 from fastapi import FastAPI
@@ -38,6 +39,7 @@ from backend.middleware.metrics import MetricsMiddleware
 from backend.services import bootstrap
 from backend.services.auth import Authenticator
 from backend.services.line import LineService
+from backend.services.line_values import LineValuesReader
 from backend.services.line_worker import WorkerLineService
 from backend.services.metrics import HttpMetrics, Registry
 from backend.services.passwords import Passwords
@@ -46,6 +48,9 @@ from backend.services.recorder import Recorder
 from backend.services.supervisor import Supervisor, WorkerConfig
 from backend.services.tokens import TokenSigner
 from backend.settings import Settings, resolve_secret_key
+
+if TYPE_CHECKING:
+    from backend.services.opcua import OpcUaServer
 
 log = logging.getLogger(__name__)
 FRONTEND_DIR = Path(__file__).resolve().parents[1] / "frontend"
@@ -143,6 +148,20 @@ def stop_worker(ctx: AppContext) -> None:
         ctx.line.shutdown()
 
 
+def start_opcua(app: FastAPI) -> OpcUaServer | None:
+    """Start ``app.state.opcua`` unless ``R2R_OPCUA_ENABLED`` is false (docs/OPCUA.md); OpcUaStartError
+    at once if its port is taken and ``R2R_OPCUA_PORT_BUSY=fail``. Listening follows on its own thread."""
+    ctx: AppContext = app.state.ctx
+    if not ctx.settings.opcua_enabled:
+        return None
+    from backend.services.opcua import from_context  # asyncua loads only when the server is wanted
+
+    server = from_context(ctx, app.state.line_values)
+    server.start()
+    app.state.opcua = server
+    return server
+
+
 def create_app(settings: Settings, *, line: LineService | None = None,
                passwords: Passwords | None = None) -> FastAPI:
     """The service for ``settings``: by default the line is the supervised control worker on
@@ -168,13 +187,24 @@ def create_app(settings: Settings, *, line: LineService | None = None,
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await anyio.to_thread.run_sync(startup, ctx)
-        await anyio.to_thread.run_sync(start_worker, ctx)
-        stream_hub = await start_stream_hub(app)  # live-data WebSocket hub (backend/services/stream.py)
+        opcua: OpcUaServer | None = None
+        stream_hub = None
+        worker_started = False
         try:
+            opcua = start_opcua(app)  # a port in use fails here, before the worker is spawned
+            worker_started = True
+            await anyio.to_thread.run_sync(start_worker, ctx)
+            stream_hub = await start_stream_hub(app)  # live-data WebSocket hub (backend/services/stream.py)
+            if opcua is not None:
+                await anyio.to_thread.run_sync(opcua.wait_ready)  # it started beside the worker, on its thread
             yield
         finally:
-            await stream_hub.stop()
-            await anyio.to_thread.run_sync(stop_worker, ctx)
+            if opcua is not None:
+                await anyio.to_thread.run_sync(opcua.stop)
+            if stream_hub is not None:
+                await stream_hub.stop()
+            if worker_started:
+                await anyio.to_thread.run_sync(stop_worker, ctx)
             engine.dispose()
 
     app = R2RApp(title="R2R Supervisor", version=__version__, lifespan=lifespan,
@@ -182,6 +212,7 @@ def create_app(settings: Settings, *, line: LineService | None = None,
                   description="Supervisory control and HMI service for a roll-to-roll yarn line. "
                               "See docs/API.md.")
     app.state.ctx = ctx
+    app.state.line_values = LineValuesReader(line, lambda: getattr(app.state, "stream_hub", None))
     include_routers(app)
     app.check_access_declared()
     install_error_handlers(app)

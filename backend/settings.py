@@ -51,6 +51,18 @@ class Settings(BaseSettings):
     ws_allowed_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="extra Origins allowed on the WebSocket (comma-separated)")
 
+    opcua_enabled: bool = Field(True, description="start the OPC UA server with the service (docs/OPCUA.md)")
+    opcua_host: str | None = Field(None, description="address the OPC UA server binds; default R2R_HOST")
+    opcua_port: int = Field(4840, ge=0, le=65535, description="OPC UA port; 0 = any free port")
+    opcua_port_busy: Literal["fail", "any"] = Field(
+        "fail", description="when R2R_OPCUA_PORT is taken: fail (the service does not start) or take any free port")
+    opcua_allow_none_security: bool = Field(
+        False, description="also offer the unsigned, unencrypted endpoint (security policy None)")
+    opcua_allow_anonymous: bool = Field(False, description="let anonymous OPC UA clients browse and read (never "
+                                                           "call methods)")
+    opcua_update_hz: float = Field(20.0, ge=10.0, le=50.0, description="rate of the OPC UA live-value updates [Hz]")
+    opcua_max_clients: int = Field(20, ge=1, le=1000, description="OPC UA connections accepted at once")
+
     @field_validator("ws_allowed_origins", mode="before")
     @classmethod
     def _split_origins(cls, v: object) -> object:

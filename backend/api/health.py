@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from fastapi import APIRouter, Response, status
+from fastapi import APIRouter, Request, Response, status
 from sqlalchemy import text
 from sqlalchemy.exc import SQLAlchemyError
 
@@ -13,7 +13,7 @@ from backend.api import API_PREFIX
 from backend.db.migrate import current_revision
 from backend.db.session import url_kind
 from backend.deps import PUBLIC, Ctx
-from backend.schemas.health import DbStatus, Health, RecorderStatus
+from backend.schemas.health import DbStatus, Health, OpcUaStatus, RecorderStatus
 from backend.schemas.line import WorkerStatus
 
 router = APIRouter(prefix=API_PREFIX, tags=["health"])
@@ -34,13 +34,23 @@ def _db(ctx: Ctx) -> DbStatus:
                     detail=None if ok else "database schema is not at the migration head")
 
 
+def _opcua(request: Request, ctx: Ctx) -> OpcUaStatus:
+    server = getattr(request.app.state, "opcua", None)
+    if server is None:
+        return OpcUaStatus(enabled=False, running=False, endpoint=None, security_policies=[],
+                           anonymous=False, clients=None,
+                           detail=None if not ctx.settings.opcua_enabled else "not started")
+    return OpcUaStatus.model_validate(server.info())
+
+
 @router.get("/health", dependencies=[PUBLIC],
             summary="ok: all well; degraded: serving, but the control worker is not running; error: no DB")
-def health(ctx: Ctx, response: Response) -> Health:
+def health(ctx: Ctx, request: Request, response: Response) -> Health:
     db = _db(ctx)
     worker = WorkerStatus.model_validate(ctx.line.worker_health())
     recorder = RecorderStatus.model_validate(ctx.recorder.stats()) if ctx.recorder is not None else None
     state = "error" if not db.ok else ("ok" if worker.alive else "degraded")
     if state == "error":
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
-    return Health(status=state, worker=worker, db=db, version=__version__, recorder=recorder)
+    return Health(status=state, worker=worker, db=db, version=__version__, recorder=recorder,
+                  opcua=_opcua(request, ctx))

@@ -2,6 +2,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import Field
+
 from backend.schemas.common import Public
 from backend.schemas.line import WorkerStatus
 
@@ -33,9 +35,23 @@ class RecorderStatus(Public):
     last_flush_age_s: float | None
 
 
+class OpcUaStatus(Public):
+    """The OPC UA server (docs/OPCUA.md)."""
+
+    enabled: bool = Field(description="R2R_OPCUA_ENABLED")
+    running: bool = Field(description="listening")
+    endpoint: str | None = Field(description="endpoint URL, e.g. opc.tcp://127.0.0.1:4840/r2r")
+    security_policies: list[str] = Field(description="offered, e.g. Basic256Sha256/SignAndEncrypt; None only "
+                                         "with R2R_OPCUA_ALLOW_NONE_SECURITY")
+    anonymous: bool = Field(description="anonymous read-only sessions allowed")
+    clients: int | None = Field(description="connected OPC UA clients")
+    detail: str | None = None
+
+
 class Health(Public):
     status: Literal["ok", "degraded", "error"]
     worker: WorkerStatus
     db: DbStatus
     version: str
     recorder: RecorderStatus | None = None
+    opcua: OpcUaStatus | None = None
