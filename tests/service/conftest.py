@@ -26,9 +26,11 @@ from backend.settings import Settings
 
 @pytest.fixture(autouse=True)
 def _no_r2r_env(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    """The developer's own R2R_* variables must not leak into the tests."""
+    """The developer's own R2R_* variables must not leak into the tests; an app built in a test has no
+    OPC UA server unless the test asks for one (``opcua_enabled=True``)."""
     for key in [k for k in os.environ if k.startswith("R2R_")]:
         monkeypatch.delenv(key)
+    monkeypatch.setenv("R2R_OPCUA_ENABLED", "false")
     yield
 
 

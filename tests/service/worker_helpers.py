@@ -45,18 +45,21 @@ def wait_for(what: str, fn: Callable[[], T | None], deadline_s: float, every_s: 
 
 
 class Server:
-    """``r2r serve`` on a free port in its own session; ``stop()`` is SIGTERM, ``crash()`` SIGKILL."""
+    """``r2r serve`` on a free port in its own session; ``stop()`` is SIGTERM, ``crash()`` SIGKILL.
 
-    def __init__(self, data_dir: Path) -> None:
+    Its OPC UA server listens on any free port too (``R2R_OPCUA_PORT=0``; health says which); ``env``
+    adds or overrides ``R2R_*`` settings."""
+
+    def __init__(self, data_dir: Path, env: dict[str, str] | None = None) -> None:
         self.data_dir, self.port = data_dir, free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.db = data_dir / "r2r.db"
-        env = {k: v for k, v in os.environ.items() if not k.startswith("R2R_")}
-        env.update(R2R_DATA_DIR=str(data_dir), R2R_ADMIN_PASSWORD=ADMIN_PW)
+        environ = {k: v for k, v in os.environ.items() if not k.startswith("R2R_")}
+        environ.update(R2R_DATA_DIR=str(data_dir), R2R_ADMIN_PASSWORD=ADMIN_PW, R2R_OPCUA_PORT="0", **(env or {}))
         data_dir.mkdir(parents=True, exist_ok=True)
         self.log = (data_dir.parent / f"serve-{self.port}.log").open("w")
         self.proc = subprocess.Popen([*r2r_command(), "serve", "--plant", "sim", "--port", str(self.port),
-                                      "--db", f"sqlite:///{self.db}"], cwd=REPO, env=env, stdout=self.log,
+                                      "--db", f"sqlite:///{self.db}"], cwd=REPO, env=environ, stdout=self.log,
                                      stderr=subprocess.STDOUT, start_new_session=True)
         self.client = httpx.Client(base_url=self.base, timeout=15.0)
         self.headers: dict[str, str] = {}
