@@ -73,7 +73,7 @@ class ServiceUserManager(UserManager):
     def get_user(self, iserver: Any, username: str | None = None, password: str | None = None,
                  certificate: Any = None) -> User | None:
         if not username:
-            if self._allow_anonymous and certificate is None:
+            if self._allow_anonymous:
                 return ServiceUser(role=UserRole.Anonymous, name=None, service_role=None)
             return None
         key = f"{username}|opcua"

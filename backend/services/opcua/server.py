@@ -220,7 +220,7 @@ class OpcUaServer:
             log.info("OPC UA server stopped")
 
     async def _build(self) -> Server:
-        logging.getLogger("asyncua.common.instantiate_util").setLevel(logging.ERROR)  # type-copy chatter
+        logging.getLogger("asyncua.common.copy_node_util").setLevel(logging.ERROR)  # type-copy chatter
         server = Server(user_manager=self._users)
         server.iserver.bind_condition_methods = True  # ConditionRefresh replays the retained alarm conditions
         server.name, server.manufacturer_name, server.product_uri = "R2R Supervisor", "R2R Supervisor", PRODUCT_URI
