@@ -23,8 +23,8 @@ def client_certificate(folder: Path) -> tuple[Path, Path]:
     """A self-signed client application certificate and key (DER, PEM) in ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
     cert, key = folder / "client-cert.der", folder / "client-key.pem"
-    asyncio.run(cert_gen.setup_self_signed_certificate(key, cert, CLIENT_URI, socket.gethostname(),
-                                                       [ExtendedKeyUsageOID.CLIENT_AUTH], {"organizationName": "tests"}))
+    asyncio.run(cert_gen.setup_self_signed_certificate(
+        key, cert, CLIENT_URI, socket.gethostname(), [ExtendedKeyUsageOID.CLIENT_AUTH], {"organizationName": "tests"}))
     return cert, key
 
 
