@@ -182,3 +182,26 @@ async def test_health_without_opcua(data_dir: Path) -> None:
             body = (await c.get("/api/v1/health")).json()
     assert body["opcua"] == {"enabled": False, "running": False, "endpoint": None, "security_policies": [],
                              "anonymous": False, "clients": None, "detail": None}
+
+
+async def test_a_stalled_connection_stalls_neither_the_api_nor_other_clients(
+        app: FastAPI, certs: tuple[Path, Path]) -> None:
+    """Half a Hello, then silence, on a few sockets: the REST API and a real session carry on."""
+    from service_helpers import asgi_client
+
+    port = app.state.opcua.port
+    stalled = [socket.create_connection(("127.0.0.1", port)) for _ in range(5)]
+    try:
+        for s in stalled:
+            s.sendall(b"HELF\x1c\x00\x00")  # a truncated Hello header: the server waits for the rest
+        async with asgi_client(app) as c:
+            loop = asyncio.get_running_loop()
+            t0 = loop.time()
+            assert (await c.get("/api/v1/health")).status_code == 200
+            assert loop.time() - t0 < 2.0
+        async with session(endpoint(app), certs, "view1", USER_PASSWORD) as client:
+            assert await read(client, "State") == "idle"
+            assert app.state.opcua.info().clients >= 6
+    finally:
+        for s in stalled:
+            s.close()
