@@ -89,7 +89,8 @@ def _settings(data_dir: Path) -> Settings:
     with pytest.MonkeyPatch.context() as mp:  # the developer's R2R_* variables must not leak in
         for key in [k for k in os.environ if k.startswith("R2R_")]:
             mp.delenv(key)
-        return Settings(data_dir=data_dir, admin_password=ADMIN_PASSWORD, ws_allowed_origins=[EXTRA_ORIGIN])
+        return Settings(data_dir=data_dir, admin_password=ADMIN_PASSWORD, ws_allowed_origins=[EXTRA_ORIGIN],
+                        opcua_enabled=False)  # the OPC UA server has tests of its own (test_opcua_*.py)
 
 
 @contextmanager
