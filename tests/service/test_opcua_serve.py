@@ -142,11 +142,12 @@ async def test_live_tension_changes_and_a_subscription_gets_at_least_10_hz(
         await asyncio.sleep(0.5)  # the initial value, and the subscription in step
         changes.values.clear()
         await asyncio.sleep(2.0)
-        n = len(changes.values)
+        got = list(changes.values)  # a snapshot: notifications go on arriving until the delete
+        n = len(got)
         await sub.delete()
         print(f"Tension_N data changes in 2.0 s: {n} ({n / 2.0:.1f} Hz)")
         assert n >= 20, f"{n} data changes in 2 s: below 10 Hz"
-        stamps = [v.SourceTimestamp for v in changes.values]
+        stamps = [v.SourceTimestamp for v in got]
         assert stamps == sorted(stamps) and len(set(stamps)) == n  # each change is a new tick
 
         await (await line_node(client)).call_method("2:Stop")
