@@ -5,7 +5,7 @@ BIN     = $(VENV)/bin
 R2R_PORT ?= 8000
 STAMP   = $(VENV)/.installed
 
-.PHONY: run test test-slow lint typecheck install clean bench models
+.PHONY: run test test-slow test-e2e lint typecheck install clean bench models chromium
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,8 +25,16 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-test: $(STAMP) lint typecheck
+# The HMI's browser tests drive Debian's Chromium (`playwright install` cannot download browsers here).
+CHROMIUM = /usr/bin/chromium
+chromium:
+	test -x $(CHROMIUM) || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium)
+
+test: $(STAMP) lint typecheck chromium
 	$(BIN)/pytest -m "not slow"
+
+test-e2e: $(STAMP) chromium
+	$(BIN)/pytest tests/e2e
 
 test-slow: $(STAMP)
 	$(BIN)/pytest -m slow

@@ -45,8 +45,10 @@ from backend.services.metrics import HttpMetrics, Registry
 from backend.services.passwords import Passwords
 from backend.services.ratelimit import SlidingWindowLimiter
 from backend.services.recorder import Recorder
+from backend.services.stream import StreamHub
 from backend.services.supervisor import Supervisor, WorkerConfig
 from backend.services.tokens import TokenSigner
+from backend.services.twin import Twin
 from backend.settings import Settings, resolve_secret_key
 
 if TYPE_CHECKING:
@@ -162,6 +164,37 @@ def start_opcua(app: FastAPI) -> OpcUaServer | None:
     return server
 
 
+def start_twin(ctx: AppContext, hub: StreamHub) -> None:
+    """Start the viser 3D twin on the hub's frames (blocking; run in a thread) when the settings ask for
+    it and a worker feeds live data. A twin that cannot start is logged and left out: the service
+    runs on, and ``GET /api/v1/health`` says why in ``twin.detail``."""
+    settings = ctx.settings
+    if not settings.twin_enabled or ctx.supervisor is None:
+        return
+    line = ctx.line
+
+    def trip_kind() -> str | None:
+        trip = line.state().trip
+        return trip.kind if trip is not None else None
+
+    twin = Twin(settings.twin_host or settings.host, settings.twin_port, update_hz=settings.twin_update_hz,
+                tension_scale_n=settings.twin_tension_scale_n, trip_kind=trip_kind)
+    ctx.twin = twin
+    try:
+        twin.start()
+    except Exception as exc:  # e.g. viser missing or no port to bind: the HMI shows the reason
+        log.error("3D twin not started: %s", exc)
+        twin.stop()
+        twin.detail = f"failed to start: {exc}"
+        return
+    twin.remove_listener = hub.add_frame_listener(twin.on_frame)
+
+
+def stop_twin(ctx: AppContext) -> None:
+    if ctx.twin is not None:
+        ctx.twin.stop()
+
+
 def create_app(settings: Settings, *, line: LineService | None = None,
                passwords: Passwords | None = None) -> FastAPI:
     """The service for ``settings``: by default the line is the supervised control worker on
@@ -195,10 +228,12 @@ def create_app(settings: Settings, *, line: LineService | None = None,
             worker_started = True
             await anyio.to_thread.run_sync(start_worker, ctx)
             stream_hub = await start_stream_hub(app)  # live-data WebSocket hub (backend/services/stream.py)
+            await anyio.to_thread.run_sync(start_twin, ctx, stream_hub)  # viser 3D twin (backend/services/twin.py)
             if opcua is not None:
                 await anyio.to_thread.run_sync(opcua.wait_ready)  # it started beside the worker, on its thread
             yield
         finally:
+            await anyio.to_thread.run_sync(stop_twin, ctx)
             if opcua is not None:
                 await anyio.to_thread.run_sync(opcua.stop)
             if stream_hub is not None:

@@ -15,6 +15,7 @@ from backend.services.passwords import Passwords
 from backend.services.ratelimit import SlidingWindowLimiter
 from backend.services.recorder import Recorder
 from backend.services.supervisor import Supervisor
+from backend.services.twin import Twin
 from backend.settings import Settings
 
 
@@ -34,6 +35,8 @@ class AppContext:
     recorder: Recorder | None = None
     events: EventBus = field(default_factory=EventBus)
     """Line, alarm, run, job and model events for every push transport (``backend.services.events``)."""
+    twin: Twin | None = None
+    """The viser 3D twin (None when turned off or when the app runs without a worker)."""
     _auth: Authenticator | None = field(default=None, repr=False)
 
     @property

@@ -63,6 +63,15 @@ class Settings(BaseSettings):
     opcua_update_hz: float = Field(20.0, ge=10.0, le=50.0, description="rate of the OPC UA live-value updates [Hz]")
     opcua_max_clients: int = Field(20, ge=1, le=1000, description="OPC UA connections accepted at once")
 
+    twin_enabled: bool = Field(True, description="start the viser 3D twin with the service (r2r serve --no-twin)")
+    twin_host: str | None = Field(None, description="address the twin binds; default the service's host (viser has "
+                                  "no authentication of its own: keep it on a trusted network)")
+    twin_port: int = Field(8080, ge=0, le=65535, description="first port the twin tries; viser moves to the next "
+                           "free one (the real one is in GET /api/v1/health as twin.url); 0 = any free port")
+    twin_update_hz: float = Field(25.0, ge=1.0, le=30.0, description="twin scene updates per second [Hz]")
+    twin_tension_scale_n: float = Field(2.0, gt=0.0, le=50.0,
+                                        description="top of the twin's yarn colour scale [N]")
+
     @field_validator("ws_allowed_origins", mode="before")
     @classmethod
     def _split_origins(cls, v: object) -> object:

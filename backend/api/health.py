@@ -13,7 +13,7 @@ from backend.api import API_PREFIX
 from backend.db.migrate import current_revision
 from backend.db.session import url_kind
 from backend.deps import PUBLIC, Ctx
-from backend.schemas.health import DbStatus, Health, OpcUaStatus, RecorderStatus
+from backend.schemas.health import DbStatus, Health, OpcUaStatus, RecorderStatus, TwinHealth
 from backend.schemas.line import WorkerStatus
 
 router = APIRouter(prefix=API_PREFIX, tags=["health"])
@@ -43,6 +43,14 @@ def _opcua(request: Request, ctx: Ctx) -> OpcUaStatus:
     return OpcUaStatus.model_validate(server.info())
 
 
+def _twin(ctx: Ctx) -> TwinHealth:
+    if ctx.twin is not None:
+        return TwinHealth.model_validate(ctx.twin.status())
+    if not ctx.settings.twin_enabled:
+        return TwinHealth(enabled=False, running=False, detail="turned off (R2R_TWIN_ENABLED=false or --no-twin)")
+    return TwinHealth(enabled=True, running=False, detail="not started: the service runs without a control worker")
+
+
 @router.get("/health", dependencies=[PUBLIC],
             summary="ok: all well; degraded: serving, but the control worker is not running; error: no DB")
 def health(ctx: Ctx, request: Request, response: Response) -> Health:
@@ -53,4 +61,4 @@ def health(ctx: Ctx, request: Request, response: Response) -> Health:
     if state == "error":
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
     return Health(status=state, worker=worker, db=db, version=__version__, recorder=recorder,
-                  opcua=_opcua(request, ctx))
+                  opcua=_opcua(request, ctx), twin=_twin(ctx))

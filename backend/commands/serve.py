@@ -32,6 +32,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--port", type=int, default=None, help="port (default R2R_PORT, else 8000)")
     p.add_argument("--db", default=None, metavar="URL",
                    help="SQLAlchemy database URL (default sqlite:///<R2R_DATA_DIR>/r2r.db)")
+    p.add_argument("--no-twin", dest="twin", action="store_false", default=None,
+                   help="do not start the viser 3D twin (R2R_TWIN_ENABLED=false)")
     p.set_defaults(func=run)
 
 
@@ -42,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
     from backend.settings import Settings
 
     overrides: dict[str, Any] = {k: v for k, v in (("plant", args.plant), ("host", args.host),
-                                                   ("port", args.port), ("db_url", args.db)) if v is not None}
+                                                   ("port", args.port), ("db_url", args.db),
+                                                   ("twin_enabled", args.twin)) if v is not None}
     try:
         settings = Settings(**overrides)
     except ValidationError as exc:

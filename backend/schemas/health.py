@@ -48,6 +48,19 @@ class OpcUaStatus(Public):
     detail: str | None = None
 
 
+class TwinHealth(Public):
+    """The viser 3D twin (``backend.services.twin``): where it listens, if it runs."""
+
+    enabled: bool = Field(description="R2R_TWIN_ENABLED (r2r serve --no-twin turns it off)")
+    running: bool
+    url: str | None = Field(None, description="the twin's page, with the port viser really bound")
+    port: int | None = None
+    update_hz: float | None = Field(None, description="scene updates per second [Hz] (≤ 30)")
+    clients: int = Field(0, description="browsers viewing the twin")
+    updates: int = Field(0, description="scene updates applied since start")
+    detail: str | None = Field(None, description="why it is not running, or its last error")
+
+
 class Health(Public):
     status: Literal["ok", "degraded", "error"]
     worker: WorkerStatus
@@ -55,3 +68,4 @@ class Health(Public):
     version: str
     recorder: RecorderStatus | None = None
     opcua: OpcUaStatus | None = None
+    twin: TwinHealth | None = None

@@ -74,6 +74,7 @@ CLOSE_GOING_AWAY: Final = 1001
 
 NamesFn = Callable[[], SegmentNames | None]
 GenerationFn = Callable[[], int]
+FrameListener = Callable[[Mapping[str, object]], None]
 
 
 @dataclass(frozen=True)
@@ -263,6 +264,7 @@ class StreamHub:
         self.live = False
         """Whether the reader is attached to a ring."""
         self.frames_built = 0
+        self._frame_listeners: list[FrameListener] = []
         self.frames_sent = Counter("r2r_stream_frames_sent_total", "Stream frames sent to clients.")
         self.events_sent = Counter("r2r_stream_events_sent_total", "Stream events sent to clients.")
         self.clients_dropped = Counter("r2r_stream_clients_dropped_total",
@@ -369,6 +371,28 @@ class StreamHub:
         with contextlib.suppress(RuntimeError):  # the loop closed between the check and the call
             loop.call_soon_threadsafe(self._deliver, item)
 
+    # -- in-process frame listeners (any thread) ---------------------------------------------------
+
+    def add_frame_listener(self, listener: FrameListener) -> Callable[[], None]:
+        """Call ``listener(frame)`` on the reader thread with every frame (the dict the clients get as
+        JSON); returns the function that removes it. A listener must return at once (keep the frame,
+        hand it to its own thread): it runs on the thread that drains the ring. One that raises is
+        logged and skipped. The 3D twin (``backend.services.twin``) reads the live data this way."""
+        self._frame_listeners.append(listener)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._frame_listeners.remove(listener)
+
+        return remove
+
+    def _tell_listeners(self, frame: Mapping[str, object]) -> None:
+        for listener in tuple(self._frame_listeners):
+            try:
+                listener(frame)
+            except Exception:  # a broken listener must not stop the live stream
+                log.exception("live stream: frame listener %r failed", listener)
+
     # -- events (any thread) ----------------------------------------------------------------------
 
     def publish_event(self, event: Mapping[str, object]) -> None:
@@ -407,6 +431,7 @@ class StreamHub:
                     self.status = source.status()
                     self.live = source.attached
                     frame = builder.take(live=self.live)
+                    self._tell_listeners(frame)
                     self._post(Outgoing("frame", json.dumps(frame, separators=(",", ":"), allow_nan=False)))
                     self.frames_built += 1
                     next_frame += period

@@ -1,0 +1,83 @@
+// The HMI's only way to the service: the public REST API under /api/v1 (docs/API.md), with the
+// browser session cookie and the CSRF double-submit header on every state-changing request.
+
+export const API = "/api/v1";
+const CSRF_COOKIE = "r2r_csrf";
+const listeners = new Set();
+
+/** An error answer of the API: status, the `detail` text and, for a 422, the bad fields. */
+export class ApiError extends Error {
+  constructor(status, detail, path) {
+    const fields = Array.isArray(detail) ? detail : [];
+    const text = fields.length ? fields.map((f) => f.message || f.msg).join("; ") : String(detail ?? `HTTP ${status}`);
+    super(text);
+    this.status = status;
+    this.detail = detail;
+    this.path = path;
+    /** [{field: "profile[0].tension_n", message: "...", limit: {...}}] for a 422. */
+    this.fields = fields.map((f) => ({ field: f.field || (f.loc || []).slice(1).join("."), message: f.message || f.msg, limit: f.limit }));
+  }
+}
+
+/** Called with the ApiError when a request comes back 401 (session gone: log in again). */
+export function onUnauthorized(fn) {
+  listeners.add(fn);
+  return () => listeners.delete(fn);
+}
+
+export function csrfToken() {
+  const m = document.cookie.match(new RegExp(`(?:^|; )${CSRF_COOKIE}=([^;]*)`));
+  return m ? decodeURIComponent(m[1]) : "";
+}
+
+/** True when the browser holds a session (the CSRF cookie lives exactly as long as the session cookie). */
+export function hasSession() {
+  return csrfToken() !== "";
+}
+
+/**
+ * request("POST", "/line/start", {recipe: "paper-fig9"}) → parsed JSON (or text for text/csv, null for 204).
+ * `body` objects go as JSON; URLSearchParams as a form. Throws ApiError for any non-2xx answer.
+ */
+export async function request(method, path, body = undefined, { headers = {}, raw = false } = {}) {
+  const init = { method, headers: { Accept: "application/json", ...headers }, credentials: "same-origin" };
+  if (method !== "GET" && method !== "HEAD") init.headers["X-CSRF-Token"] = csrfToken();
+  if (body instanceof URLSearchParams) init.body = body;
+  else if (body !== undefined) {
+    init.headers["Content-Type"] = "application/json";
+    init.body = JSON.stringify(body);
+  }
+  const url = path.startsWith("/api/") ? path : API + path;
+  const res = await fetch(url, init);
+  if (raw) return res;
+  const type = res.headers.get("content-type") || "";
+  const data = res.status === 204 ? null : type.includes("json") ? await res.json() : await res.text();
+  if (!res.ok) {
+    const err = new ApiError(res.status, data && typeof data === "object" ? data.detail : data, path);
+    if (res.status === 401) for (const fn of listeners) fn(err);
+    throw err;
+  }
+  return data;
+}
+
+export const get = (path) => request("GET", path);
+export const post = (path, body) => request("POST", path, body);
+export const put = (path, body) => request("PUT", path, body);
+export const patch = (path, body) => request("PATCH", path, body);
+export const del = (path) => request("DELETE", path);
+
+/** A query string from an object, leaving out empty values. */
+export function query(params) {
+  const q = new URLSearchParams();
+  for (const [k, v] of Object.entries(params)) if (v !== undefined && v !== null && v !== "") q.set(k, v);
+  const s = q.toString();
+  return s ? `?${s}` : "";
+}
+
+export async function login(username, password) {
+  return request("POST", "/auth/login", new URLSearchParams({ username, password }));
+}
+
+export async function logout() {
+  return request("POST", "/auth/logout");
+}

@@ -1,0 +1,132 @@
+// The live stream client: one WebSocket to /api/v1/stream (the session cookie authenticates it),
+// frames to the trends, events to the store. Reconnects by itself; after a reconnect (or a gap in
+// the event sequence) the line and the alarms are read once more so nothing is missed.
+//
+// Wire format (docs/API.md "Stream", DESIGN.md §3.5):
+//   {"type": "hello", ...}                      once, after authentication
+//   {"type": "frame", "seq", "n", "signals": {"tension_meas_n": {"min","max","last"}, ...}, "state", "run_id", ...}
+//   {"type": "event", "seq", "ts", "topic": "state"|"alarm"|"run"|"job"|"model", "data": {...}}
+
+import { store } from "./store.js";
+
+const RETRY_MIN_MS = 500;
+const RETRY_MAX_MS = 5000;
+
+export class StreamClient {
+  constructor({ onAuthLost } = {}) {
+    this.ws = null;
+    this.retryMs = RETRY_MIN_MS;
+    this.stopped = true;
+    this.onAuthLost = onAuthLost;
+    this.lastEventSeq = 0;
+    this.lastFrameState = undefined;
+    this.lastFrameRun = undefined;
+    this.resyncTimer = null;
+    this.framesReceived = 0;
+  }
+
+  start() {
+    this.stopped = false;
+    this.connect();
+  }
+
+  stop() {
+    this.stopped = true;
+    clearTimeout(this.retryTimer);
+    if (this.ws) this.ws.close(1000, "logout");
+    this.ws = null;
+  }
+
+  connect() {
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    const ws = new WebSocket(`${scheme}://${location.host}/api/v1/stream`);
+    this.ws = ws;
+    this.lastEventSeq = 0;
+    ws.addEventListener("message", (m) => this.onMessage(m.data));
+    ws.addEventListener("close", (e) => this.onClose(ws, e));
+  }
+
+  onClose(ws, e) {
+    if (ws !== this.ws) return;
+    this.ws = null;
+    store.connected = false;
+    store.emit("connection", { connected: false, code: e.code, reason: e.reason });
+    if (this.stopped) return;
+    if (e.code === 1008 && /credential|authenticat|expired/i.test(e.reason || "")) {
+      this.stopped = true;
+      if (this.onAuthLost) this.onAuthLost(e.reason);
+      return;
+    }
+    this.retryTimer = setTimeout(() => this.connect(), this.retryMs);
+    this.retryMs = Math.min(RETRY_MAX_MS, this.retryMs * 2);
+  }
+
+  onMessage(text) {
+    let msg;
+    try {
+      msg = JSON.parse(text);
+    } catch {
+      return;
+    }
+    if (msg.type === "frame") this.onFrame(msg);
+    else if (msg.type === "event") this.onEvent(msg);
+    else if (msg.type === "hello") this.onHello(msg);
+  }
+
+  onHello(msg) {
+    this.retryMs = RETRY_MIN_MS;
+    store.hello = msg;
+    store.connected = true;
+    store.emit("connection", { connected: true, hello: msg });
+    this.resync();
+  }
+
+  onFrame(frame) {
+    this.framesReceived += 1;
+    store.frame = frame;
+    store.emit("frame", frame);
+    // A change of the worker's state or run seen in the frames: read the line once (the state event
+    // normally says it first; this keeps the header right if an event was missed).
+    if (this.lastFrameState !== undefined && (frame.state !== this.lastFrameState || frame.run_id !== this.lastFrameRun)) {
+      this.scheduleResync(frame.state === "tripped" ? 0 : 100);
+    }
+    this.lastFrameState = frame.state;
+    this.lastFrameRun = frame.run_id;
+  }
+
+  onEvent(msg) {
+    if (this.lastEventSeq && msg.seq !== this.lastEventSeq + 1) this.scheduleResync(0);
+    this.lastEventSeq = msg.seq;
+    const data = msg.data || {};
+    switch (msg.topic) {
+      case "state":
+        store.setLine({ ...(store.line || {}), ...data });
+        if (!("worker" in data)) this.scheduleResync(0, { alarms: false });
+        break;
+      case "alarm":
+        store.upsertAlarm(data.alarm && typeof data.alarm === "object" ? data.alarm : data);
+        break;
+      default:
+        store.emit(msg.topic, data); // "run", "job", "model"
+    }
+    store.emit("event", msg);
+  }
+
+  scheduleResync(delayMs, { alarms = true } = {}) {
+    clearTimeout(this.resyncTimer);
+    this.resyncAlarms = this.resyncAlarms || alarms;
+    this.resyncTimer = setTimeout(() => {
+      const withAlarms = this.resyncAlarms;
+      this.resyncAlarms = false;
+      this.resync({ alarms: withAlarms });
+    }, delayMs);
+  }
+
+  async resync({ alarms = true } = {}) {
+    try {
+      await Promise.all([store.refreshLine(), alarms ? store.refreshAlarms() : null]);
+    } catch (err) {
+      store.emit("error", err);
+    }
+  }
+}
