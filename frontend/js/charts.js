@@ -24,6 +24,14 @@ export const INK = {
 
 const AXIS = { stroke: "#333", grid: { stroke: "#c4c4c4", width: 1 }, ticks: { stroke: "#aaa", width: 1 } };
 
+/** Tick labels with as many decimals as the tick spacing needs (uPlot's default drops them for small values). */
+export function tickValues(u, splits) {
+  const step = splits.length > 1 ? Math.abs(splits[1] - splits[0]) : 1;
+  const digits = step > 0 ? Math.min(6, Math.max(0, -Math.floor(Math.log10(step)))) : 2;
+  return splits.map((v) => (v === null ? "" : v.toFixed(digits)));
+}
+const Y_AXIS = { ...AXIS, values: tickValues };
+
 function sizeOf(el, height) {
   const w = Math.max(240, Math.floor(el.clientWidth || el.getBoundingClientRect().width || 600));
   return { width: w, height };
@@ -81,8 +89,8 @@ export class LiveTrend {
       ...sizeOf(el, height),
       pxAlign: false,
       cursor: { drag: { x: false, y: false } },
-      scales: { x: { time: true } },
-      axes: [{ ...AXIS }, { ...AXIS, label: yLabel, size: 60 }],
+      scales: { x: { time: true, range: (u, min, max) => [max - this.windowS, max] } },
+      axes: [{ ...AXIS }, { ...Y_AXIS, label: yLabel, size: 60 }],
       legend: { live: true },
       series: [
         { label: "time" },
@@ -165,7 +173,7 @@ export class StaticPlot {
       ...sizeOf(el, height),
       cursor: sync ? { sync: { key: sync, setSeries: false, scales: ["x", null] }, drag: { x: true, y: false } } : { drag: { x: true, y: false } },
       scales: { x: { time: xTime, distr: xLog ? 3 : 1 }, y: yRange ? { range: yRange } : {} },
-      axes: [{ ...AXIS, label: xLabel }, { ...AXIS, label: yLabel, size: 60 }],
+      axes: [{ ...AXIS, label: xLabel }, { ...Y_AXIS, label: yLabel, size: 60 }],
       series: [{ label: xLabel }, ...series.map((s) => ({ points: { show: points || s.points === true, size: 4, fill: s.stroke }, width: 1.4, ...s }))],
       bands: [],
       plugins: [markerPlugin(markers)],
