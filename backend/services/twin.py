@@ -51,8 +51,8 @@ GUIDE_POS_M: Final = (0.0, 0.20)
 GUIDE_RADIUS_M: Final = 0.015
 ROLL_WIDTH_M: Final = 0.05
 CORE_RADIUS_M: Final = 0.02
-GREY: Final = (150, 150, 150)
-DARK: Final = (70, 70, 70)
+GREY: Final = (175, 175, 175)
+DARK: Final = (90, 90, 90)
 TRIP_RED: Final = (200, 0, 0)
 TENSION_STOPS: Final = ((0.0, (40, 60, 120)), (0.35, (60, 130, 170)), (0.65, (215, 190, 60)),
                         (1.0, (200, 60, 30)))
@@ -168,8 +168,12 @@ class TwinScene:
     def build(self) -> None:
         scene = self.server.scene
         scene.set_up_direction("+z")
-        scene.configure_environment_map(None)
+        scene.configure_environment_map(None)  # no HDRI: flat, calm lighting (and nothing to fetch)
         scene.configure_default_lights(True, cast_shadow=False)
+        scene.add_light_ambient("/lights/ambient", intensity=1.6)
+        scene.add_light_directional("/lights/key", intensity=1.8, position=(0.4, -1.0, 1.2), cast_shadow=False)
+        self.server.gui.configure_theme(control_layout="collapsible", show_logo=False, show_share_button=False,
+                                        brand_color=(60, 75, 92))
         self.server.initial_camera.position = (0.0, -0.95, 0.30)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.05)
         scene.add_grid("/floor", width=1.0, height=0.6, position=(0.0, 0.0, -0.12), cell_size=0.05)

@@ -4,6 +4,7 @@
 
 import { post } from "./api.js";
 import { fmtTime, h, replace } from "./dom.js";
+import { allowed } from "./perms.js";
 import { store } from "./store.js";
 import { priorityTag } from "./ui.js";
 
@@ -80,7 +81,7 @@ export function mountBanner(el) {
         h("a", { href: "#/alarms" }, "Alarms"));
       return;
     }
-    const ack = store.can("operator")
+    const ack = allowed("post", "/alarms/{}/ack")
       ? h("button.primary", { type: "button", testid: "ack-button", onclick: () => acknowledge(newest, ack) }, "Acknowledge")
       : null;
     replace(el,

@@ -31,6 +31,14 @@ export function tickValues(u, splits) {
   return splits.map((v) => (v === null ? "" : v.toFixed(digits)));
 }
 const Y_AXIS = { ...AXIS, values: tickValues };
+const pad2 = (n) => String(n).padStart(2, "0");
+/** Clock-time tick labels (HH:MM:SS, local time) for the live trends. */
+function clockValues(u, splits) {
+  return splits.map((t) => {
+    const d = new Date(t * 1000);
+    return `${pad2(d.getHours())}:${pad2(d.getMinutes())}:${pad2(d.getSeconds())}`;
+  });
+}
 
 function sizeOf(el, height) {
   const w = Math.max(240, Math.floor(el.clientWidth || el.getBoundingClientRect().width || 600));
@@ -89,12 +97,15 @@ export class LiveTrend {
       ...sizeOf(el, height),
       pxAlign: false,
       cursor: { drag: { x: false, y: false } },
-      scales: { x: { time: true, range: (u, min, max) => [max - this.windowS, max] } },
-      axes: [{ ...AXIS }, { ...Y_AXIS, label: yLabel, size: 60 }],
+      // Series marked `scale: "aux"` (bands, envelopes) are drawn on the value axis of the main
+      // series but do not stretch it: a monitor band that opens wide after a trip stays off-scale.
+      scales: { x: { time: true, range: (u, min, max) => [max - this.windowS, max] }, y: {},
+        aux: { range: (u) => [u.scales.y.min, u.scales.y.max] } },
+      axes: [{ ...AXIS, values: clockValues }, { ...Y_AXIS, label: yLabel, size: 60 }],
       legend: { live: true },
       series: [
         { label: "time" },
-        ...series.map((s) => ({ label: s.label, stroke: s.stroke, width: s.width ?? 1.5, dash: s.dash, fill: s.fill,
+        ...series.map((s) => ({ label: s.label, stroke: s.stroke, width: s.width ?? 1.5, dash: s.dash, fill: s.fill, scale: s.scale || "y",
           points: { show: false }, spanGaps: false, value: (u, v) => (v === null || v === undefined ? "—" : v.toFixed(s.digits ?? 3)) })),
       ],
       bands: bands.map(([a, b, fill]) => ({ series: [a, b], fill })),

@@ -6,6 +6,7 @@ import { mountBanner, sound } from "./banner.js";
 import { stats } from "./charts.js";
 import { h, replace, say } from "./dom.js";
 import { renderHeader } from "./header.js";
+import { allowed, loadApi } from "./perms.js";
 import { store } from "./store.js";
 import { StreamClient } from "./stream.js";
 
@@ -39,7 +40,9 @@ function showLogin(message = "") {
 
 async function startApp(me) {
   store.me = me;
+  await loadApi();
   store.emit("me", me);
+  document.getElementById("estop").hidden = !allowed("post", "/line/estop");
   document.getElementById("login-view").hidden = true;
   document.getElementById("app").hidden = false;
   document.getElementById("who").textContent = `${me.name} (${me.role})`;

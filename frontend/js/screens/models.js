@@ -1,2 +1,247 @@
-import { h } from "../dom.js";
-export function mount(el) { el.append(h("p", {}, "todo")); }
+// Models & jobs: train the fault monitor from selected healthy runs (progress from job events),
+// metrics, activate and roll back; system-identification jobs with the measured vs fitted Bode plot.
+
+import { get, post, query } from "../api.js";
+import { INK, StaticPlot } from "../charts.js";
+import { field, fmt, fmtTime, h, replace, say } from "../dom.js";
+import { allowed, has } from "../perms.js";
+import { store } from "../store.js";
+import { showApiError, statusLine } from "../ui.js";
+
+const DONE = new Set(["succeeded", "failed", "cancelled"]);
+const HEALTHY = new Set(["completed", "stopped"]);
+
+function metricsText(m) {
+  if (!m || typeof m !== "object") return "—";
+  return Object.entries(m).filter(([, v]) => typeof v === "number" || typeof v === "string").slice(0, 6)
+    .map(([k, v]) => `${k} ${typeof v === "number" ? fmt(v, 4) : v}`).join(" · ");
+}
+
+/** Bode plot (magnitude and phase vs frequency, log axis) of one axis: measured points, fitted line. */
+function bode(box, axis, frf, plots) {
+  const f = frf.freq_hz || [];
+  const mag = h("div.trend", { testid: `bode-mag-${axis}` });
+  const ph = h("div.trend", { testid: `bode-phase-${axis}` });
+  box.append(h("h3", {}, `${axis}: torque → speed`), mag, ph);
+  const sync = `bode-${axis}`;
+  plots.push(new StaticPlot(mag, { title: `|ω/τ| ${axis}`, xLabel: "frequency [Hz]", yLabel: "dB", xLog: true, sync, height: 200,
+    data: [f, frf.measured_mag_db, frf.fitted_mag_db],
+    series: [{ label: "measured (H1)", stroke: INK.meas, width: 0, points: { show: true, size: 4, fill: INK.meas } },
+      { label: "fitted 1/(Js + B)", stroke: INK.trip, width: 1.6 }] }));
+  plots.push(new StaticPlot(ph, { title: `phase ${axis}`, xLabel: "frequency [Hz]", yLabel: "deg", xLog: true, sync, height: 180,
+    data: [f, frf.measured_phase_deg, frf.fitted_phase_deg],
+    series: [{ label: "measured (H1)", stroke: INK.meas, width: 0, points: { show: true, size: 4, fill: INK.meas } },
+      { label: "fitted", stroke: INK.trip, width: 1.6 }] }));
+}
+
+export function mount(el) {
+  const plots = [];
+  const status = statusLine("models-status");
+  const modelsBox = h("div.scroll", {});
+  const jobsBox = h("div.scroll", {});
+  const trainBox = h("div.stack", {});
+  const sysidBox = h("div.stack", {});
+  const bodeBox = h("div.stack", { testid: "bode" });
+  const compareBox = h("div", {});
+  el.append(h("div.grid.cols-2", {},
+    h("div.stack", {},
+      h("section.panel.stack", { "aria-label": "Train the fault monitor" }, h("h2", {}, "Train the fault monitor"), trainBox),
+      h("section.panel.stack", { "aria-label": "System identification" }, h("h2", {}, "System identification"), sysidBox, bodeBox)),
+    h("div.stack", {},
+      h("section.panel.stack", { "aria-label": "Models" }, h("h2", {}, "Monitor models"), status, modelsBox, compareBox),
+      h("section.panel.stack", { "aria-label": "Jobs" }, h("h2", {}, "Jobs"), jobsBox))));
+
+  const jobs = new Map(); // id → job, as last heard
+  let models = [];
+  let watched = null; // the job this screen started
+
+  // -- models
+  async function loadModels() {
+    try {
+      models = await get("/models");
+    } catch (err) {
+      say(status, err.message, "error");
+      return;
+    }
+    const canActivate = allowed("post", "/models/{}/activate");
+    const active = models.find((m) => m.active);
+    const older = active ? models.filter((m) => m.id !== active.id && m.created_at <= active.created_at) : [];
+    const rollback = older.length ? older[older.length - 1] : null;
+    replace(modelsBox, models.length ? h("table.data", { testid: "models-table" },
+      h("thead", {}, h("tr", {}, ["Model", "Kind", "Active", "Metrics", "Created", ""].map((c) => h("th", { scope: "col" }, c)))),
+      h("tbody", {}, models.map((m) => h("tr", { dataset: { modelId: m.id } },
+        h("td", {}, `${m.name} v${m.version} (#${m.id})`), h("td", {}, m.kind),
+        h("td", {}, m.active ? h("span.badge", {}, "◉ active") : ""), h("td", {}, metricsText(m.metrics)),
+        h("td", {}, fmtTime(m.created_at)),
+        h("td", {},
+          canActivate && !m.active ? h("button.small", { type: "button", testid: `model-activate-${m.id}`, onclick: () => activate(m) },
+            rollback && m.id === rollback.id ? "Roll back to this" : "Activate") : null,
+          active && m.id !== active.id && has("get", "/models/{}/compare/{}")
+            ? h("button.small", { type: "button", testid: `model-compare-${m.id}`, onclick: () => compare(active, m) }, "Compare with active") : null))))) :
+      h("p.muted", {}, "No trained models yet: the shipped default monitor is in use."));
+  }
+
+  async function activate(m) {
+    try {
+      await post(`/models/${m.id}/activate`);
+      say(status, `Model #${m.id} is active.`, "info");
+      await loadModels();
+    } catch (err) {
+      say(status, err.message, "error");
+    }
+  }
+
+  async function compare(a, b) {
+    try {
+      const c = await get(`/models/${a.id}/compare/${b.id}`);
+      replace(compareBox, h("h3", {}, `#${a.id} vs #${b.id}`), h("pre.notice", { testid: "model-compare" }, JSON.stringify(c, null, 2)));
+    } catch (err) {
+      say(status, err.message, "error");
+    }
+  }
+
+  // -- jobs
+  function jobRow(j) {
+    const pct = Math.round((j.progress ?? 0) * 100);
+    return h("tr", { dataset: { jobId: j.id } },
+      h("td.num", {}, j.id), h("td", {}, j.kind), h("td", {}, DONE.has(j.state) && j.state !== "succeeded" ? h("span.badge", { dataset: { kind: "bad" } }, j.state) : j.state),
+      h("td", {}, h("progress.progress", { max: 100, value: pct, "aria-label": `job ${j.id} progress` }), ` ${pct} %`),
+      h("td", {}, j.stage || ""), h("td", {}, j.error || ""), h("td", {}, fmtTime(j.created_at)),
+      h("td", {}, !DONE.has(j.state) && allowed("post", "/jobs/{}/cancel")
+        ? h("button.small", { type: "button", onclick: () => post(`/jobs/${j.id}/cancel`).catch((e) => say(status, e.message, "error")) }, "Cancel") : null,
+      j.kind === "sysid" && j.state === "succeeded" ? h("button.small", { type: "button", onclick: () => showBode(j) }, "Bode plot") : null));
+  }
+
+  function renderJobs() {
+    const list = [...jobs.values()].sort((a, b) => b.id - a.id);
+    replace(jobsBox, list.length ? h("table.data", { testid: "jobs-table" },
+      h("thead", {}, h("tr", {}, ["Job", "Kind", "State", "Progress", "Stage", "Error", "Created", ""].map((c) => h("th", { scope: "col" }, c)))),
+      h("tbody", {}, list.map(jobRow))) : h("p.muted", {}, "No jobs yet."));
+  }
+
+  async function loadJobs() {
+    try {
+      for (const j of await get("/jobs")) jobs.set(j.id, j);
+      renderJobs();
+    } catch (err) {
+      say(status, err.message, "error");
+    }
+  }
+
+  const progress = h("progress.progress", { max: 100, value: 0, testid: "job-progress", "aria-label": "training job progress" });
+  const progressText = h("span", { testid: "job-progress-text", role: "status", "aria-live": "polite" }, "");
+  function showWatched() {
+    const j = watched && jobs.get(watched);
+    if (!j) return;
+    const pct = Math.round((j.progress ?? 0) * 100);
+    progress.value = pct;
+    progress.dataset.state = j.state;
+    progressText.textContent = `job ${j.id} ${j.state}${j.stage ? ` (${j.stage})` : ""}: ${pct} %${j.error ? ` — ${j.error}` : ""}` +
+      (j.result && j.result.model_id ? ` — model #${j.result.model_id}` : "");
+    if (j.kind === "sysid" && j.state === "succeeded") showBode(j);
+  }
+
+  async function onJob(data) {
+    if (!data || data.id === undefined) return;
+    let j = { ...(jobs.get(data.id) || {}), ...data };
+    if (DONE.has(j.state) && !("result" in data)) {
+      try {
+        j = await get(`/jobs/${data.id}`);
+      } catch { /* keep what the event said */ }
+    }
+    jobs.set(j.id, j);
+    renderJobs();
+    showWatched();
+    if (j.state === "succeeded" && j.kind === "train") loadModels();
+  }
+
+  // -- train
+  async function trainForm() {
+    if (!allowed("post", "/jobs")) {
+      replace(trainBox, h("p.muted", {}, has("post", "/jobs") ? "Training needs an engineer." : "This service runs no jobs (POST /jobs)."));
+      return;
+    }
+    let runs = [];
+    try {
+      runs = (await get(`/runs${query({ limit: 200 })}`)).filter((r) => HEALTHY.has(r.state));
+    } catch (err) {
+      say(status, err.message, "error");
+    }
+    const preset = h("select", { id: "train-preset", name: "preset", testid: "train-preset" }, h("option", { value: "rich" }, "rich (default)"), h("option", { value: "paper" }, "paper"));
+    const boxes = runs.map((r) => h("label", {}, h("input", { type: "checkbox", value: r.id, name: "runs", testid: `train-run-${r.id}` }),
+      ` run ${r.id} — ${r.recipe_name} v${r.recipe_version}, ${r.state}, ${fmtTime(r.started_at)}`));
+    const start = h("button.primary", { type: "submit", testid: "train-start" }, "Start training");
+    const formStatus = statusLine("train-status");
+    const form = h("form.stack", { novalidate: true, testid: "train-form" },
+      h("fieldset", {}, h("legend", {}, "Healthy runs (completed or stopped, no trip)"),
+        runs.length ? h("div.stack", {}, boxes) : h("p.muted", {}, "No healthy runs recorded yet."),
+        h("div.field-error", { dataset: { errorFor: "runs" }, hidden: true })),
+      field("Feature preset", preset, { errorFor: "preset" }), h("div.row", {}, start), progress, progressText, formStatus);
+    form.addEventListener("submit", async (e) => {
+      e.preventDefault();
+      const ids = [...form.querySelectorAll('input[name="runs"]:checked')].map((c) => Number(c.value));
+      try {
+        const job = await post("/jobs", { kind: "train", runs: ids, preset: preset.value });
+        watched = job.id;
+        jobs.set(job.id, job);
+        renderJobs();
+        showWatched();
+      } catch (err) {
+        showApiError(form, err, formStatus);
+      }
+    });
+    replace(trainBox, form);
+  }
+
+  // -- sysid
+  function sysidForm() {
+    if (!allowed("post", "/jobs")) {
+      replace(sysidBox, h("p.muted", {}, "Identification jobs need an engineer."));
+      return;
+    }
+    const axis = h("select", { id: "sysid-axis", name: "axis", testid: "sysid-axis" },
+      ["unwinder", "rewinder", "all"].map((a) => h("option", { value: a }, a)));
+    const start = h("button", { type: "submit", testid: "sysid-start" }, "Identify (PRBS → FRF → J, B)");
+    const formStatus = statusLine("sysid-status");
+    const form = h("form.row", { novalidate: true }, field("Axis", axis, { errorFor: "axis" }), start, formStatus);
+    form.addEventListener("submit", async (e) => {
+      e.preventDefault();
+      try {
+        const job = await post("/jobs", { kind: "sysid", axis: axis.value });
+        watched = job.id;
+        jobs.set(job.id, job);
+        renderJobs();
+        say(formStatus, `Job ${job.id} queued: the line must be idle while it runs.`, "info");
+      } catch (err) {
+        showApiError(form, err, formStatus);
+      }
+    });
+    replace(sysidBox, form);
+  }
+
+  function showBode(job) {
+    for (const p of plots.splice(0)) p.destroy();
+    replace(bodeBox);
+    const frf = (job.result && (job.result.frf || job.result)) || {};
+    const axes = Object.entries(frf).filter(([, v]) => v && Array.isArray(v.freq_hz));
+    if (!axes.length) {
+      bodeBox.append(h("p.muted", {}, "This job's result has no frequency response."));
+      return;
+    }
+    const ident = job.result.identified;
+    if (ident) bodeBox.append(h("p", {}, `Identified: ${Object.entries(ident).map(([k, v]) => `${k} = ${typeof v === "number" ? v.toPrecision(4) : v}`).join(", ")}`));
+    for (const [axis, d] of axes) bode(bodeBox, axis, d, plots);
+  }
+
+  const offJob = store.on("job", onJob);
+  const offModel = store.on("model", loadModels);
+  loadModels();
+  loadJobs();
+  trainForm();
+  sysidForm();
+  return () => {
+    offJob();
+    offModel();
+    for (const p of plots) p.destroy();
+  };
+}

@@ -4,6 +4,7 @@ import { get, post } from "../api.js";
 import { INK, LiveTrend } from "../charts.js";
 import { field, fmt, h } from "../dom.js";
 import { currentRecipe } from "../header.js";
+import { allowed } from "../perms.js";
 import { store } from "../store.js";
 import { Schematic } from "../schematic.js";
 import { busy, clearErrors, confirmDialog, markFieldError, showApiError, statusLine } from "../ui.js";
@@ -30,10 +31,10 @@ function tensionTrend(el) {
     series: [
       { label: "set point", stroke: INK.ref, dash: [6, 4], width: 1.5, value: (f) => last(f, "tension_ref_n") },
       { label: "measured", stroke: INK.meas, width: 1.6, value: (f) => last(f, "tension_meas_n") },
-      { label: "meas. max", stroke: INK.envelope, width: 0.8, value: (f) => maxOf(f, "tension_meas_n") },
-      { label: "meas. min", stroke: INK.envelope, width: 0.8, value: (f) => minOf(f, "tension_meas_n") },
-      { label: "expected μ+zσ", stroke: INK.bandLine, dash: [2, 3], width: 1, value: (f) => band(f, +1) },
-      { label: "expected μ−zσ", stroke: INK.bandLine, dash: [2, 3], width: 1, value: (f) => band(f, -1) },
+      { label: "meas. max", scale: "aux", stroke: INK.envelope, width: 0.8, value: (f) => maxOf(f, "tension_meas_n") },
+      { label: "meas. min", scale: "aux", stroke: INK.envelope, width: 0.8, value: (f) => minOf(f, "tension_meas_n") },
+      { label: "expected μ+zσ", scale: "aux", stroke: INK.bandLine, dash: [2, 3], width: 1, value: (f) => band(f, +1) },
+      { label: "expected μ−zσ", scale: "aux", stroke: INK.bandLine, dash: [2, 3], width: 1, value: (f) => band(f, -1) },
       { label: "Kalman estimate", stroke: INK.est, dash: [1, 2], width: 1.2, value: (f) => last(f, "tension_est_n") },
     ],
     bands: [[5, 6, INK.band], [3, 4, "rgba(31,58,95,0.08)"]],
@@ -78,8 +79,8 @@ function valuesList() {
 
 function commands(statusEl) {
   const box = h("div.stack", {});
-  if (!store.can("operator")) {
-    box.append(h("p.muted", {}, "Viewer: you can watch the line and use the E-stop; commands need an operator."));
+  if (!allowed("post", "/line/start")) {
+    box.append(h("p.muted", {}, `${store.me.role}: you can watch the line and use the E-stop; line commands need an operator.`));
     return { el: box, refresh() {} };
   }
   const select = h("select", { id: "recipe-select", name: "recipe", testid: "recipe-select" });
@@ -138,7 +139,7 @@ function commands(statusEl) {
 }
 
 function setpoints() {
-  if (!store.can("operator")) return { el: null, refresh() {} };
+  if (!allowed("post", "/line/setpoint")) return { el: null, refresh() {} };
   const tension = h("input", { type: "number", step: "0.01", name: "tension_n", id: "sp-tension", testid: "setpoint-tension" });
   tension.dataset.field = "tension_n";
   const speed = h("input", { type: "number", step: "0.05", name: "line_speed_m_s", id: "sp-speed", min: -5, max: 5, testid: "setpoint-speed" });
