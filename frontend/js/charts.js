@@ -8,7 +8,7 @@
 import uPlot from "../vendor/uplot/uPlot.esm.js";
 
 /** Counters the performance test reads (window.r2rHmi.stats). */
-export const stats = { chartDraws: 0, liveDraws: 0, framesIn: 0 };
+export const stats = { chartDraws: 0, liveDraws: 0, framesIn: 0, byTitle: {} };
 
 export const INK = {
   meas: "#1f3a5f",
@@ -48,6 +48,7 @@ function sizeOf(el, height) {
 function countDraw(u) {
   stats.chartDraws += 1;
   if (u._live) stats.liveDraws += 1;
+  if (u._title) stats.byTitle[u._title] = (stats.byTitle[u._title] || 0) + 1;
 }
 
 /** Draws vertical markers (e.g. the trip) at x positions, on top of the series. */
@@ -82,7 +83,7 @@ function markerPlugin(getMarkers) {
  *   bands:  [[upperIndex, lowerIndex, fill]] — 1-based series indices, as uPlot counts them
  */
 export class LiveTrend {
-  constructor(el, { title, yLabel, series, bands = [], windowS = 120, height = 240, maxWindowS = 600 }) {
+  constructor(el, { title, yLabel, series, bands = [], windowS = 120, height = 240, maxWindowS = 600, history = [] }) {
     this.el = el;
     this.series = series;
     this.windowS = windowS;
@@ -111,8 +112,11 @@ export class LiveTrend {
       bands: bands.map(([a, b, fill]) => ({ series: [a, b], fill })),
       hooks: { draw: [countDraw] },
     };
+    for (const frame of history) this.add(frame, frame.wall);
+    this.trim();
     this.plot = new uPlot(opts, this.data, el);
     this.plot._live = true;
+    this.plot._title = title;
     this.resizer = new ResizeObserver(() => this.plot.setSize(sizeOf(el, height)));
     this.resizer.observe(el);
   }
@@ -123,11 +127,17 @@ export class LiveTrend {
     this.schedule();
   }
 
-  /** Add one frame (frames without data, n = 0, are skipped). */
+  /** Add one frame (frames without data, n = 0, are skipped) and redraw at the next animation frame. */
   push(frame) {
-    if (!frame.n || !frame.t_s) return;
+    if (this.add(frame, Date.now() / 1000)) {
+      this.trim();
+      this.schedule();
+    }
+  }
+
+  add(frame, now) {
+    if (!frame.n || !frame.t_s) return false;
     const t = frame.t_s[1];
-    const now = Date.now() / 1000;
     if (this.offset === null || this.lastT === null || t < this.lastT) this.offset = now - t; // new worker: re-anchor
     this.lastT = t;
     this.data[0].push(t + this.offset);
@@ -136,8 +146,7 @@ export class LiveTrend {
       this.data[i + 1].push(v === undefined || !Number.isFinite(v) ? null : v);
     }
     stats.framesIn += 1;
-    this.trim();
-    this.schedule();
+    return true;
   }
 
   trim() {

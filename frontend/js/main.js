@@ -72,6 +72,7 @@ async function route() {
   unmount = null;
   const el = document.getElementById("screen");
   replace(el);
+  delete el.dataset.loaded;
   el.dataset.screen = screen.path;
   document.title = `${screen.label} — R2R Supervisor`;
   const module = await screen.load();

@@ -6,6 +6,10 @@ import { get } from "./api.js";
 import { parseTime } from "./dom.js";
 
 const ROLE_RANK = { viewer: 0, operator: 1, engineer: 2, admin: 3 };
+const HISTORY_S = 600; // the longest trend window
+/** The signals the trends draw; the frame history keeps only these (a few MB for 10 min at 25 Hz). */
+const TREND_SIGNALS = ["tension_ref_n", "tension_meas_n", "tension_est_n", "residual_tension_n", "threshold_tension_n",
+  "omega_u_rad_s", "omega_u_ref_rad_s", "omega_r_rad_s", "omega_r_ref_rad_s", "compute_us", "lateness_us"];
 
 class Store extends EventTarget {
   constructor() {
@@ -18,6 +22,21 @@ class Store extends EventTarget {
     this.connected = false;
     this.health = null;
     this.recipes = [];
+    this.history = []; // reduced frames of the last HISTORY_S seconds, oldest first (trends start from it)
+  }
+
+  /** Keep a frame for the trends (only the signals they draw). */
+  remember(frame) {
+    if (!frame.n || !frame.t_s) return;
+    const signals = {};
+    for (const k of TREND_SIGNALS) if (frame.signals[k]) signals[k] = frame.signals[k];
+    const h = this.history;
+    if (h.length && frame.t_s[1] < h[h.length - 1].t_s[1]) h.length = 0; // a new worker: its clock restarts
+    h.push({ n: frame.n, t_s: frame.t_s, signals, wall: Date.now() / 1000 });
+    let cut = 0;
+    const oldest = frame.t_s[1] - HISTORY_S;
+    while (cut < h.length && h[cut].t_s[1] < oldest) cut += 1;
+    if (cut > 250) h.splice(0, cut);
   }
 
   emit(type, detail) {

@@ -11,6 +11,7 @@ import { store } from "./store.js";
 
 const RETRY_MIN_MS = 500;
 const RETRY_MAX_MS = 5000;
+const TRIP_ALARM_WAIT_MS = 3000;
 
 export class StreamClient {
   constructor({ onAuthLost } = {}) {
@@ -84,11 +85,13 @@ export class StreamClient {
   onFrame(frame) {
     this.framesReceived += 1;
     store.frame = frame;
+    store.remember(frame);
     store.emit("frame", frame);
     // A change of the worker's state or run seen in the frames: read the line once (the state event
     // normally says it first; this keeps the header right if an event was missed).
     if (this.lastFrameState !== undefined && (frame.state !== this.lastFrameState || frame.run_id !== this.lastFrameRun)) {
-      this.scheduleResync(frame.state === "tripped" ? 0 : 100);
+      if (frame.state === "tripped") this.awaitTripAlarm();
+      else this.scheduleResync(100);
     }
     this.lastFrameState = frame.state;
     this.lastFrameRun = frame.run_id;
@@ -110,6 +113,18 @@ export class StreamClient {
         store.emit(msg.topic, data); // "run", "job", "model"
     }
     store.emit("event", msg);
+  }
+
+  /** The worker latched a trip: read the line and the alarms until the trip's alarm is there (the
+   * service records it a few milliseconds after the latch), for at most TRIP_ALARM_WAIT_MS. */
+  async awaitTripAlarm() {
+    const until = performance.now() + TRIP_ALARM_WAIT_MS;
+    const known = new Set(store.alarms.keys());
+    while (performance.now() < until) {
+      await this.resync();
+      if ([...store.alarms.keys()].some((id) => !known.has(id))) return;
+      await new Promise((resolve) => setTimeout(resolve, 100));
+    }
   }
 
   scheduleResync(delayMs, { alarms = true } = {}) {

@@ -35,7 +35,7 @@ export function mount(el) {
       h("section.panel.stack", { "aria-label": "Recorder and database" }, h("h2", {}, "Recorder and database"), recorder),
       h("section.panel.stack", { "aria-label": "Service" }, h("h2", {}, "Service"), service))));
   const max = (f, n) => (f.signals && f.signals[n] ? f.signals[n].max : null);
-  const trend = new LiveTrend(trendEl, { title: "Tick compute and lateness [µs]", yLabel: "µs", height: 220, series: [
+  const trend = new LiveTrend(trendEl, { title: "Tick compute and lateness [µs]", yLabel: "µs", height: 220, history: store.history, series: [
     { label: "compute max", stroke: "#1f3a5f", width: 1.4, value: (f) => max(f, "compute_us"), digits: 1 },
     { label: "lateness max", stroke: "#6b6b6b", dash: [4, 3], width: 1.2, value: (f) => max(f, "lateness_us"), digits: 1 },
   ] });

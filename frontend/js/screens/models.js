@@ -235,9 +235,7 @@ export function mount(el) {
 
   const offJob = store.on("job", onJob);
   const offModel = store.on("model", loadModels);
-  loadModels();
-  loadJobs();
-  trainForm();
+  Promise.all([loadModels(), loadJobs(), trainForm()]).then(() => { el.dataset.loaded = "true"; });
   sysidForm();
   return () => {
     offJob();

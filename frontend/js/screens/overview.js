@@ -28,6 +28,7 @@ function tensionTrend(el) {
   return new LiveTrend(el, {
     title: "Tension [N]",
     yLabel: "N",
+    history: store.history,
     series: [
       { label: "set point", stroke: INK.ref, dash: [6, 4], width: 1.5, value: (f) => last(f, "tension_ref_n") },
       { label: "measured", stroke: INK.meas, width: 1.6, value: (f) => last(f, "tension_meas_n") },
@@ -45,6 +46,7 @@ function speedTrend(el) {
   return new LiveTrend(el, {
     title: "Roll speeds [rad/s]",
     yLabel: "rad/s",
+    history: store.history,
     series: [
       { label: "unwinder ω", stroke: INK.u, width: 1.6, value: (f) => last(f, "omega_u_rad_s") },
       { label: "unwinder ref", stroke: INK.ref, dash: [6, 4], width: 1.2, value: (f) => last(f, "omega_u_ref_rad_s") },

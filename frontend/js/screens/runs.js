@@ -27,7 +27,7 @@ function runList(el) {
           h("td", {}, r.state === "tripped" || r.state === "aborted" ? h("span.badge", { dataset: { kind: "bad" } }, r.state) : r.state),
           h("td", {}, r.trip_cause || ""), h("td", {}, [r.order_id, r.lot_id].filter(Boolean).join(" / ")),
           h("td", {}, fmtTime(r.started_at)), h("td", {}, fmtTime(r.ended_at)), h("td", {}, r.started_by || ""),
-          h("td", {}, h("a", { href: `#/runs/${r.id}`, testid: `run-open-${r.id}` }, "Open")))))) : h("p.muted", {}, "No runs yet."));
+          h("td", {}, h("a", { href: `#/runs/${r.id}`, testid: `run-open-${r.id}` }, "Open")))))) : h("p.muted", { testid: "runs-empty" }, "No runs yet."));
     } catch (err) {
       say(status, err.message, "error");
     }

@@ -1,0 +1,128 @@
+"""The operator's flow in a real Chromium against a real ``r2r serve``: log in, start paper-fig9, the
+tension trend moves, a yarn break injected through the API is named by the banner within 1 s,
+acknowledge, reset, the trip in the run's plot; a recipe edit with a bad value shows the API's
+message at that field; a viewer sees no command button. No console error or failed request anywhere."""
+
+from __future__ import annotations
+
+import time
+
+from e2e_helpers import USER_PW, PageWatch, create_user, ensure_idle, login, open_screen
+from playwright.sync_api import Page, expect
+from worker_helpers import ADMIN_PW, Server, wait_for
+
+BANNER_DEADLINE_S = 1.0
+
+
+def test_operator_runs_paper_fig9_and_handles_a_yarn_break(server: Server, watched: tuple[Page, PageWatch]) -> None:
+    page, watch = watched
+    ensure_idle(server)
+    login(page, server.base, "admin", ADMIN_PW)
+
+    # start paper-fig9 from the overview (recipe choice + confirmation)
+    page.get_by_test_id("recipe-select").select_option("paper-fig9")
+    page.get_by_test_id("start-button").click()
+    page.get_by_test_id("confirm-ok").click()
+    expect(page.get_by_test_id("line-state")).to_contain_text("running", timeout=20_000)
+    run_id = server.line()["run_id"]
+    assert isinstance(run_id, int)
+
+    # the tension chart visibly updates: its pixels change and it gains points
+    chart = page.get_by_test_id("tension-chart")
+    page.wait_for_function("window.r2rHmi.stats.byTitle['Tension [N]'] > 10", timeout=10_000)
+    before = chart.screenshot()
+    draws = page.evaluate("window.r2rHmi.stats.byTitle['Tension [N]']")
+    page.wait_for_function(f"window.r2rHmi.stats.byTitle['Tension [N]'] >= {draws + 10}", timeout=5_000)
+    assert chart.screenshot() != before, "the tension chart did not change over 10 redraws"
+
+    # inject a yarn break through the API; the banner names it within 1 s
+    banner = page.get_by_test_id("alarm-banner")
+    expect(banner).to_contain_text("No unacknowledged alarms")
+    t0 = time.monotonic()
+    r = server.post("/api/v1/line/faults", {"kind": "yarn_break"})
+    assert r.status_code == 202, r.text
+    expect(banner).to_contain_text("yarn_break", timeout=BANNER_DEADLINE_S * 1000)
+    banner_s = time.monotonic() - t0
+    (alarm,) = [a for a in server.get("/api/v1/alarms").json() if a["kind"] == "yarn_break"]
+    expect(banner).to_contain_text(alarm["message"])
+    print(f"\nbanner named the yarn break {banner_s * 1000:.0f} ms after the fault was injected")
+    expect(page.get_by_test_id("line-state")).to_contain_text("tripped")
+
+    # acknowledge from the banner, then reset
+    page.get_by_test_id("ack-button").click()
+    expect(banner).to_contain_text("No unacknowledged alarms", timeout=5_000)
+    assert server.get("/api/v1/alarms").json() == [] or all(a["acknowledged"] for a in server.get("/api/v1/alarms").json())
+    reset = page.get_by_test_id("reset-button")
+    expect(reset).to_be_enabled()
+    reset.click()
+    expect(page.get_by_test_id("line-state")).to_contain_text("idle", timeout=20_000)
+
+    # open the run: the trip is marked in its plots, at the recorded trip time
+    run = server.wait_run(run_id, "tripped", 30)
+    page.get_by_test_id("nav-runs").click()
+    page.get_by_test_id(f"run-open-{run_id}").click()
+    marker = page.get_by_test_id("run-trip-marker")
+    expect(marker).to_contain_text("yarn_break", timeout=15_000)
+    assert run["trip_cause"] == "yarn_break"
+    tel = server.get(f"/api/v1/runs/{run_id}/telemetry", params={"columns": "state", "max_points": 20000}).json()
+    trip_s = next(t for t, s in zip(tel["t_s"], tel["state"], strict=True) if s == 4)
+    shown_s = float(marker.inner_text().split("Trip at ")[1].split(" s")[0])
+    assert abs(shown_s - trip_s) < 0.05, (shown_s, trip_s)  # 20000 points of a ~25 s run: ≤ 3 ms apart
+    expect(page.get_by_test_id("run-tension-plot").locator("canvas").first).to_be_visible()
+    expect(page.get_by_test_id("run-evidence")).to_contain_text("Yarn break")
+    watch.assert_clean()
+
+
+def test_recipe_edit_with_a_bad_value_shows_the_error_at_that_field(server: Server,
+                                                                   watched: tuple[Page, PageWatch]) -> None:
+    page, watch = watched
+    login(page, server.base, "admin", ADMIN_PW)
+    open_screen(page, server.base, "recipes/paper-fig9")
+    name = f"e2e-fig9-{int(time.time())}"
+    page.get_by_test_id("clone-name").fill(name)
+    page.get_by_test_id("clone-button").click()
+    expect(page.get_by_test_id("recipe-title")).to_have_text(f"{name} v1", timeout=10_000)
+
+    watch.expect(422, f"/api/v1/recipes/{name}")
+    tension = page.get_by_test_id("recipe-field-profile[0].tension_n")
+    tension.fill("60")
+    page.get_by_test_id("recipe-save").click()
+    error = page.locator('.field-error[data-error-for="profile[0].tension_n"]')
+    expect(error).to_be_visible(timeout=10_000)
+    expect(error).to_contain_text("profile[0].tension_n = 60:")
+    expect(error).to_contain_text("less than or equal to 50")
+    expect(tension).to_have_attribute("aria-invalid", "true")
+    assert watch.expected[0].seen == 1
+    assert server.get(f"/api/v1/recipes/{name}/versions").json()[0]["version"] == 1  # nothing stored
+
+    # a good value is saved as version 2, and the diff shows the change
+    tension.fill("0.3")
+    page.get_by_test_id("recipe-save").click()
+    expect(page.get_by_test_id("recipe-title")).to_have_text(f"{name} v2", timeout=10_000)
+    page.get_by_test_id("diff-button").click()
+    expect(page.get_by_test_id("recipe-diff").locator(".chg").first).to_be_visible()
+    watch.assert_clean()
+
+
+def test_viewer_sees_no_command_buttons(server: Server, watched: tuple[Page, PageWatch]) -> None:
+    page, watch = watched
+    ensure_idle(server)
+    create_user(server, "viewer1", "viewer")
+    r = server.post("/api/v1/line/estop")  # an unacknowledged alarm, so the banner has one to show
+    assert r.status_code == 202, r.text
+    wait_for("estop alarm", lambda: [a for a in server.get("/api/v1/alarms").json() if not a["acknowledged"]], 10)
+    try:
+        login(page, server.base, "viewer1", USER_PW)
+        expect(page.get_by_test_id("alarm-banner")).not_to_contain_text("No unacknowledged alarms", timeout=5_000)
+        expect(page.get_by_test_id("estop-button")).to_be_visible()  # a viewer may e-stop (docs/API.md)
+        expect(page.get_by_test_id("nav-admin")).to_have_count(0)
+        commands = ["start-button", "stop-button", "reset-button", "ack-button", "recipe-select", "setpoint-apply",
+                    "recipe-save", "clone-button", "train-start", "sysid-start", "new-user-create"]
+        for screen in ("overview", "alarms", "recipes", "recipes/paper-fig9", "runs", "models", "diagnostics"):
+            open_screen(page, server.base, screen)
+            for testid in commands:
+                expect(page.get_by_test_id(testid)).to_have_count(0)
+            expect(page.locator("#screen button.small:text-matches('Acknowledge|Shelve|Activate|Cancel')")).to_have_count(0)
+        watch.assert_clean()
+    finally:
+        ensure_idle(server)
