@@ -223,10 +223,14 @@ class TwinScene:
         return np.array([[[a1[0], 0.0, a1[1]], [a2[0], 0.0, a2[1]]],
                          [[b1[0], 0.0, b1[1]], [b2[0], 0.0, b2[1]]]], np.float32)
 
-    def apply(self, pose: TwinPose, dt_s: float) -> None:
-        """Turn the rolls by ``ω·dt_s``, size them, colour the yarn — all in one atomic update."""
+    def turn(self, pose: TwinPose, dt_s: float) -> None:
+        """Advance the roll angles: ``θ ← (θ + ω·dt_s) mod 2π`` [rad]."""
         self.angle_u = (self.angle_u + pose.omega_u_rad_s * dt_s) % (2 * math.pi)
         self.angle_r = (self.angle_r + pose.omega_r_rad_s * dt_s) % (2 * math.pi)
+
+    def apply(self, pose: TwinPose, dt_s: float) -> None:
+        """Turn the rolls by ``ω·dt_s``, size them, colour the yarn — all in one atomic update."""
+        self.turn(pose, dt_s)
         yarn_rgb = TRIP_RED if pose.highlight == "yarn" else tension_rgb(pose.tension_n, self.scale_n)
         with self.server.atomic():
             for axis, radius, angle in (("unwinder", pose.radius_u_m, self.angle_u),
@@ -343,7 +347,8 @@ class Twin:
                           update_hz=self.update_hz, clients=clients, updates=self.updates, detail=self.detail)
 
     def step(self, dt_s: float) -> bool:
-        """One update from the newest frame (the update thread calls it); False if there was none."""
+        """One update from the newest frame (the update thread calls it); False if nothing was sent
+        (no frame yet, or no browser viewing the twin: then only the roll angles advance)."""
         frame, scene = self._latest, self.scene
         if frame is None or scene is None:
             return False
@@ -353,6 +358,9 @@ class Twin:
         if tripped and kind is None:
             kind = self._trip_kind_fn()
         self.pose = pose_of(frame, kind, self.pose)
+        if self.server is not None and not self.server.get_clients():
+            scene.turn(self.pose, dt_s)  # nobody watching: keep the angles going, send nothing
+            return False
         scene.apply(self.pose, dt_s)
         self.updates += 1
         return True

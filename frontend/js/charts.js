@@ -8,7 +8,7 @@
 import uPlot from "../vendor/uplot/uPlot.esm.js";
 
 /** Counters the performance test reads (window.r2rHmi.stats). */
-export const stats = { chartDraws: 0, liveDraws: 0, framesIn: 0, byTitle: {} };
+export const stats = { chartDraws: 0, liveDraws: 0, framesIn: 0, byTitle: {}, liveDrawMs: 0, liveDrawMaxMs: 0 };
 
 export const INK = {
   meas: "#1f3a5f",
@@ -47,7 +47,14 @@ function sizeOf(el, height) {
 
 function countDraw(u) {
   stats.chartDraws += 1;
-  if (u._live) stats.liveDraws += 1;
+  if (u._live && u._trend && u._trend.drawStart !== null) {
+    // from setData to the end of uPlot's (microtask-deferred) draw
+    const ms = performance.now() - u._trend.drawStart;
+    u._trend.drawStart = null;
+    stats.liveDraws += 1;
+    stats.liveDrawMs += ms;
+    if (ms > stats.liveDrawMaxMs) stats.liveDrawMaxMs = ms;
+  }
   if (u._title) stats.byTitle[u._title] = (stats.byTitle[u._title] || 0) + 1;
 }
 
@@ -103,10 +110,10 @@ export class LiveTrend {
       scales: { x: { time: true, range: (u, min, max) => [max - this.windowS, max] }, y: {},
         aux: { range: (u) => [u.scales.y.min, u.scales.y.max] } },
       axes: [{ ...AXIS, values: clockValues }, { ...Y_AXIS, label: yLabel, size: 60 }],
-      legend: { live: true },
+      legend: { live: false }, // static legend: no DOM writes per redraw (the numbers are in "Live values")
       series: [
         { label: "time" },
-        ...series.map((s) => ({ label: s.label, stroke: s.stroke, width: s.width ?? 1.5, dash: s.dash, fill: s.fill, scale: s.scale || "y",
+        ...series.map((s) => ({ label: s.label, stroke: s.stroke, width: s.width ?? 1.5, dash: s.dash, fill: s.fill, scale: s.scale || "y", paths: s.paths,
           points: { show: false }, spanGaps: false, value: (u, v) => (v === null || v === undefined ? "—" : v.toFixed(s.digits ?? 3)) })),
       ],
       bands: bands.map(([a, b, fill]) => ({ series: [a, b], fill })),
@@ -117,6 +124,8 @@ export class LiveTrend {
     this.plot = new uPlot(opts, this.data, el);
     this.plot._live = true;
     this.plot._title = title;
+    this.plot._trend = this;
+    this.drawStart = null;
     this.resizer = new ResizeObserver(() => this.plot.setSize(sizeOf(el, height)));
     this.resizer.observe(el);
   }
@@ -162,6 +171,7 @@ export class LiveTrend {
     if (this.raf) return;
     this.raf = requestAnimationFrame(() => {
       this.raf = 0;
+      this.drawStart = performance.now();
       this.plot.setData(this.data);
     });
   }

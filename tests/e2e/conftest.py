@@ -13,9 +13,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).parents[1] / "service"))
 
-from e2e_helpers import CHROMIUM, CHROMIUM_ARGS, PageWatch  # noqa: E402
-from playwright.sync_api import Browser, Page, sync_playwright  # noqa: E402
-from worker_helpers import Server  # noqa: E402
+from e2e_helpers import CHROMIUM, CHROMIUM_ARGS, PageWatch
+from playwright.sync_api import Browser, Page, sync_playwright
+from worker_helpers import Server
 
 
 @pytest.fixture(scope="module")

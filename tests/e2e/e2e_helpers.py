@@ -145,19 +145,21 @@ READY: dict[str, tuple[str, ...]] = {
     "admin": ("[data-testid=users-table]",),
 }
 """What each screen shows once it has loaded (any one of the selectors)."""
+LIVE = frozenset({"overview", "diagnostics"})
+"""Screens with live trends (redrawn from the stream)."""
 
 
 def open_screen(page: Page, base: str, screen: str) -> None:
-    """Go to ``screen`` and wait until it has loaded what it shows (and the charts drew twice more)."""
+    """Go to ``screen`` and wait until it has loaded what it shows (and its live trends redrew)."""
     page.goto(f"{base}/#/{screen}")
     first, *others = READY[screen]
     ready = page.locator(first)
     for other in others:
         ready = ready.or_(page.locator(other))
     ready.first.wait_for(state="visible", timeout=15_000)
-    draws = page.evaluate("window.r2rHmi.stats.chartDraws")
-    if page.locator("#screen canvas").count():
-        page.wait_for_function(f"window.r2rHmi.stats.chartDraws >= {draws + 2}", timeout=10_000)
+    if screen in LIVE:
+        draws = page.evaluate("window.r2rHmi.stats.liveDraws")
+        page.wait_for_function(f"window.r2rHmi.stats.liveDraws >= {draws + 4}", timeout=10_000)
 
 
 __all__ = ["CHROMIUM", "CHROMIUM_ARGS", "SCREENS", "SHOTS", "USER_PW", "VIEWPORTS", "PageWatch", "ack_all",

@@ -5,6 +5,7 @@ message at that field; a viewer sees no command button. No console error or fail
 
 from __future__ import annotations
 
+import re
 import time
 
 from e2e_helpers import USER_PW, PageWatch, create_user, ensure_idle, login, open_screen
@@ -51,7 +52,7 @@ def test_operator_runs_paper_fig9_and_handles_a_yarn_break(server: Server, watch
     # acknowledge from the banner, then reset
     page.get_by_test_id("ack-button").click()
     expect(banner).to_contain_text("No unacknowledged alarms", timeout=5_000)
-    assert server.get("/api/v1/alarms").json() == [] or all(a["acknowledged"] for a in server.get("/api/v1/alarms").json())
+    assert all(a["acknowledged"] for a in server.get("/api/v1/alarms").json())
     reset = page.get_by_test_id("reset-button")
     expect(reset).to_be_enabled()
     reset.click()
@@ -122,7 +123,8 @@ def test_viewer_sees_no_command_buttons(server: Server, watched: tuple[Page, Pag
             open_screen(page, server.base, screen)
             for testid in commands:
                 expect(page.get_by_test_id(testid)).to_have_count(0)
-            expect(page.locator("#screen button.small:text-matches('Acknowledge|Shelve|Activate|Cancel')")).to_have_count(0)
+            actions = page.locator("#screen button.small").filter(has_text=re.compile("Acknowledge|Shelve|Activate|Cancel"))
+            expect(actions).to_have_count(0)
         watch.assert_clean()
     finally:
         ensure_idle(server)

@@ -2,6 +2,7 @@
 
 import { get, post } from "../api.js";
 import { INK, LiveTrend } from "../charts.js";
+import uPlot from "../../vendor/uplot/uPlot.esm.js";
 import { field, fmt, h } from "../dom.js";
 import { currentRecipe } from "../header.js";
 import { allowed } from "../perms.js";
@@ -24,21 +25,26 @@ export function band(f, sign) {
   return y - e + sign * zs;
 }
 
+// Drawing cost matters at 25 redraws a second on a panel PC: solid lines except the set points
+// (dashes are slow to stroke over thousands of segments), set points drawn as steps, the min/max
+// envelope and the expected band as fills without outlines.
+const stepped = uPlot.paths.stepped({ align: 1 });
+
 function tensionTrend(el) {
   return new LiveTrend(el, {
     title: "Tension [N]",
     yLabel: "N",
     history: store.history,
     series: [
-      { label: "set point", stroke: INK.ref, dash: [6, 4], width: 1.5, value: (f) => last(f, "tension_ref_n") },
+      { label: "set point", stroke: INK.ref, dash: [6, 4], width: 1.5, paths: stepped, value: (f) => last(f, "tension_ref_n") },
       { label: "measured", stroke: INK.meas, width: 1.6, value: (f) => last(f, "tension_meas_n") },
-      { label: "meas. max", scale: "aux", stroke: INK.envelope, width: 0.8, value: (f) => maxOf(f, "tension_meas_n") },
-      { label: "meas. min", scale: "aux", stroke: INK.envelope, width: 0.8, value: (f) => minOf(f, "tension_meas_n") },
-      { label: "expected μ+zσ", scale: "aux", stroke: INK.bandLine, dash: [2, 3], width: 1, value: (f) => band(f, +1) },
-      { label: "expected μ−zσ", scale: "aux", stroke: INK.bandLine, dash: [2, 3], width: 1, value: (f) => band(f, -1) },
-      { label: "Kalman estimate", stroke: INK.est, dash: [1, 2], width: 1.2, value: (f) => last(f, "tension_est_n") },
+      { label: "meas. max", scale: "aux", stroke: INK.envelope, width: 0, value: (f) => maxOf(f, "tension_meas_n") },
+      { label: "meas. min", scale: "aux", stroke: INK.envelope, width: 0, value: (f) => minOf(f, "tension_meas_n") },
+      { label: "expected μ+zσ", scale: "aux", stroke: INK.bandLine, width: 0.8, value: (f) => band(f, +1) },
+      { label: "expected μ−zσ", scale: "aux", stroke: INK.bandLine, width: 0.8, value: (f) => band(f, -1) },
+      { label: "Kalman estimate", stroke: INK.est, width: 1, value: (f) => last(f, "tension_est_n") },
     ],
-    bands: [[5, 6, INK.band], [3, 4, "rgba(31,58,95,0.08)"]],
+    bands: [[5, 6, INK.band], [3, 4, "rgba(31,58,95,0.10)"]],
   });
 }
 
@@ -49,9 +55,9 @@ function speedTrend(el) {
     history: store.history,
     series: [
       { label: "unwinder ω", stroke: INK.u, width: 1.6, value: (f) => last(f, "omega_u_rad_s") },
-      { label: "unwinder ref", stroke: INK.ref, dash: [6, 4], width: 1.2, value: (f) => last(f, "omega_u_ref_rad_s") },
+      { label: "unwinder ref", stroke: INK.ref, dash: [6, 4], width: 1.2, paths: stepped, value: (f) => last(f, "omega_u_ref_rad_s") },
       { label: "rewinder ω", stroke: INK.r, width: 1.6, value: (f) => last(f, "omega_r_rad_s") },
-      { label: "rewinder ref", stroke: "#444", dash: [2, 3], width: 1.2, value: (f) => last(f, "omega_r_ref_rad_s") },
+      { label: "rewinder ref", stroke: "#444", dash: [2, 3], width: 1.2, paths: stepped, value: (f) => last(f, "omega_r_ref_rad_s") },
     ],
   });
 }
