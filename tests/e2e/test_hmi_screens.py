@@ -164,6 +164,7 @@ def test_training_job_progress_bar_reaches_100_percent(server: Server, live_run:
     login(page, server.base, "admin", ADMIN_PW)
     open_screen(page, server.base, "models")
     page.get_by_test_id(f"train-run-{run_id}").check()
+    page.get_by_test_id("train-effort").select_option("quick")  # the small exact-fit subset: a test-sized job
     page.get_by_test_id("train-start").click()
     progress = page.get_by_test_id("job-progress")
     expect(progress).to_have_attribute("value", "100", timeout=300_000)

@@ -65,13 +65,15 @@ export function mount(el) {
     }
     const canActivate = allowed("post", "/models/{}/activate");
     const active = models.find((m) => m.active);
+    // roll back = activate the model that was active before (stage "previous"), else the newest older one
     const older = active ? models.filter((m) => m.id !== active.id && m.created_at <= active.created_at) : [];
-    const rollback = older.length ? older[older.length - 1] : null;
+    const rollback = models.find((m) => m.stage === "previous") || (older.length ? older[older.length - 1] : null);
     replace(modelsBox, models.length ? h("table.data", { testid: "models-table" },
       h("thead", {}, h("tr", {}, ["Model", "Kind", "Active", "Metrics", "Created", ""].map((c) => h("th", { scope: "col" }, c)))),
       h("tbody", {}, models.map((m) => h("tr", { dataset: { modelId: m.id } },
-        h("td", {}, `${m.name} v${m.version} (#${m.id})`), h("td", {}, m.kind),
-        h("td", {}, m.active ? h("span.badge", {}, "◉ active") : ""), h("td", {}, metricsText(m.metrics)),
+        h("td", {}, `${m.name} v${m.version} (#${m.id})`), h("td", {}, [m.kind, m.source, m.preset].filter(Boolean).join(" · ")),
+        h("td", {}, m.active ? h("span.badge", {}, "◉ active") : m.stage || ""),
+        h("td", {}, m.metrics ? metricsText(m.metrics) : h("button.small", { type: "button", onclick: () => details(m) }, "Metrics…")),
         h("td", {}, fmtTime(m.created_at)),
         h("td", {},
           canActivate && !m.active ? h("button.small", { type: "button", testid: `model-activate-${m.id}`, onclick: () => activate(m) },
@@ -86,6 +88,16 @@ export function mount(el) {
       await post(`/models/${m.id}/activate`);
       say(status, `Model #${m.id} is active.`, "info");
       await loadModels();
+    } catch (err) {
+      say(status, err.message, "error");
+    }
+  }
+
+  async function details(m) {
+    try {
+      const full = await get(`/models/${m.id}`);
+      replace(compareBox, h("h3", {}, `${m.name} v${m.version} (#${m.id})`),
+        h("pre.notice", { testid: "model-details" }, JSON.stringify({ metrics: full.metrics, provenance: full.provenance }, null, 2)));
     } catch (err) {
       say(status, err.message, "error");
     }
@@ -144,7 +156,7 @@ export function mount(el) {
   async function onJob(data) {
     if (!data || data.id === undefined) return;
     let j = { ...(jobs.get(data.id) || {}), ...data };
-    if (DONE.has(j.state) && !("result" in data)) {
+    if (DONE.has(j.state)) { // the finished event carries only part of the result: read the whole job
       try {
         j = await get(`/jobs/${data.id}`);
       } catch { /* keep what the event said */ }
@@ -168,6 +180,8 @@ export function mount(el) {
       say(status, err.message, "error");
     }
     const preset = h("select", { id: "train-preset", name: "preset", testid: "train-preset" }, h("option", { value: "rich" }, "rich (default)"), h("option", { value: "paper" }, "paper"));
+    const effort = h("select", { id: "train-effort", name: "effort", testid: "train-effort" },
+      h("option", { value: "full" }, "full (r2r train's settings)"), h("option", { value: "quick" }, "quick (small subset)"));
     const boxes = runs.map((r) => h("label", {}, h("input", { type: "checkbox", value: r.id, name: "runs", testid: `train-run-${r.id}` }),
       ` run ${r.id} — ${r.recipe_name} v${r.recipe_version}, ${r.state}, ${fmtTime(r.started_at)}`));
     const start = h("button.primary", { type: "submit", testid: "train-start" }, "Start training");
@@ -176,12 +190,13 @@ export function mount(el) {
       h("fieldset", {}, h("legend", {}, "Healthy runs (completed or stopped, no trip)"),
         runs.length ? h("div.stack", {}, boxes) : h("p.muted", {}, "No healthy runs recorded yet."),
         h("div.field-error", { dataset: { errorFor: "runs" }, hidden: true })),
-      field("Feature preset", preset, { errorFor: "preset" }), h("div.row", {}, start), progress, progressText, formStatus);
+      h("div.row", {}, field("Feature preset", preset, { errorFor: "preset" }), field("Effort", effort, { errorFor: "effort" })),
+      h("div.row", {}, start), progress, progressText, formStatus);
     form.addEventListener("submit", async (e) => {
       e.preventDefault();
       const ids = [...form.querySelectorAll('input[name="runs"]:checked')].map((c) => Number(c.value));
       try {
-        const job = await post("/jobs", { kind: "train", runs: ids, preset: preset.value });
+        const job = await post("/jobs", { kind: "train", runs: ids, preset: preset.value, effort: effort.value });
         watched = job.id;
         jobs.set(job.id, job);
         renderJobs();
