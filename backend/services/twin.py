@@ -172,7 +172,7 @@ class TwinScene:
         scene.configure_default_lights(True, cast_shadow=False)
         scene.add_light_ambient("/lights/ambient", intensity=1.6)
         scene.add_light_directional("/lights/key", intensity=1.8, position=(0.4, -1.0, 1.2), cast_shadow=False)
-        self.server.gui.configure_theme(control_layout="collapsible", show_logo=False, show_share_button=False,
+        self.server.gui.configure_theme(show_logo=False, show_share_button=False,
                                         brand_color=(60, 75, 92))
         self.server.initial_camera.position = (0.0, -0.95, 0.30)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.05)

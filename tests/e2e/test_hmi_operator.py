@@ -123,7 +123,8 @@ def test_viewer_sees_no_command_buttons(server: Server, watched: tuple[Page, Pag
             open_screen(page, server.base, screen)
             for testid in commands:
                 expect(page.get_by_test_id(testid)).to_have_count(0)
-            actions = page.locator("#screen button.small").filter(has_text=re.compile("Acknowledge|Shelve|Activate|Cancel"))
+            actions = page.locator("#screen button.small").filter(
+                has_text=re.compile("Acknowledge|Shelve|Activate|Cancel"))
             expect(actions).to_have_count(0)
         watch.assert_clean()
     finally:
