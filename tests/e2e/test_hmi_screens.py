@@ -104,6 +104,8 @@ def test_every_screen_loads_clean_and_is_captured(server: Server, live_run: int,
         written: list[Path] = []
         for screen in SCREENS:
             open_screen(page, server.base, screen)
+            if screen == "overview":  # a trend worth looking at: 10 s of the live run
+                page.wait_for_function("window.r2rHmi.store.history.length >= 250", timeout=30_000)
             if screen == "twin":
                 expect(page.frame_locator("[data-testid=twin-frame]").locator("canvas").first).to_be_visible(
                     timeout=20_000)

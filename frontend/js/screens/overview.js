@@ -30,8 +30,9 @@ export function band(f, sign) {
 // envelope and the expected band as fills without outlines.
 const stepped = uPlot.paths.stepped({ align: 1 });
 
-function tensionTrend(el) {
+function tensionTrend(el, height) {
   return new LiveTrend(el, {
+    height,
     title: "Tension [N]",
     yLabel: "N",
     history: store.history,
@@ -48,8 +49,9 @@ function tensionTrend(el) {
   });
 }
 
-function speedTrend(el) {
+function speedTrend(el, height) {
   return new LiveTrend(el, {
+    height,
     title: "Roll speeds [rad/s]",
     yLabel: "rad/s",
     history: store.history,
@@ -224,8 +226,10 @@ export function mount(el) {
       tensionEl, speedEl)));
 
   const schematic = new Schematic(schematicBox);
-  const tension = tensionTrend(tensionEl);
-  const speed = speedTrend(speedEl);
+  // two trends share the height below the header: 1280×800 panel → ~250 px each, 1920×1080 desk → 360 px
+  const trendHeight = Math.max(200, Math.min(360, Math.floor((window.innerHeight - 300) / 2)));
+  const tension = tensionTrend(tensionEl, trendHeight);
+  const speed = speedTrend(speedEl, trendHeight);
   windowSel.addEventListener("change", () => {
     tension.setWindow(Number(windowSel.value));
     speed.setWindow(Number(windowSel.value));
