@@ -70,7 +70,8 @@ def test_streaming_overview_has_no_long_task_over_200_ms_and_20_chart_updates_pe
     page.evaluate(MEASURE_JS, MEASURE_S)
     page.wait_for_function("window.__perf.done", timeout=(MEASURE_S + 15) * 1000, polling=500)
     perf = page.evaluate("window.__perf")
-    assert server.line()["state"] == "running", "the run ended during the measurement"
+    line = server.line()
+    assert line["state"] == "running", f"the run ended during the measurement: {line['trip']} {line['detail']}"
     draws = rates(perf["samples"], "draws")
     frames = rates(perf["samples"], "frames")
     span_s = (perf["samples"][-1]["t_ms"] - perf["samples"][0]["t_ms"]) / 1000.0
