@@ -5,14 +5,19 @@ message at that field; a viewer sees no command button. No console error or fail
 
 from __future__ import annotations
 
+import csv
+import io
 import re
 import time
+from pathlib import Path
 
 from e2e_helpers import USER_PW, PageWatch, create_user, ensure_idle, login, open_screen
 from playwright.sync_api import Page, expect
 from worker_helpers import ADMIN_PW, Server, wait_for
 
 BANNER_DEADLINE_S = 1.0
+FOCUS_JS = """(() => { const s = getComputedStyle(document.activeElement);
+  return [document.activeElement.tagName, s.outlineStyle, parseFloat(s.outlineWidth)]; })()"""
 
 
 def test_operator_runs_paper_fig9_and_handles_a_yarn_break(server: Server, watched: tuple[Page, PageWatch]) -> None:
@@ -42,8 +47,9 @@ def test_operator_runs_paper_fig9_and_handles_a_yarn_break(server: Server, watch
     t0 = time.monotonic()
     r = server.post("/api/v1/line/faults", {"kind": "yarn_break"})
     assert r.status_code == 202, r.text
-    expect(banner).to_contain_text("yarn_break", timeout=BANNER_DEADLINE_S * 1000)
+    expect(banner).to_contain_text("yarn_break", timeout=10_000)  # then check how long it took
     banner_s = time.monotonic() - t0
+    assert banner_s <= BANNER_DEADLINE_S, f"the banner named the yarn break after {banner_s:.2f} s"
     (alarm,) = [a for a in server.get("/api/v1/alarms").json() if a["kind"] == "yarn_break"]
     expect(banner).to_contain_text(alarm["message"])
     print(f"\nbanner named the yarn break {banner_s * 1000:.0f} ms after the fault was injected")
@@ -57,6 +63,16 @@ def test_operator_runs_paper_fig9_and_handles_a_yarn_break(server: Server, watch
     expect(reset).to_be_enabled()
     reset.click()
     expect(page.get_by_test_id("line-state")).to_contain_text("idle", timeout=20_000)
+
+    # the alarm history, exported as CSV, has the yarn break with who acknowledged it
+    page.get_by_test_id("nav-alarms").click()
+    page.get_by_test_id("alarms-tab-history").click()
+    expect(page.get_by_test_id("alarms-table")).to_contain_text(alarm["message"])
+    with page.expect_download() as download:
+        page.get_by_test_id("alarms-csv").click()
+    rows = list(csv.DictReader(io.StringIO(Path(download.value.path()).read_text())))
+    (row,) = [x for x in rows if x["id"] == str(alarm["id"])]
+    assert (row["kind"], row["acked_by"], row["message"]) == ("yarn_break", "admin", alarm["message"])
 
     # open the run: the trip is marked in its plots, at the recorded trip time
     run = server.wait_run(run_id, "tripped", 30)
@@ -117,10 +133,16 @@ def test_viewer_sees_no_command_buttons(server: Server, watched: tuple[Page, Pag
         expect(page.get_by_test_id("alarm-banner")).not_to_contain_text("No unacknowledged alarms", timeout=5_000)
         expect(page.get_by_test_id("estop-button")).to_be_visible()  # a viewer may e-stop (docs/API.md)
         expect(page.get_by_test_id("nav-admin")).to_have_count(0)
+        # keyboard: Tab moves through the controls and the focused one is drawn with a visible outline
+        for _ in range(3):
+            page.keyboard.press("Tab")
+            outline = page.evaluate(FOCUS_JS)
+            assert outline[0] != "BODY" and outline[1] != "none" and outline[2] >= 2, outline
         commands = ["start-button", "stop-button", "reset-button", "ack-button", "recipe-select", "setpoint-apply",
                     "recipe-save", "clone-button", "train-start", "sysid-start", "new-user-create"]
         for screen in ("overview", "alarms", "recipes", "recipes/paper-fig9", "runs", "models", "diagnostics"):
             open_screen(page, server.base, screen)
+            expect(page.get_by_test_id("estop-button")).to_be_visible()  # on every screen
             for testid in commands:
                 expect(page.get_by_test_id(testid)).to_have_count(0)
             actions = page.locator("#screen button.small").filter(

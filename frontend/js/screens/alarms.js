@@ -76,10 +76,11 @@ export function mount(el, [view = "active"] = []) {
   let current = views.includes(view) ? view : "active";
   let rows = [];
   const status = statusLine("alarms-status");
-  const tabs = h("div.row", { role: "tablist", "aria-label": "Alarm lists" });
+  const tabs = h("div.row", { role: "group", "aria-label": "Alarm lists" });
   const kind = h("input", { id: "f-kind", name: "kind", placeholder: "e.g. yarn_break", testid: "filter-kind" });
   const priority = h("select", { id: "f-priority", name: "priority", testid: "filter-priority" },
-    h("option", { value: "" }, "any"), ["urgent", "high", "medium", "low"].map((p) => h("option", { value: p }, p)));
+    h("option", { value: "" }, "any"),
+    (queryValues("get", "/alarms", "priority") || ["urgent", "high", "medium", "low"]).map((p) => h("option", { value: p }, p)));
   const runId = h("input", { id: "f-run", name: "run_id", type: "number", min: 1, testid: "filter-run" });
   const from = h("input", { id: "f-from", name: "from", type: "datetime-local", testid: "filter-from" });
   const to = h("input", { id: "f-to", name: "to", type: "datetime-local", testid: "filter-to" });
@@ -112,7 +113,7 @@ export function mount(el, [view = "active"] = []) {
 
   function renderTabs() {
     replace(tabs, VIEWS.filter(([v]) => views.includes(v)).map(([v, label]) =>
-      h("button", { type: "button", role: "tab", "aria-selected": String(v === current), "aria-pressed": String(v === current),
+      h("button", { type: "button", "aria-pressed": String(v === current),
         testid: `alarms-tab-${v}`, onclick: () => { current = v; history.replaceState(null, "", `#/alarms/${v}`); renderTabs(); load(); } }, label)));
   }
 
