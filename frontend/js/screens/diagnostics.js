@@ -59,7 +59,9 @@ export function mount(el) {
         ["Attached", r.attached ? "yes" : "no"], ["Lag", `${r.lag_records ?? "—"} records`], ["Pending", r.pending_records],
         ["Stored", `${r.stored_records ?? "—"} records in ${r.stored_blocks ?? "—"} blocks`],
         ["Telemetry stored (compressed)", r.stored_bytes === undefined ? "—" : `${fmt(r.stored_bytes / 1e6, 2)} MB`],
-        ["Database size", database.size_bytes !== undefined ? `${fmt(database.size_bytes / 1e6, 2)} MB` : "—"],
+        ["Database size", Number.isFinite(database.total_bytes)
+          ? `${fmt(database.total_bytes / 1e6, 2)} MB${Number.isFinite(database.used_pct) ? ` (${fmt(database.used_pct, 1)} % of the budget)` : ""}`
+          : "—"],
         ["Skipped / dropped", `${r.skipped_records ?? "—"} / ${r.dropped_records ?? "—"}`], ["DB errors", r.db_errors],
         ["Throughput", `${fmt(r.throughput_records_s, 0)} records/s`], ["Last flush", `${fmt(r.last_flush_age_s, 1)} s ago`],
         ["Database", `${db.url_kind} · revision ${db.revision} (head ${db.head})${db.ok ? "" : ` · ${db.detail}`}`]]));
