@@ -24,7 +24,7 @@ from e2e_helpers import (
     shoot,
     start_run,
 )
-from playwright.sync_api import Browser, Page, expect
+from playwright.sync_api import Browser, CDPSession, Page, expect
 from worker_helpers import ADMIN_PW, Server, wait_for
 
 MEASURE_S = 30
@@ -57,6 +57,13 @@ MEASURE_JS = """(seconds) => {
 }"""
 
 
+def main_thread_metrics(cdp: CDPSession) -> dict[str, float]:
+    """Chromium's cumulative main-thread counters [s]: ``ThreadTime`` (CPU time) and ``TaskDuration``
+    (wall time inside tasks). Their difference is time the thread was runnable but not running."""
+    metrics = {m["name"]: m["value"] for m in cdp.send("Performance.getMetrics")["metrics"]}
+    return {"ThreadTime": metrics.get("ThreadTime", float("nan")), "TaskDuration": metrics["TaskDuration"]}
+
+
 def rates(samples: list[dict[str, float]], key: str) -> list[float]:
     """Per-interval rates [1/s] of a counter sampled about once a second."""
     return [(b[key] - a[key]) / ((b["t_ms"] - a["t_ms"]) / 1000.0) for a, b in itertools.pairwise(samples)]
@@ -67,8 +74,12 @@ def test_streaming_overview_has_no_long_task_over_200_ms_and_20_chart_updates_pe
     page, watch = watched
     login(page, server.base, "admin", ADMIN_PW)
     open_screen(page, server.base, "overview")
+    cdp = page.context.new_cdp_session(page)
+    cdp.send("Performance.enable")
+    before = main_thread_metrics(cdp)
     page.evaluate(MEASURE_JS, MEASURE_S)
     page.wait_for_function("window.__perf.done", timeout=(MEASURE_S + 15) * 1000, polling=500)
+    after = main_thread_metrics(cdp)
     perf = page.evaluate("window.__perf")
     line = server.line()
     assert line["state"] == "running", f"the run ended during the measurement: {line['trip']} {line['detail']}"
@@ -84,7 +95,10 @@ def test_streaming_overview_has_no_long_task_over_200_ms_and_20_chart_updates_pe
         "redraw_ms_mean": round((end["live_draw_ms"] - first["live_draw_ms"])
                                 / max(1, end["live_draws"] - first["live_draws"]), 2),
         "redraw_ms_max": round(page.evaluate("window.r2rHmi.stats.liveDrawMaxMs"), 1),
-        "load_avg_1min": round(os.getloadavg()[0], 2)}
+        "load_avg_1min": round(os.getloadavg()[0], 2),
+        # the renderer's main thread over the window: CPU time it used vs wall time its tasks took
+        "main_thread_cpu_pct": round(100 * (after["ThreadTime"] - before["ThreadTime"]) / span_s, 1),
+        "main_thread_busy_pct": round(100 * (after["TaskDuration"] - before["TaskDuration"]) / span_s, 1)}
     PERF_FILE.parent.mkdir(parents=True, exist_ok=True)
     PERF_FILE.write_text(json.dumps(result, indent=2) + "\n")
     print(f"\nHMI streaming performance over {span_s:.1f} s: {result}")
