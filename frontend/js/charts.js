@@ -27,7 +27,8 @@ const AXIS = { stroke: "#333", grid: { stroke: "#c4c4c4", width: 1 }, ticks: { s
 /** Tick labels with as many decimals as the tick spacing needs (uPlot's default drops them for small values). */
 export function tickValues(u, splits) {
   const step = splits.length > 1 ? Math.abs(splits[1] - splits[0]) : 1;
-  const digits = step > 0 ? Math.min(6, Math.max(0, -Math.floor(Math.log10(step)))) : 2;
+  let digits = 0; // the fewest decimals that write the tick spacing exactly (0.25 → 2, 2 → 0, 0.001 → 3)
+  while (digits < 6 && Math.abs(Math.round(step * 10 ** digits) - step * 10 ** digits) > 1e-6) digits += 1;
   return splits.map((v) => (v === null ? "" : v.toFixed(digits)));
 }
 const Y_AXIS = { ...AXIS, values: tickValues };

@@ -1,7 +1,8 @@
 """The operator's flow in a real Chromium against a real ``r2r serve``: log in, start paper-fig9, the
 tension trend moves, a yarn break injected through the API is named by the banner within 1 s,
 acknowledge, reset, the trip in the run's plot; a recipe edit with a bad value shows the API's
-message at that field; a viewer sees no command button. No console error or failed request anywhere."""
+message at that field; a viewer sees no command button. No console error or failed request anywhere.
+Then the HMI's pure functions, run in Chromium as the page loads them (ES modules from the server)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import io
 import re
 import time
 from pathlib import Path
+from typing import Any
 
+import pytest
 from e2e_helpers import USER_PW, PageWatch, create_user, ensure_idle, login, open_screen
 from playwright.sync_api import Page, expect
 from worker_helpers import ADMIN_PW, Server, wait_for
@@ -151,3 +154,67 @@ def test_viewer_sees_no_command_buttons(server: Server, watched: tuple[Page, Pag
         watch.assert_clean()
     finally:
         ensure_idle(server)
+
+
+# -- the HMI's pure functions, in the browser -----------------------------------------------------
+
+def run_module(page: Page, base: str, module: str, body: str) -> Any:
+    page.goto(base + "/favicon.svg")  # same origin, no app code running
+    return page.evaluate(f"(async () => {{ const m = await import('/js/{module}'); {body} }})()")
+
+
+@pytest.fixture
+def page(watched: tuple[Page, PageWatch]) -> Page:
+    return watched[0]
+
+
+def test_schematic_yarn_touches_both_rolls(server: Server, page: Page) -> None:
+    out = run_module(page, server.base, "schematic.js", """
+        const c1 = {x: 95, y: 150}, c2 = {x: 220, y: 48};
+        const [p1, p2] = m.upperTangent(c1, 30, c2, 9);
+        const dot = (p, c) => (p.x - c.x) * (p2.x - p1.x) + (p.y - c.y) * (p2.y - p1.y);
+        return [Math.hypot(p1.x - c1.x, p1.y - c1.y), Math.hypot(p2.x - c2.x, p2.y - c2.y), dot(p1, c1), dot(p2, c2),
+                p1.y < c1.y];""")
+    assert out[0] == pytest.approx(30) and out[1] == pytest.approx(9)
+    assert out[2] == pytest.approx(0, abs=1e-9) and out[3] == pytest.approx(0, abs=1e-9) and out[4] is True
+
+
+def test_segment_of_a_run_time(server: Server, page: Page) -> None:
+    out = run_module(page, server.base, "header.js", """
+        const r = {profile: [{duration_s: 5}, {duration_s: 5}, {duration_s: 10}]};
+        const at = [0, 4.99, 5, 12, 19.9, 25].map((t) => m.segmentAt(r, t));
+        return at.concat([m.segmentAt(null, 3), m.segmentAt(r, null)]);""")
+    assert out == [0, 0, 1, 2, 2, 2, None, None]
+
+
+def test_csv_quotes_what_needs_quoting(server: Server, page: Page) -> None:
+    out = run_module(page, server.base, "dom.js",
+                     "return m.toCsv(['a', 'b'], [['x,y', 'say \"hi\"'], [null, {k: 1}], ['line\\nbreak', 3]]);")
+    assert out == 'a,b\r\n"x,y","say ""hi"""\r\n,"{""k"":1}"\r\n"line\nbreak",3\r\n'
+
+
+def test_monitor_band_is_prediction_plus_minus_threshold(server: Server, page: Page) -> None:
+    out = run_module(page, server.base, "screens/overview.js", """
+        const f = {signals: {tension_meas_n: {last: 1.10}, residual_tension_n: {last: 0.05},
+                             threshold_tension_n: {last: 0.2}}};
+        const unarmed = {signals: {tension_meas_n: {last: 1.1}, residual_tension_n: {last: 0.0},
+                                   threshold_tension_n: {last: null}}};
+        return [m.band(f, 1), m.band(f, -1), m.band(unarmed, 1)];""")
+    assert out[0] == pytest.approx(1.25) and out[1] == pytest.approx(0.85) and out[2] is None
+
+
+def test_tick_labels_carry_the_decimals_the_spacing_needs(server: Server, page: Page) -> None:
+    out = run_module(page, server.base, "charts.js",
+                     "return [m.tickValues(null, [0, 0.25, 0.5]), m.tickValues(null, [-10, 0, 10]), "
+                     "m.tickValues(null, [0.001, 0.002])];")
+    assert out == [["0.00", "0.25", "0.50"], ["-10", "0", "10"], ["0.001", "0.002"]]
+
+
+def test_metrics_text_and_trip_time(server: Server, page: Page) -> None:
+    metrics = run_module(page, server.base, "screens/diagnostics.js",
+                         "return m.parseMetrics('# HELP x\\nr2r_stream_clients 2\\nr2r_x{a=\"b c\"} 1.5\\n');")
+    assert metrics == {"r2r_stream_clients": 2, 'r2r_x{a="b c"}': 1.5}
+    trip = run_module(page, server.base, "screens/runs.js",
+                      "return [m.tripTime({t_s: [0, 0.1, 0.2, 0.3], state: [2, 2, 4, 4]}), "
+                      "m.tripTime({t_s: [0, 1], state: [2, 3]})];")
+    assert trip == [0.2, None]
