@@ -24,6 +24,9 @@ export class StreamClient {
     this.lastFrameRun = undefined;
     this.resyncTimer = null;
     this.framesReceived = 0;
+    this.pending = [];
+    this.pacer = null;
+    this.lastArrival = 0;
   }
 
   start() {
@@ -33,6 +36,9 @@ export class StreamClient {
 
   stop() {
     this.stopped = true;
+    clearTimeout(this.pacer);
+    this.pacer = null;
+    this.pending = [];
     clearTimeout(this.retryTimer);
     if (this.ws) this.ws.close(1000, "logout");
     this.ws = null;
@@ -82,11 +88,39 @@ export class StreamClient {
     this.resync();
   }
 
-  onFrame(frame) {
-    this.framesReceived += 1;
+  /** Frames reach the screens at the stream's own cadence: a frame that arrives bunched with
+   * another (network or a busy moment) waits for its slot, up to one frame period, so the trends
+   * redraw once per frame instead of jumping two frames at once. Falling behind by more than two
+   * frames releases the backlog at once. */
+  pace(frame) {
+    this.pending.push(frame);
+    if (this.pacer) return;
+    const period = 1000 / ((store.hello && store.hello.frame_hz) || 25);
+    let next = performance.now();
+    const tick = () => {
+      const now = performance.now();
+      while (this.pending.length > 2) this.release(this.pending.shift());
+      if (this.pending.length) this.release(this.pending.shift());
+      if (!this.pending.length && now - this.lastArrival > 2 * period) {
+        this.pacer = null; // the stream went quiet: restart with the next frame
+        return;
+      }
+      next = Math.max(next + period, now + period / 2);
+      this.pacer = setTimeout(tick, next - now);
+    };
+    this.pacer = setTimeout(tick, 0);
+  }
+
+  release(frame) {
     store.frame = frame;
     store.remember(frame);
     store.emit("frame", frame);
+  }
+
+  onFrame(frame) {
+    this.framesReceived += 1;
+    this.lastArrival = performance.now();
+    this.pace(frame);
     // A change of the worker's state or run seen in the frames: read the line once (the state event
     // normally says it first; this keeps the header right if an event was missed).
     if (this.lastFrameState !== undefined && (frame.state !== this.lastFrameState || frame.run_id !== this.lastFrameRun)) {
