@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from e2e_helpers import USER_PW, PageWatch, create_user, ensure_idle, login, open_screen
+from e2e_helpers import USER_PW, PageWatch, create_user, ensure_idle, login, open_screen, shoot
 from playwright.sync_api import Page, expect
 from worker_helpers import ADMIN_PW, Server, wait_for
 
@@ -56,7 +56,9 @@ def test_operator_runs_paper_fig9_and_handles_a_yarn_break(server: Server, watch
     (alarm,) = [a for a in server.get("/api/v1/alarms").json() if a["kind"] == "yarn_break"]
     expect(banner).to_contain_text(alarm["message"])
     print(f"\nbanner named the yarn break {banner_s * 1000:.0f} ms after the fault was injected")
-    expect(page.get_by_test_id("line-state")).to_contain_text("tripped")
+    expect(page.get_by_test_id("line-state")).to_contain_text("tripped · yarn_break", timeout=5_000)
+    expect(page.get_by_test_id("schematic-trip")).to_contain_text("yarn break", timeout=5_000)
+    shoot(page, "overview-tripped")
 
     # acknowledge from the banner, then reset
     page.get_by_test_id("ack-button").click()
@@ -90,6 +92,8 @@ def test_operator_runs_paper_fig9_and_handles_a_yarn_break(server: Server, watch
     assert abs(shown_s - trip_s) < 0.05, (shown_s, trip_s)  # 20000 points of a ~25 s run: ≤ 3 ms apart
     expect(page.get_by_test_id("run-tension-plot").locator("canvas").first).to_be_visible()
     expect(page.get_by_test_id("run-evidence")).to_contain_text("Yarn break")
+    expect(page.get_by_test_id("run-residual-residual_omega_r_rad_s").locator("canvas").first).to_be_visible()
+    shoot(page, "run-tripped")
     watch.assert_clean()
 
 

@@ -81,6 +81,7 @@ def test_streaming_overview_has_no_long_task_over_200_ms_and_20_chart_updates_pe
     page.wait_for_function("window.__perf.done", timeout=(MEASURE_S + 15) * 1000, polling=500)
     after = main_thread_metrics(cdp)
     perf = page.evaluate("window.__perf")
+    shoot(page, "overview-live")  # 30 s of a live run in the trends
     line = server.line()
     assert line["state"] == "running", f"the run ended during the measurement: {line['trip']} {line['detail']}"
     draws = rates(perf["samples"], "draws")
