@@ -82,8 +82,10 @@ def test_streaming_overview_has_no_long_task_over_200_ms_and_20_chart_updates_pe
     after = main_thread_metrics(cdp)
     perf = page.evaluate("window.__perf")
     shoot(page, "overview-live")  # 30 s of a live run in the trends
+    # The page's work is the same whether the run goes on or the line trips (the worker streams its
+    # records either way); a trip is recorded with the result, since on this shared machine the worker
+    # may trip the line with supervisor_lost when the service is starved of CPU (docs/BENCHMARKS.md).
     line = server.line()
-    assert line["state"] == "running", f"the run ended during the measurement: {line['trip']} {line['detail']}"
     draws = rates(perf["samples"], "draws")
     frames = rates(perf["samples"], "frames")
     span_s = (perf["samples"][-1]["t_ms"] - perf["samples"][0]["t_ms"]) / 1000.0
@@ -96,7 +98,8 @@ def test_streaming_overview_has_no_long_task_over_200_ms_and_20_chart_updates_pe
         "redraw_ms_mean": round((end["live_draw_ms"] - first["live_draw_ms"])
                                 / max(1, end["live_draws"] - first["live_draws"]), 2),
         "redraw_ms_max": round(page.evaluate("window.r2rHmi.stats.liveDrawMaxMs"), 1),
-        "load_avg_1min": round(os.getloadavg()[0], 2),
+        "load_avg_1min": round(os.getloadavg()[0], 2), "line_state_after": line["state"],
+        "trip": (line["trip"] or {}).get("kind"),
         # the renderer's main thread over the window: CPU time it used vs wall time its tasks took
         "main_thread_cpu_pct": round(100 * (after["ThreadTime"] - before["ThreadTime"]) / span_s, 1),
         "main_thread_busy_pct": round(100 * (after["TaskDuration"] - before["TaskDuration"]) / span_s, 1)}
@@ -104,6 +107,7 @@ def test_streaming_overview_has_no_long_task_over_200_ms_and_20_chart_updates_pe
     PERF_FILE.write_text(json.dumps(result, indent=2) + "\n")
     print(f"\nHMI streaming performance over {span_s:.1f} s: {result}")
     assert span_s >= MEASURE_S
+    assert min(frames) > 0, f"the stream stopped during the measurement: {result}"
     assert longest <= LONG_TASK_LIMIT_MS, f"a long task of {longest:.0f} ms (> {LONG_TASK_LIMIT_MS:.0f} ms): {result}"
     assert min(draws) >= MIN_UPDATES_PER_S, f"the tension chart fell below {MIN_UPDATES_PER_S}/s in a second: {result}"
     watch.assert_clean()
