@@ -78,6 +78,7 @@ def test_operator_runs_paper_fig9_and_handles_a_yarn_break(server: Server, watch
     rows = list(csv.DictReader(io.StringIO(Path(download.value.path()).read_text())))
     (row,) = [x for x in rows if x["id"] == str(alarm["id"])]
     assert (row["kind"], row["acked_by"], row["message"]) == ("yarn_break", "admin", alarm["message"])
+    shoot(page, "alarms-history")
 
     # open the run: the trip is marked in its plots, at the recorded trip time
     run = server.wait_run(run_id, "tripped", 30)

@@ -144,6 +144,7 @@ function commands(statusEl) {
     stop.disabled = !active;
     reset.disabled = !["tripped", "estopped"].includes(state);
     select.disabled = state !== "idle";
+    if (store.line && store.line.recipe && store.recipes.some((r) => r.name === store.line.recipe)) select.value = store.line.recipe;
   };
   return { el: box, refresh };
 }
