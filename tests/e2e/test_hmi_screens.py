@@ -34,8 +34,10 @@ PERF_FILE = SHOTS.parent / "e2e-perf.json"
 
 
 @pytest.fixture(scope="module")
-def live_run(server: Server) -> int:
-    """A run of paper-fig9 (55 s) started once for the module: the screens show a live line."""
+def live_run(server: Server, browser: Browser) -> int:
+    """A run of paper-fig9 (55 s) started once for the module: the screens show a live line. Chromium
+    is started first: its start-up burst on two shared cores can starve the service's heartbeat
+    thread long enough for the worker to trip the line (supervisor_lost; docs/BENCHMARKS.md)."""
     ensure_idle(server)
     return start_run(server, "paper-fig9")
 
