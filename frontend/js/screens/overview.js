@@ -105,6 +105,7 @@ function commands(statusEl) {
     const current = select.value;
     select.replaceChildren(...list.map((r) => h("option", { value: r.name }, `${r.name} (v${r.version})`)));
     if (current) select.value = current;
+    refresh();
   }).catch((err) => showApiError(form, err));
 
   start.addEventListener("click", () => busy(start, async () => {
@@ -137,7 +138,7 @@ function commands(statusEl) {
   simple(stop, "/line/stop", "Stop requested: the line ramps down.");
   simple(reset, "/line/reset", "Reset requested.");
 
-  const refresh = () => {
+  function refresh() {
     const state = store.line ? store.line.state : null;
     const active = ["starting", "running", "stopping"].includes(state);
     start.disabled = state !== "idle";
@@ -145,7 +146,7 @@ function commands(statusEl) {
     reset.disabled = !["tripped", "estopped"].includes(state);
     select.disabled = state !== "idle";
     if (store.line && store.line.recipe && store.recipes.some((r) => r.name === store.line.recipe)) select.value = store.line.recipe;
-  };
+  }
   return { el: box, refresh };
 }
 
