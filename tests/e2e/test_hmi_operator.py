@@ -18,6 +18,7 @@ from e2e_helpers import USER_PW, PageWatch, create_user, ensure_idle, login, ope
 from playwright.sync_api import Page, expect
 from worker_helpers import ADMIN_PW, Server, wait_for
 
+pytestmark = pytest.mark.e2e
 BANNER_DEADLINE_S = 1.0
 FOCUS_JS = """(() => { const s = getComputedStyle(document.activeElement);
   return [document.activeElement.tagName, s.outlineStyle, parseFloat(s.outlineWidth)]; })()"""

@@ -27,6 +27,7 @@ from e2e_helpers import (
 from playwright.sync_api import Browser, CDPSession, Page, expect
 from worker_helpers import ADMIN_PW, Server, wait_for
 
+pytestmark = pytest.mark.e2e
 MEASURE_S = 30
 LONG_TASK_LIMIT_MS = 200.0
 MIN_UPDATES_PER_S = 20.0
