@@ -33,7 +33,10 @@ from backend.roles import ROLE_VALUES
 
 RUN_STATES = ("running", "completed", "stopped", "tripped", "aborted")
 ALARM_PRIORITIES = ("low", "medium", "high", "critical")
-JOB_STATES = ("queued", "running", "completed", "failed", "cancelled")
+JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
+JOB_KINDS = ("train", "sysid", "compare")
+MODEL_STAGES = ("candidate", "active", "previous", "archived")
+MODEL_SOURCES = ("shipped", "trained", "uploaded")
 
 
 def _in(column: str, values: tuple[str, ...]) -> str:
@@ -119,6 +122,10 @@ class Run(Base):
     trip_cause: Mapped[str | None] = mapped_column(String(64), doc="stable alarm kind of the trip")
     trip_detail: Mapped[dict[str, Any] | None]
     summary: Mapped[dict[str, Any] | None] = mapped_column(doc="summary metrics (errors, trips) as JSON")
+    model_id: Mapped[int | None] = mapped_column(
+        Integer, doc="id of the monitor model (models.id) loaded for this run; no foreign key: SQLite cannot add "
+        "one to an existing table without recreating it, which would cascade-delete the telemetry, and model "
+        "rows are never deleted")
 
 
 class TelemetryBlock(Base):
@@ -186,10 +193,16 @@ class AuditEntry(Base):
 
 
 class Model(Base):
-    """A trained GPR fault-monitor version (filled by the training job later)."""
+    """A registered GPR fault-monitor version (shipped, trained by a job, or uploaded).
+
+    ``stage``: ``candidate`` (registered, never active), ``active`` (exactly one: the monitor the line
+    loads by default), ``previous`` (the one active before it, kept for a one-click rollback) or
+    ``archived``. ``active`` mirrors ``stage == "active"`` (kept from the first schema).
+    """
 
     __tablename__ = "models"
-    __table_args__ = (UniqueConstraint("name", "version"),)
+    __table_args__ = (UniqueConstraint("name", "version"), CheckConstraint(_in("stage", MODEL_STAGES), name="stage"),
+                      CheckConstraint(_in("source", MODEL_SOURCES), name="source"))
 
     id: Mapped[int] = mapped_column(primary_key=True)
     name: Mapped[str] = mapped_column(String(80))
@@ -200,13 +213,41 @@ class Model(Base):
     metrics: Mapped[dict[str, Any] | None]
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     created_by: Mapped[str | None] = mapped_column(String(80))
+    stage: Mapped[str] = mapped_column(String(16), default="candidate")
+    source: Mapped[str] = mapped_column(String(16), default="trained")
+    preset: Mapped[str | None] = mapped_column(String(32))
+    sha256: Mapped[str | None] = mapped_column(String(64), doc="sha256 hex of the model file's bytes")
+    provenance: Mapped[dict[str, Any] | None] = mapped_column(
+        doc="run ids, dataset rows and hash, preset, code version, job id, who")
+    activated_at: Mapped[dt.datetime | None]
+    job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="SET NULL"))
+
+
+class ModelEvaluation(Base):
+    """One model measured on one evaluation set (held-out data + fault suite), named by ``eval_key``.
+
+    Two models with an evaluation of the same ``eval_key`` were measured on the same data: that is
+    what ``GET /models/{id}/compare/{other}`` puts side by side.
+    """
+
+    __tablename__ = "model_evaluations"
+    __table_args__ = (UniqueConstraint("model_id", "eval_key"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    model_id: Mapped[int] = mapped_column(ForeignKey("models.id", ondelete="CASCADE"))
+    eval_key: Mapped[str] = mapped_column(String(64), doc="sha256 of the held-out data and the suite settings")
+    result: Mapped[dict[str, Any]]
+    holdout_path: Mapped[str | None] = mapped_column(String(400), doc="the held-out dataset file (models dir)")
+    job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="SET NULL"))
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
 
 
 class Job(Base):
-    """A background job (GPR retraining, system identification)."""
+    """A background job (GPR retraining, system identification, model comparison)."""
 
     __tablename__ = "jobs"
-    __table_args__ = (CheckConstraint(_in("state", JOB_STATES), name="state"),)
+    __table_args__ = (CheckConstraint(_in("state", JOB_STATES), name="state"),
+                      Index("ix_jobs_state", "state"))
 
     id: Mapped[int] = mapped_column(primary_key=True)
     kind: Mapped[str] = mapped_column(String(32))
@@ -219,6 +260,26 @@ class Job(Base):
     started_at: Mapped[dt.datetime | None]
     ended_at: Mapped[dt.datetime | None]
     created_by: Mapped[str | None] = mapped_column(String(80))
+    stage: Mapped[str | None] = mapped_column(String(40), doc="the stage the job is in (dataset, training, ...)")
+    message: Mapped[str | None] = mapped_column(String(200), doc="what the stage is doing, in words")
+    cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
+
+
+class MachineSettings(Base):
+    """One version of the machine settings: the controller's nominal model (an identification result
+    in the ``r2r sysid --save`` format) and the margins designed from it. The newest is in force."""
+
+    __tablename__ = "machine_settings"
+    __table_args__ = (UniqueConstraint("version"), CheckConstraint("version >= 1", name="version"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    version: Mapped[int] = mapped_column(Integer)
+    nominal: Mapped[dict[str, Any]] = mapped_column(doc="control_core.sysid.result format r2r-sysid-result")
+    design: Mapped[dict[str, Any] | None] = mapped_column(doc="bandwidths and margins designed from it")
+    source_job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="SET NULL"))
+    note: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    created_by: Mapped[str] = mapped_column(String(80))
 
 
 # --- ORM guards (the SQLite migration adds triggers for the audit table as well) ------------------
@@ -247,3 +308,9 @@ def _used_version_kept(mapper: Mapper[RecipeVersion], conn: Connection, target: 
 @event.listens_for(AuditEntry, "before_delete")
 def _audit_append_only(mapper: Mapper[AuditEntry], conn: Connection, target: AuditEntry) -> None:
     raise ImmutableRowError("the audit log is append-only")
+
+
+@event.listens_for(MachineSettings, "before_update")
+@event.listens_for(MachineSettings, "before_delete")
+def _machine_settings_immutable(mapper: Mapper[MachineSettings], conn: Connection, target: MachineSettings) -> None:
+    raise ImmutableRowError(f"machine settings version {target.version} is kept as adopted; adopt a new version")

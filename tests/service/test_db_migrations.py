@@ -9,19 +9,20 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from alembic import command
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import Engine, inspect, text
 from sqlalchemy.exc import IntegrityError
 
 from backend.db.base import utcnow
-from backend.db.migrate import current_revision, head_revision, upgrade_head
+from backend.db.migrate import alembic_config, current_revision, head_revision, upgrade_head
 from backend.db.models import AuditEntry, Base, ImmutableRowError, Recipe, RecipeVersion
 from backend.db.session import make_engine, make_sessionmaker
 
 REPO = Path(__file__).resolve().parents[2]
 TABLES = {"users", "api_keys", "recipes", "recipe_versions", "runs", "telemetry_blocks", "alarms", "audit",
-          "models", "jobs", "alembic_version"}
+          "models", "jobs", "model_evaluations", "machine_settings", "alembic_version"}
 
 
 @pytest.fixture
@@ -35,9 +36,10 @@ def test_upgrade_on_empty_file_creates_every_table_and_is_idempotent(engine: Eng
     assert current_revision(engine) is None
     upgrade_head(engine)
     assert set(inspect(engine).get_table_names()) == TABLES
-    assert current_revision(engine) == head_revision() == "0001"
+    head = head_revision()
+    assert current_revision(engine) == head and head is not None and head >= "0004"
     upgrade_head(engine)  # second start: nothing to do, nothing fails
-    assert current_revision(engine) == "0001"
+    assert current_revision(engine) == head
 
 
 def test_models_and_migrations_agree(engine: Engine) -> None:
@@ -115,6 +117,36 @@ def test_alembic_command_line_uses_alembic_ini(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     engine = make_engine(env["R2R_DB_URL"])
     try:
-        assert current_revision(engine) == "0001"
+        assert current_revision(engine) == head_revision()
     finally:
         engine.dispose()
+
+
+def _upgrade(engine: Engine, revision: str) -> None:
+    cfg = alembic_config()
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, revision)
+
+
+def test_0004_renames_completed_jobs_and_keeps_recorded_telemetry(engine: Engine) -> None:
+    _upgrade(engine, "0001")
+    with engine.begin() as conn:
+        conn.execute(text("INSERT INTO jobs (kind, state, progress, created_at) VALUES ('train', 'completed', 1, "
+                          "'2026-01-01')"))
+        conn.execute(text("INSERT INTO models (name, version, kind, active, created_at) VALUES ('m', 1, 'gpr', 1, "
+                          "'2026-01-01')"))
+        conn.execute(text("INSERT INTO runs (recipe_name, recipe_version, recipe_snapshot, state, plant, started_at) "
+                          "VALUES ('r', 1, '{}', 'completed', 'sim', '2026-01-01')"))
+        conn.execute(text("INSERT INTO telemetry_blocks (run_id, first_tick, n, t0_s, codec, columns, data) "
+                          "VALUES (1, 0, 1, 0.0, 'c', '[]', x'00')"))
+    _upgrade(engine, "head")
+    with engine.connect() as conn:
+        assert conn.execute(text("SELECT state FROM jobs")).scalar_one() == "succeeded"
+        assert conn.execute(text("SELECT stage, source FROM models")).one() == ("active", "trained")
+        assert conn.execute(text("SELECT count(*) FROM telemetry_blocks")).scalar_one() == 1  # runs not recreated
+        assert conn.execute(text("SELECT model_id FROM runs")).scalar_one() is None
+    with engine.begin() as conn, pytest.raises(IntegrityError, match="CHECK"):
+        conn.execute(text("UPDATE jobs SET state = 'completed'"))
+    with engine.begin() as conn, pytest.raises(IntegrityError, match="CHECK"):
+        conn.execute(text("UPDATE models SET stage = 'champion'"))
