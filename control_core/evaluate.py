@@ -116,7 +116,6 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     factory = MonitorFactory(detector, predictor, default_settings(predictor, rules), baseline)
-    dt = P.CONTROL_DT_S
     # --- healthy -------------------------------------------------------------------------------
     n_healthy = max(1, math.ceil(healthy_hours * 3600.0 / HEALTHY_SESSION_S))
     session_s = healthy_hours * 3600.0 / n_healthy
@@ -146,38 +145,93 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
             mask[2 * i] = True
             masks.append((spec, mask))
         res = _run_batch(plans, TRIAL_S, mismatch, factory, masks, evidence=True)
-        delays, evid, iso, pre = [], [], 0, 0
-        causes: dict[str, int] = {}
-        for i, spec in enumerate(specs):
-            f, twin = 2 * i, 2 * i + 1
-            k_inj = round(spec.at_s / dt)
-            ev = _evidence_tick(res, f, twin, k_inj)
-            evid.append(ev)
-            tk = int(res["trip_tick"][f])
-            if 0 <= tk < k_inj:
-                pre += 1
-                continue
-            if tk >= k_inj:
-                delays.append(tk - k_inj)
-                iso += int(res["kind"][f] == kind)
-                causes[str(res["cause"][f])] = causes.get(str(res["cause"][f]), 0) + 1
-        faults_out[kind] = {
-            "trials": trials, "detected": len(delays),
-            "median_delay_ticks": float(np.median(delays)) if delays else None,
-            "p95_delay_ticks": float(np.percentile(delays, 95)) if delays else None,
-            "max_delay_ticks": int(max(delays)) if delays else None,
-            "isolated_correctly": iso, "tripped_before_fault": pre, "first_out_causes": causes,
-            "median_evidence_ticks": float(np.median([e for e in evid if e is not None]))
-            if any(e is not None for e in evid) else None,
-            "median_excess_over_evidence_ticks": float(np.median(
-                [d - e for d, e in zip(delays, evid, strict=False) if e is not None])) if delays else None,
-        }
+        faults_out[kind] = _kind_summary(kind, [(2 * i, 2 * i + 1, spec) for i, spec in enumerate(specs)], res)
         report(0.5 + 0.5 * (j + 1) / len(kinds), f"fault trials: {kind}")
     wall = time.perf_counter() - t0
     return {"detector": detector, "rules": rules, "healthy_hours": healthy_hours, "false_trips": false_trips,
             "false_trip_causes": false_causes,
             "false_trip_rate_per_hour": false_trips / healthy_hours if healthy_hours > 0 else None,
             "mismatch": mismatch, "seed": seed, "faults": faults_out, "wall_s": round(wall, 2)}
+
+
+Trial = tuple[int, int, FaultSpec]
+"""``(faulted session, its fault-free twin, the fault)`` — indices into one batch."""
+
+
+def _kind_summary(kind: str, trials: list[Trial], res: dict[str, Any]) -> dict[str, Any]:
+    """Detection statistics of one fault kind's trials in the batch result ``res`` (delays in ticks)."""
+    dt = P.CONTROL_DT_S
+    delays, evid, iso, pre = [], [], 0, 0
+    causes: dict[str, int] = {}
+    for f, twin, spec in trials:
+        k_inj = round(spec.at_s / dt)
+        evid.append(_evidence_tick(res, f, twin, k_inj))
+        tk = int(res["trip_tick"][f])
+        if 0 <= tk < k_inj:
+            pre += 1
+            continue
+        if tk >= k_inj:
+            delays.append(tk - k_inj)
+            iso += int(res["kind"][f] == kind)
+            causes[str(res["cause"][f])] = causes.get(str(res["cause"][f]), 0) + 1
+    return {
+        "trials": len(trials), "detected": len(delays),
+        "median_delay_ticks": float(np.median(delays)) if delays else None,
+        "p95_delay_ticks": float(np.percentile(delays, 95)) if delays else None,
+        "max_delay_ticks": int(max(delays)) if delays else None,
+        "isolated_correctly": iso, "tripped_before_fault": pre, "first_out_causes": causes,
+        "median_evidence_ticks": float(np.median([e for e in evid if e is not None]))
+        if any(e is not None for e in evid) else None,
+        "median_excess_over_evidence_ticks": float(np.median(
+            [d - e for d, e in zip(delays, evid, strict=False) if e is not None])) if delays else None,
+    }
+
+
+def fault_suite(*, predictor: StackedPredictor | None, trials: int = 2, healthy_sessions: int = 4, seed: int = 0,
+                mismatch: float = 0.1, kinds: tuple[str, ...] = FAULT_KINDS) -> dict[str, Any]:
+    """The fault trials of :func:`evaluate` and some healthy sessions, all in **one** batch.
+
+    ``evaluate`` steps one batch per fault kind; here every trial of every kind with its twin (which
+    gives the evidence tick), plus ``healthy_sessions`` fault-free sessions, run side by side for
+    ``TRIAL_S`` — one Python tick loop instead of ``len(kinds) + 1``, and the loop is what a batch this
+    small costs (measured: 7 kinds × 1 trial + 2 healthy sessions, 16 sessions, 8.5 s; the per-kind
+    ``evaluate`` with 2 trials and 0.01 h healthy, 65 s, on the same loaded 2-core machine).
+
+    Same statistics per kind as ``evaluate``; ``false_trips`` counts trips of the healthy sessions
+    (``healthy_s`` of operation in all). Deterministic in ``seed``: two monitors given the same
+    arguments meet exactly the same profiles, plants, faults and noise.
+    """
+    if trials < 1 or healthy_sessions < 0:
+        raise ValueError(f"fault_suite: trials = {trials} must be ≥ 1 and healthy_sessions = {healthy_sessions} ≥ 0")
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    factory = MonitorFactory("gpr", predictor, default_settings(predictor))
+    plans: list[SessionPlan] = []
+    per_kind: dict[str, list[Trial]] = {}
+    faults: list[tuple[FaultSpec, int]] = []
+    for kind in kinds:
+        for _ in range(trials):
+            plan = random_profile(rng, TRIAL_S, int(rng.integers(0, 2**31 - 1)))
+            spec = FaultSpec(FaultKind(kind), float(np.round(rng.uniform(*FAULT_WINDOW_S), 3)))
+            f = len(plans)
+            plans += [plan, plan]
+            per_kind.setdefault(kind, []).append((f, f + 1, spec))
+            faults.append((spec, f))
+    first_healthy = len(plans)
+    plans += [random_profile(rng, TRIAL_S, int(rng.integers(0, 2**31 - 1))) for _ in range(healthy_sessions)]
+    masks = []
+    for spec, f in faults:
+        mask = np.zeros(len(plans), dtype=bool)
+        mask[f] = True
+        masks.append((spec, mask))
+    res = _run_batch(plans, TRIAL_S, mismatch, factory, masks, evidence=True)
+    healthy_trips = res["trip_tick"][first_healthy:]
+    return {"seed": seed, "trials": trials, "mismatch": mismatch,
+            "healthy_s": healthy_sessions * TRIAL_S, "false_trips": int(np.sum(healthy_trips >= 0)),
+            "false_trip_causes": [f"{c}@{t / 1000:.3f}s" for c, t in zip(res["cause"][first_healthy:], healthy_trips,
+                                                                         strict=True) if t >= 0],
+            "faults": {kind: _kind_summary(kind, per_kind[kind], res) for kind in kinds},
+            "wall_s": round(time.perf_counter() - t0, 2)}
 
 
 def _cause_name(det: Any, i: int) -> str:
