@@ -3,11 +3,13 @@
 Nothing is built at import time. The factory wires the engine (no connection yet), the services and
 the routers; the lifespan, when the server starts, resolves the signing key, applies the migrations
 (``alembic upgrade head``), seeds the built-in recipes, creates the first admin if there are no
-users, and marks runs a crash left ``running`` as ``aborted``; then it starts the control worker
-(:class:`~backend.services.supervisor.Supervisor`), the telemetry recorder and the worker-backed line
-service, and the OPC UA server (``backend.services.opcua``, on its own thread). On exit it stops them
-in the reverse order: the worker gets SIGTERM (SIGKILL after a
-timeout), the recorder writes what is left of the ring, a run still active is ended ``aborted``.
+users, registers the shipped monitor models, marks runs a crash left ``running`` as ``aborted`` and
+jobs it left ``queued``/``running`` as ``failed``; then it starts the control worker
+(:class:`~backend.services.supervisor.Supervisor`), the telemetry recorder, the worker-backed line
+service (which loads the active monitor model), the job runner, and the OPC UA server
+(``backend.services.opcua``, on its own thread). On exit it stops them in the reverse order: running
+jobs are stopped, the worker gets SIGTERM (SIGKILL after a timeout), the recorder writes what is left
+of the ring, a run still active is ended ``aborted``.
 A test may inject its own ``line`` service instead; then no worker is started.
 """
 
@@ -36,8 +38,10 @@ from backend.db.session import make_engine, make_sessionmaker, url_kind
 from backend.deps import declared_access
 from backend.middleware.audit import AuditMiddleware
 from backend.middleware.metrics import MetricsMiddleware
-from backend.services import bootstrap
+from backend.services import bootstrap, machine
+from backend.services import models as model_registry
 from backend.services.auth import Authenticator
+from backend.services.jobs.runner import JobRunner
 from backend.services.line import LineService
 from backend.services.line_values import LineValuesReader
 from backend.services.line_worker import WorkerLineService
@@ -76,6 +80,8 @@ def startup(ctx: AppContext) -> None:
             log.info("seeded built-in recipes: %s", ", ".join(seeded))
         admin = bootstrap.bootstrap_admin(session, settings, ctx.passwords)
         aborted = bootstrap.recover_runs(session)
+        registered = bootstrap.register_models(session, settings)
+        failed_jobs = bootstrap.fail_stale_jobs(session, settings)
     if admin is not None and admin.generated_password is not None:
         print(f"\nR2R Supervisor: created user '{admin.username}' with password: {admin.generated_password}\n"
               f"  (shown once; also in {admin.password_file}, mode 0600. Set R2R_ADMIN_PASSWORD to choose "
@@ -84,6 +90,10 @@ def startup(ctx: AppContext) -> None:
         log.info("created user %r with the password from R2R_ADMIN_PASSWORD", admin.username)
     if aborted:
         log.warning("runs left running by an earlier crash, now aborted: %s", aborted)
+    if registered:
+        log.info("registered the shipped monitor models: %s", ", ".join(f"{m.name} v{m.version}" for m in registered))
+    if failed_jobs:
+        log.warning("jobs left running by an earlier stop, now failed: %s", failed_jobs)
 
 
 class R2RApp(FastAPI):
@@ -136,10 +146,16 @@ def start_worker(ctx: AppContext) -> None:
     if ctx.supervisor is not None and ctx.recorder is not None:
         ctx.supervisor.start()
         ctx.recorder.start()
+    if isinstance(ctx.line, WorkerLineService):
+        ctx.line.sync_model()
+    if ctx.jobs is not None:
+        ctx.jobs.start()
 
 
 def stop_worker(ctx: AppContext) -> None:
-    """Worker down (SIGTERM, then SIGKILL), recorder drained, an active run ended ``aborted``."""
+    """Jobs stopped, worker down (SIGTERM, then SIGKILL), recorder drained, an active run ended ``aborted``."""
+    if ctx.jobs is not None:
+        ctx.jobs.shutdown()
     if ctx.supervisor is not None:
         ctx.supervisor.shutdown()
     if ctx.recorder is not None:
@@ -162,6 +178,15 @@ def start_opcua(app: FastAPI) -> OpcUaServer | None:
     return server
 
 
+def _release_after_sysid(line: LineService) -> Callable[[int, str], None]:
+    """The job runner's ``on_finished``: an identification job's end lifts its interlock on the line."""
+    def on_finished(job_id: int, kind: str) -> None:
+        if kind == "sysid":
+            line.release()
+
+    return on_finished
+
+
 def create_app(settings: Settings, *, line: LineService | None = None,
                passwords: Passwords | None = None) -> FastAPI:
     """The service for ``settings``: by default the line is the supervised control worker on
@@ -175,7 +200,9 @@ def create_app(settings: Settings, *, line: LineService | None = None,
     if line is None:
         supervisor = Supervisor(WorkerConfig(plant=settings.plant, log_path=settings.data_dir / "worker.log"))
         recorder = Recorder(sessions, supervisor)
-        line = WorkerLineService(sessions, supervisor, recorder, plant=settings.plant)
+        line = WorkerLineService(sessions, supervisor, recorder, plant=settings.plant,
+                                 model_for=model_registry.selector(sessions, settings.models_dir),
+                                 nominal_for=machine.nominal_provider(sessions))
     if recorder is not None:
         register_recorder_gauges(registry, recorder)
     ctx = AppContext(settings=settings, engine=engine, sessions=sessions,
@@ -183,6 +210,8 @@ def create_app(settings: Settings, *, line: LineService | None = None,
                      login_limiter=SlidingWindowLimiter(settings.login_rate_limit, settings.login_rate_window_s),
                      line=line, registry=registry,
                      http_metrics=HttpMetrics(registry), supervisor=supervisor, recorder=recorder)
+    ctx.jobs = JobRunner(sessions, settings, ctx.events, worker_pid=lambda: supervisor.pid if supervisor else None,
+                         on_finished=_release_after_sysid(line))
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

@@ -9,6 +9,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from backend.services.auth import Authenticator
 from backend.services.events import EventBus
+from backend.services.jobs.runner import JobRunner
 from backend.services.line import LineService
 from backend.services.metrics import HttpMetrics, Registry
 from backend.services.passwords import Passwords
@@ -34,6 +35,8 @@ class AppContext:
     recorder: Recorder | None = None
     events: EventBus = field(default_factory=EventBus)
     """Line, alarm, run, job and model events for every push transport (``backend.services.events``)."""
+    jobs: JobRunner | None = None
+    """The engineering-job runner (``backend.services.jobs.runner``), started in the app's lifespan."""
     _auth: Authenticator | None = field(default=None, repr=False)
 
     @property

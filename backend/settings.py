@@ -48,6 +48,15 @@ class Settings(BaseSettings):
     login_rate_limit: int = Field(5, ge=1, le=1000, description="failed logins allowed per window")
     login_rate_window_s: float = Field(60.0, gt=0, le=86400)
 
+    job_workers: int = Field(1, ge=1, le=2, description="engineering jobs run at once, each in its own process")
+    job_nice: int = Field(10, ge=0, le=19, description="nice value of a job process (the 1 kHz worker keeps 0)")
+    job_cancel_grace_s: float = Field(1.0, ge=0.1, le=10.0,
+                                      description="a cancelled job that has not stopped by then is terminated [s]")
+    train_min_run_s: float = Field(2.0, ge=0.5, le=3600.0,
+                                   description="shortest running time of a recorded run a training job accepts [s]")
+    train_max_rows: int = Field(3_000_000, ge=10_000, le=20_000_000,
+                                description="most 1 kHz rows (recorded + synthetic) one training job may use")
+
     ws_allowed_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="extra Origins allowed on the WebSocket (comma-separated)")
 
@@ -84,6 +93,11 @@ class Settings(BaseSettings):
                 self.admin_password.get_secret_value().strip().lower() in INSECURE_SECRETS:
             raise ValueError(f"R2R_ADMIN_PASSWORD is a default value: refused with R2R_ENV={self.env}")
         return self
+
+    @property
+    def models_dir(self) -> Path:
+        """Where registered monitor model files live (generated names only)."""
+        return self.data_dir / "models"
 
     @property
     def database_url(self) -> str:

@@ -13,7 +13,7 @@ from backend.api import API_PREFIX
 from backend.db.migrate import current_revision
 from backend.db.session import url_kind
 from backend.deps import PUBLIC, Ctx
-from backend.schemas.health import DbStatus, Health, OpcUaStatus, RecorderStatus
+from backend.schemas.health import DbStatus, Health, JobsStatus, OpcUaStatus, RecorderStatus
 from backend.schemas.line import WorkerStatus
 
 router = APIRouter(prefix=API_PREFIX, tags=["health"])
@@ -52,5 +52,6 @@ def health(ctx: Ctx, request: Request, response: Response) -> Health:
     state = "error" if not db.ok else ("ok" if worker.alive else "degraded")
     if state == "error":
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
+    jobs = JobsStatus.model_validate(ctx.jobs.counts()) if ctx.jobs is not None else None
     return Health(status=state, worker=worker, db=db, version=__version__, recorder=recorder,
-                  opcua=_opcua(request, ctx))
+                  opcua=_opcua(request, ctx), jobs=jobs)

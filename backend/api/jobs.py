@@ -1,18 +1,94 @@
-"""``/api/v1/jobs``: background jobs (retraining, identification); the job runner fills the table."""
+"""``/api/v1/jobs``: engineering jobs — GPR retraining, identification on the line, model comparison.
+
+``POST`` checks everything first (``backend.services.jobs.requests``): a refused request (422 naming
+the field, 409 for the line's state) writes nothing. An accepted one is queued and answered ``202``
+with the job; ``GET /jobs/{id}`` follows its ``state``, ``progress`` and ``stage``, and the stream carries
+``job`` events. See docs/JOBS.md.
+"""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
-from sqlalchemy import select
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Query, Response, status
+from sqlalchemy import func, select
 
 from backend.api import API_PREFIX
 from backend.db.models import Job
-from backend.deps import SessionDep, Viewer
-from backend.schemas.catalog import JobPublic
+from backend.deps import AuditDep, Ctx, Engineer, LineDep, SessionDep, Viewer
+from backend.errors import ConflictError, NotFoundError
+from backend.schemas.catalog import CompareJob, JobKind, JobPublic, JobState, SysidJob, TrainJob
+from backend.services.jobs import requests
+from backend.services.jobs.runner import JobRunner
 
 router = APIRouter(prefix=f"{API_PREFIX}/jobs", tags=["jobs"])
+NOT_FOUND: dict[int | str, dict[str, Any]] = {404: {"description": "no such job"}}
+JobBody = Annotated[TrainJob | SysidJob | CompareJob, Body(discriminator="kind")]
 
 
-@router.get("", summary="Background jobs, newest first")
-def list_jobs(_: Viewer, session: SessionDep) -> list[JobPublic]:
-    return [JobPublic.model_validate(j) for j in session.scalars(select(Job).order_by(Job.id.desc()))]
+def _runner(ctx: Ctx) -> JobRunner:
+    if ctx.jobs is None:
+        raise ConflictError("the job runner is not running")
+    return ctx.jobs
+
+
+def _job(session: SessionDep, job_id: int) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise NotFoundError(f"no job with id {job_id}")
+    return job
+
+
+@router.get("", summary="Jobs, newest first (total count in X-Total-Count)")
+def list_jobs(_: Viewer, session: SessionDep, response: Response, kind: JobKind | None = None,
+              state: JobState | None = None, limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+              offset: Annotated[int, Query(ge=0)] = 0) -> list[JobPublic]:
+    q = select(Job)
+    if kind is not None:
+        q = q.where(Job.kind == kind)
+    if state is not None:
+        q = q.where(Job.state == state)
+    response.headers["X-Total-Count"] = str(session.scalar(select(func.count()).select_from(q.subquery())) or 0)
+    return [JobPublic.model_validate(j) for j in session.scalars(q.order_by(Job.id.desc()).limit(limit).offset(offset))]
+
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED, summary="Start a job (train, sysid, compare)",
+             responses={409: {"description": "the line's state forbids it (sysid), or a model file is unusable"}})
+def create_job(body: JobBody, who: Engineer, ctx: Ctx, session: SessionDep, line: LineDep,
+               audit: AuditDep) -> JobPublic:
+    runner = _runner(ctx)
+    if isinstance(body, TrainJob):
+        prepared = requests.prepare_train(session, body, ctx.settings, who.name)
+    elif isinstance(body, SysidJob):
+        prepared = requests.prepare_sysid(body, ctx.settings)
+    else:
+        prepared = requests.prepare_compare(session, body, ctx.settings)
+    reserved = False
+    if prepared.kind == "sysid":
+        line.reserve("identification job", f"identification job queued by {who.name}")  # InterlockError: 409
+        reserved = True
+    try:
+        job = requests.create_job(session, prepared, who.name)
+        runner.submit(job, prepared.build(job.id))
+    except BaseException:
+        if reserved:
+            line.release()
+        raise
+    audit.changed(f"job.{prepared.kind}", None, {"job_id": job.id, **prepared.params})
+    return JobPublic.model_validate(job)
+
+
+@router.get("/{job_id}", responses=NOT_FOUND)
+def get_job(job_id: int, _: Viewer, session: SessionDep) -> JobPublic:
+    return JobPublic.model_validate(_job(session, job_id))
+
+
+@router.post("/{job_id}/cancel", status_code=status.HTTP_202_ACCEPTED, summary="Cancel a queued or running job",
+             responses={**NOT_FOUND, 409: {"description": "the job has already ended"}})
+def cancel_job(job_id: int, _: Engineer, ctx: Ctx, session: SessionDep, audit: AuditDep) -> JobPublic:
+    before = _job(session, job_id).state
+    job = _runner(ctx).cancel(job_id)
+    audit.changed("job.cancel", {"job_id": job_id, "state": before}, {"job_id": job_id, "state": job.state,
+                                                                       "cancel_requested": True})
+    session.expire_all()
+    return JobPublic.model_validate(_job(session, job_id))

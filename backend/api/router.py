@@ -15,6 +15,7 @@ from backend.api import (
     health,
     jobs,
     line,
+    machine,
     metrics,
     models,
     recipes,
@@ -23,7 +24,7 @@ from backend.api import (
     users,
 )
 
-MODULES = (health, auth, users, api_keys, recipes, line, runs, alarms, audit, models, jobs, metrics, stream)
+MODULES = (health, auth, users, api_keys, recipes, line, runs, alarms, audit, models, jobs, machine, metrics, stream)
 
 
 def include_routers(app: FastAPI) -> None:

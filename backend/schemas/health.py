@@ -48,6 +48,14 @@ class OpcUaStatus(Public):
     detail: str | None = None
 
 
+class JobsStatus(Public):
+    """The engineering-job runner: job processes running, jobs waiting, processes allowed at once."""
+
+    running: int
+    queued: int
+    workers: int
+
+
 class Health(Public):
     status: Literal["ok", "degraded", "error"]
     worker: WorkerStatus
@@ -55,3 +63,4 @@ class Health(Public):
     version: str
     recorder: RecorderStatus | None = None
     opcua: OpcUaStatus | None = None
+    jobs: JobsStatus | None = None

@@ -41,6 +41,7 @@ class LineStatus(Public):
     worker: WorkerStatus
     detail: str | None
     trip: TripStatus | None = None
+    model_id: int | None = Field(None, description="the monitor model the worker has loaded (GET /api/v1/models/{id})")
 
 
 class StartRequest(Strict):

@@ -3,6 +3,8 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any, Literal
 
+from pydantic import Field
+
 from backend.schemas.common import Public
 
 RunState = Literal["running", "completed", "stopped", "tripped", "aborted"]
@@ -18,6 +20,7 @@ class RunSummary(Public):
     ended_at: dt.datetime | None
     started_by: str | None
     trip_cause: str | None
+    model_id: int | None = Field(None, description="the monitor model (GET /api/v1/models/{id}) that watched the run")
 
 
 class RunPublic(RunSummary):

@@ -1,4 +1,5 @@
-"""First-start set-up: the admin account, built-in recipes, and runs a crash left behind."""
+"""First-start set-up: the admin account, built-in recipes, the shipped monitor models, and what a crash
+left behind (runs still ``running``, jobs still ``queued``/``running`` and their files)."""
 
 from __future__ import annotations
 
@@ -6,14 +7,19 @@ import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from backend.db.base import utcnow
+from backend.db.models import Job, Model
 from backend.roles import Role
-from backend.services import alarms, recipes, runs, users
+from backend.services import alarms, models, recipes, runs, users
+from backend.services.jobs.runner import remove_job_files
 from backend.services.passwords import Passwords
 from backend.settings import Settings, write_private_file
 
 ADMIN_USERNAME = "admin"
+JOB_RESTART_REASON = "service restarted"
 ADMIN_PASSWORD_FILE = "admin-password.txt"
 
 
@@ -56,3 +62,21 @@ def recover_runs(session: Session) -> list[int]:
 
 def seed(session: Session) -> list[str]:
     return recipes.seed_builtins(session)
+
+
+def register_models(session: Session, settings: Settings) -> list[Model]:
+    """Register the shipped monitor models not registered yet (``models.register_shipped``)."""
+    return models.register_shipped(session, settings.models_dir)
+
+
+def fail_stale_jobs(session: Session, settings: Settings) -> list[int]:
+    """Jobs left ``queued`` or ``running`` (no job process survives its service) become ``failed`` with the
+    reason "service restarted"; the files their processes left are removed. Returns their ids."""
+    stale = list(session.scalars(select(Job).where(Job.state.in_(("queued", "running"))).order_by(Job.id)))
+    now = utcnow()
+    for job in stale:
+        job.error = f"{JOB_RESTART_REASON}: the job was {job.state} when the service stopped"
+        job.state, job.ended_at = "failed", now
+    session.commit()
+    remove_job_files(settings.models_dir)
+    return [j.id for j in stale]

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import datetime as dt
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal, Protocol
 
 from control_core.errors import InterlockError
@@ -69,6 +70,8 @@ class LineSnapshot:
     setpoints: dict[str, float] = field(default_factory=dict)
     detail: str | None = None
     trip: TripInfo | None = None
+    model_id: int | None = None
+    """The registered monitor model the worker has loaded (None: none from the registry, or no worker)."""
 
 
 @dataclass(frozen=True)
@@ -99,12 +102,25 @@ class LineService(Protocol):
 
     def inject_fault(self, kind: FaultKind) -> None: ...
 
+    def load_model(self, model_id: int, path: Path) -> bool:
+        """Have the worker load this (verified) monitor model now; only while the line is idle (else
+        InterlockError naming the state). False when no worker runs (the next start loads it)."""
+        ...
+
+    def reserve(self, what: str, reason: str) -> None:
+        """Interlock the idle line for an engineering job: starts are refused with ``reason`` until
+        :meth:`release`. InterlockError (``what`` refused, naming the state) unless the line is idle."""
+        ...
+
+    def release(self) -> None: ...
+
 
 class NoWorkerLineService:
     """The line when no control worker is running: idle, and every command refused."""
 
     def __init__(self, plant: Literal["sim", "quanser"] = "sim") -> None:
         self.plant = plant
+        self.reserved: str | None = None
 
     def worker_health(self) -> WorkerHealth:
         return WorkerHealth(alive=False, detail=WORKER_NOT_RUNNING)
@@ -135,3 +151,14 @@ class NoWorkerLineService:
         if self.plant != "sim":
             raise InterlockError(f"fault injection ({kind.value}) is only possible on the simulated plant")
         raise self._refuse(f"fault injection ({kind.value})")
+
+    def load_model(self, model_id: int, path: Path) -> bool:
+        return False
+
+    def reserve(self, what: str, reason: str) -> None:
+        if self.reserved is not None:
+            raise InterlockError(f"{what} refused: the line is reserved ({self.reserved})")
+        self.reserved = reason
+
+    def release(self) -> None:
+        self.reserved = None

@@ -17,6 +17,12 @@ supervisor's dispatcher thread, never a request thread):
 Each ended run gets summary metrics computed from its recorded data (``history.summarize_run``).
 ``reset`` clears a latched trip once every alarm raised for it is acknowledged: it sends ``RESET`` to
 the worker, or, after a lost worker, starts a fresh one.
+
+Monitor model and nominal model at start (``model_for``, ``nominal_for``, given by the app): the model
+for the recipe (its ``monitor.model``, else the registry's active one; file verified) is sent as
+``LOAD_MODEL`` when the worker has another one loaded, before ``START``; the run records its id
+(``model_id``). The machine settings' nominal model, if one was adopted, goes in the START payload as
+``"nominal"``. An engineering job may :meth:`reserve` the idle line; starts are refused until it ends.
 """
 
 from __future__ import annotations
@@ -24,7 +30,9 @@ from __future__ import annotations
 import dataclasses
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Final, Literal
 
 from sqlalchemy import select
@@ -42,10 +50,12 @@ from backend.services.line import (
     TripInfo,
     WorkerHealth,
 )
+from backend.services.line_models import ModelChoice, ensure_loaded, loaded_model_id
 from backend.services.recorder import Recorder
 from backend.services.supervisor import StatusChanged, Supervisor, SupervisorEvent, WorkerLost, WorkerUnavailableError
 from control_core.errors import InterlockError
 from control_core.plant.faults import FaultKind
+from control_core.recipe import Recipe
 from control_core.runtime.shm import CommandKind, StatusSnapshot
 from control_core.runtime.telemetry import LineState
 
@@ -92,11 +102,16 @@ class WorkerLineService:
     """``LineService`` on a :class:`Supervisor` and a :class:`Recorder` (see the module docstring)."""
 
     def __init__(self, sessions: sessionmaker[Session], supervisor: Supervisor, recorder: Recorder, *,
-                 plant: Literal["sim", "quanser"]) -> None:
+                 plant: Literal["sim", "quanser"],
+                 model_for: Callable[[Recipe | None], ModelChoice | None] | None = None,
+                 nominal_for: Callable[[], dict[str, Any] | None] | None = None) -> None:
         self.sessions = sessions
         self.supervisor = supervisor
         self.recorder = recorder
         self.plant = plant
+        self.model_for = model_for
+        self.nominal_for = nominal_for
+        self._reserved: str | None = None
         self._lock = threading.RLock()  # commands and event handling; state() reads without it
         self._active: ActiveRun | None = None
         self._trip: LatchedTrip | None = None
@@ -131,11 +146,14 @@ class WorkerLineService:
         detail = None if snap is not None else worker.detail
         if trip is None and snap is not None and snap.state in _TRIP_STATES:
             detail = "trip being recorded"
+        if detail is None and name == "idle" and self._reserved is not None:
+            detail = f"reserved: {self._reserved}"
         recipe = (active.recipe, active.version) if active else (None, None)
         return LineSnapshot(state=name, run_id=active.run_id if active else None, plant=self.plant, worker=worker,
                             recipe=recipe[0], recipe_version=recipe[1],
                             trip_cause=trip.info.kind if trip else None, trip=trip.info if trip else None,
-                            setpoints=dict(self._setpoints) if active else {}, detail=detail)
+                            setpoints=dict(self._setpoints) if active else {}, detail=detail,
+                            model_id=loaded_model_id(snap))
 
     # --- commands ---------------------------------------------------------------------------------
     def _send(self, what: str, kind: CommandKind, payload: dict[str, Any] | None = None,
@@ -167,12 +185,22 @@ class WorkerLineService:
             self._require_worker_state(what, (LineState.IDLE,))
             if self._active is not None:
                 raise InterlockError(f"{what} refused: run {self._active.run_id} is still being closed")
+            if self._reserved is not None:
+                raise InterlockError(f"{what} refused: the line is reserved ({self._reserved})")
+            model = self.model_for(recipe.recipe) if self.model_for is not None else None  # ConflictError: 409
+            if model is not None:
+                ensure_loaded(self.supervisor, self._send, what, *model)
             with self.sessions() as session:
                 version = session.get(RecipeVersion, recipe.version_id)
                 was_used = bool(version.used) if version is not None else False
-                run = runs.create_run(session, recipe, started_by=started_by, plant=self.plant)
+                run = runs.create_run(session, recipe, started_by=started_by, plant=self.plant,
+                                      model_id=model[0] if model is not None else None)
                 run_id = run.id
-            payload = {"recipe": recipe.recipe.model_dump(mode="json"), "run_id": run_id, "version": recipe.version}
+            payload: dict[str, Any] = {"recipe": recipe.recipe.model_dump(mode="json"), "run_id": run_id,
+                                       "version": recipe.version}
+            nominal = self.nominal_for() if self.nominal_for is not None else None
+            if nominal is not None:
+                payload["nominal"] = nominal
             try:
                 self._send(what, CommandKind.START, payload, START_TIMEOUT_S)
             except InterlockError:
@@ -193,6 +221,45 @@ class WorkerLineService:
             if version is not None and not was_used:
                 version.used = False
             session.commit()
+
+    # --- the monitor model and the engineering-job interlock -------------------------------------
+    def load_model(self, model_id: int, path: Path) -> bool:
+        what = f"loading model {model_id}"
+        with self._lock:
+            if self.supervisor.status() is None and self._trip is None:
+                return False  # no worker: the next start loads it
+            self._require_worker_state(what, (LineState.IDLE,))
+            if self._active is not None:
+                raise InterlockError(f"{what} refused: run {self._active.run_id} is still being closed")
+            ensure_loaded(self.supervisor, self._send, what, model_id, path)
+            return True
+
+    def sync_model(self) -> None:
+        """Load the model a recipe without ``monitor.model`` would get (at service start), so that
+        ``GET /line`` names it; a problem is logged, the next start reports it."""
+        try:
+            model = self.model_for(None) if self.model_for is not None else None
+            if model is not None:
+                self.load_model(*model)
+        except Exception as exc:  # an unusable active model: the next start refuses with the reason
+            log.warning("monitor model not loaded at start-up: %s", exc)
+
+    def reserve(self, what: str, reason: str) -> None:
+        with self._lock:
+            if self._reserved is not None:
+                raise InterlockError(f"{what} refused: the line is reserved ({self._reserved})")
+            if self._trip is not None:
+                raise InterlockError(f"{what} refused: the line is tripped ({self._trip.info.kind})")
+            if self._active is not None:
+                raise InterlockError(f"{what} refused: the line is running (run {self._active.run_id})")
+            snap = self.supervisor.status()
+            if snap is not None and snap.state is not LineState.IDLE:
+                raise InterlockError(f"{what} refused: the line is {STATE_NAMES.get(snap.state, 'tripped')}")
+            self._reserved = reason
+
+    def release(self) -> None:
+        with self._lock:
+            self._reserved = None
 
     def stop(self) -> None:
         with self._lock:

@@ -29,16 +29,18 @@ def get_run(session: Session, run_id: int) -> Run:
     return run
 
 
-def create_run(session: Session, recipe: ResolvedRecipe, *, started_by: str, plant: str) -> Run:
+def create_run(session: Session, recipe: ResolvedRecipe, *, started_by: str, plant: str,
+               model_id: int | None = None) -> Run:
     """A new ``running`` run with a snapshot of its recipe version, which becomes immutable (``used``)
-    in the same transaction. For the worker-backed line service, when the worker accepts a start."""
+    in the same transaction; ``model_id``: the monitor model loaded for it. For the worker-backed line
+    service, when the worker accepts a start."""
     version = session.get(RecipeVersion, recipe.version_id)
     if version is None:
         raise NotFoundError(f"no recipe version with id {recipe.version_id}")
     version.used = True
     run = Run(recipe_version_id=version.id, recipe_name=recipe.name, recipe_version=recipe.version,
               recipe_snapshot=recipe.recipe.model_dump(mode="json"), state="running", plant=plant,
-              started_by=started_by)
+              started_by=started_by, model_id=model_id)
     session.add(run)
     session.commit()
     return run

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,11 +118,15 @@ class MonitorArtifact:
 
 def load(path: str | os.PathLike[str]) -> MonitorArtifact:
     """Read and validate a monitor file (module docstring); raises :class:`ArtifactError`."""
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError) as exc:
-        raise ArtifactError(f"model file {path} is not a readable monitor file: {exc}") from exc
+    try:  # our own handle: np.load leaks the one it opens when the zip is broken
+        with open(path, "rb") as fh:
+            npz = np.load(fh, allow_pickle=False)
+            if not isinstance(npz, np.lib.npyio.NpzFile):
+                raise ArtifactError(f"model file {path} is a single array, not a monitor (.npz) file")
+            with npz:
+                arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # empty, truncated, not a zip
+        raise ArtifactError(f"model file {path} is not a readable monitor file: {exc or type(exc).__name__}") from exc
     if "meta" not in arrays:
         raise ArtifactError(f"model file {path} has no 'meta' record; it is not a monitor file")
     try:

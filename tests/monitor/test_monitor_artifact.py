@@ -126,6 +126,10 @@ def test_refuses_missing_array_and_non_monitor_files(saved: Path, tmp_path: Path
     junk.write_bytes(b"not a zip")
     with pytest.raises(ArtifactError, match="is not a readable monitor file"):
         load(junk)
+    for content in (b"", b"PK\x03\x04truncated", saved.read_bytes()[:5000]):  # empty, a broken zip, cut short
+        junk.write_bytes(content)
+        with pytest.raises(ArtifactError, match="is not a readable monitor file"):
+            load(junk)
 
 
 def test_dataset_file_round_trip_and_tamper_detection(tmp_path: Path) -> None:

@@ -12,6 +12,7 @@ from service_helpers import cheap_passwords, ctx_of
 
 from backend.app import create_app
 from backend.context import AppContext
+from backend.db.migrate import head_revision
 from backend.db.models import Run
 from backend.roles import Role
 from backend.services import alarms
@@ -120,10 +121,13 @@ async def test_audit_filters_and_pagination(client: httpx.AsyncClient, headers: 
     assert all(e["method"] != "GET" for e in (await client.get("/api/v1/audit", headers=eng)).json())
 
 
-async def test_models_and_jobs_are_empty_lists(client: httpx.AsyncClient, headers: Headers) -> None:
-    for path in ("/api/v1/models", "/api/v1/jobs"):
-        r = await client.get(path, headers=headers[Role.VIEWER])
-        assert r.status_code == 200 and r.json() == []
+async def test_shipped_models_are_registered_and_no_jobs_yet(client: httpx.AsyncClient, headers: Headers) -> None:
+    r = await client.get("/api/v1/models", headers=headers[Role.VIEWER])
+    assert r.status_code == 200 and r.headers["X-Total-Count"] == "2"
+    assert {(m["name"], m["version"], m["stage"], m["source"]) for m in r.json()} == {
+        ("monitor-rich", 1, "active", "shipped"), ("monitor-paper", 1, "candidate", "shipped")}
+    r = await client.get("/api/v1/jobs", headers=headers[Role.VIEWER])
+    assert r.status_code == 200 and r.json() == [] and r.headers["X-Total-Count"] == "0"
 
 
 async def test_health_without_auth(client: httpx.AsyncClient) -> None:
@@ -134,7 +138,9 @@ async def test_health_without_auth(client: httpx.AsyncClient) -> None:
     assert body["worker"] == {"alive": False, "pid": None, "tick": None, "lateness_us_p99": None,
                               "detail": "control worker not running", "compute_us_p99": None,
                               "deadline_misses": None, "generation": None, "realtime": None}
-    assert body["db"] == {"ok": True, "url_kind": "sqlite", "revision": "0001", "head": "0001", "detail": None}
+    head = head_revision()
+    assert body["db"] == {"ok": True, "url_kind": "sqlite", "revision": head, "head": head, "detail": None}
+    assert body["jobs"] == {"running": 0, "queued": 0, "workers": 1}
 
 
 async def test_metrics_text_format(client: httpx.AsyncClient, headers: Headers) -> None:

@@ -1,0 +1,46 @@
+"""``/api/v1/machine-settings``: versions of the controller's nominal model (``backend.services.machine``).
+
+An engineer adopts a succeeded identification job (``POST {"sysid_job_id": N}``) after reading its
+designed margins in ``GET /api/v1/jobs/{N}`` (``result.design``), or re-adopts an earlier version
+(``{"from_version": k}``). Each adoption is a new version, in the audit log; the newest is in force
+and later starts send it to the worker as START ``"nominal"``.
+"""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, status
+
+from backend.api import API_PREFIX
+from backend.deps import AuditDep, Engineer, SessionDep, Viewer
+from backend.errors import NotFoundError
+from backend.schemas.machine import AdoptRequest, MachineSettingsPublic
+from backend.services import machine
+
+router = APIRouter(prefix=f"{API_PREFIX}/machine-settings", tags=["machine settings"])
+
+
+@router.get("", summary="Machine-settings versions, newest (in force) first")
+def list_versions(_: Viewer, session: SessionDep) -> list[MachineSettingsPublic]:
+    return [MachineSettingsPublic.model_validate(v) for v in machine.list_versions(session)]
+
+
+@router.get("/current", responses={404: {"description": "nothing adopted yet (the recipe's nominal model is used)"}})
+def current(_: Viewer, session: SessionDep) -> MachineSettingsPublic:
+    row = machine.current(session)
+    if row is None:
+        raise NotFoundError("no machine settings adopted yet: the controller uses the recipe's nominal model")
+    return MachineSettingsPublic.model_validate(row)
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, summary="Adopt an identification result (a new version)",
+             responses={409: {"description": "the job has not succeeded"}})
+def adopt(body: AdoptRequest, who: Engineer, session: SessionDep, audit: AuditDep) -> MachineSettingsPublic:
+    before = machine.current(session)
+    if body.sysid_job_id is not None:
+        row = machine.adopt_job(session, body.sysid_job_id, who.name, body.note)
+    else:
+        row = machine.readopt(session, body.from_version or 0, who.name, body.note)
+    audit.changed("machine_settings.adopt", {"version": before.version if before else None},
+                  {"version": row.version, "sysid_job_id": row.source_job_id, "note": row.note,
+                   "identified": row.nominal.get("identified")})
+    return MachineSettingsPublic.model_validate(row)
