@@ -263,6 +263,7 @@ class Job(Base):
     stage: Mapped[str | None] = mapped_column(String(40), doc="the stage the job is in (dataset, training, ...)")
     message: Mapped[str | None] = mapped_column(String(200), doc="what the stage is doing, in words")
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
+    pid: Mapped[int | None] = mapped_column(Integer, doc="the job's process id (the process ends with the job)")
 
 
 class MachineSettings(Base):

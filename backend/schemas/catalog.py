@@ -8,6 +8,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, model_validator
 
 from backend.schemas.common import Public, Strict
+from control_core.plant.faults import FAULT_KINDS, FaultKind
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 JobKind = Literal["train", "sysid", "compare"]
@@ -28,6 +29,8 @@ class FaultSuite(Strict):
 
     trials: int = Field(2, ge=1, le=20, description="trials per fault kind, each with a fault-free twin")
     healthy_sessions: int = Field(4, ge=0, le=60, description="fault-free 16 s sessions (simulated false trips)")
+    kinds: list[FaultKind] = Field(default_factory=lambda: [FaultKind(k) for k in FAULT_KINDS], min_length=1,
+                                   description="fault kinds to inject (default: every kind)")
     seed: int = SEED
 
 
@@ -91,6 +94,7 @@ class JobPublic(Public):
                                           "sysid: identified, frf, design, nominal, ...")
     error: str | None
     cancel_requested: bool
+    pid: int | None = Field(description="the job's process (it exists only while the job runs)")
     created_at: dt.datetime
     started_at: dt.datetime | None
     ended_at: dt.datetime | None

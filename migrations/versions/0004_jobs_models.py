@@ -2,7 +2,7 @@
 model evaluations, machine-settings versions, and the monitor model of each run.
 
 * ``jobs``: the state ``completed`` becomes ``succeeded`` (DESIGN.md §3.5); new columns ``stage``,
-  ``message``, ``cancel_requested``; an index on ``state`` (the runner's queue query).
+  ``message``, ``cancel_requested``, ``pid``; an index on ``state`` (the runner's queue query).
 * ``models``: ``stage`` (candidate | active | previous | archived; a row with ``active`` set becomes
   ``active``), ``source`` (shipped | trained | uploaded), ``preset``, ``sha256``, ``provenance``,
   ``activated_at``, ``job_id``.
@@ -44,6 +44,7 @@ def upgrade() -> None:
         batch.add_column(sa.Column("stage", sa.String(length=40), nullable=True))
         batch.add_column(sa.Column("message", sa.String(length=200), nullable=True))
         batch.add_column(sa.Column("cancel_requested", sa.Boolean(), nullable=False, server_default=sa.false()))
+        batch.add_column(sa.Column("pid", sa.Integer(), nullable=True))
     op.execute("UPDATE jobs SET state = 'succeeded' WHERE state = 'completed'")
     with op.batch_alter_table("jobs") as batch:
         batch.alter_column("cancel_requested", server_default=None)
@@ -115,6 +116,7 @@ def downgrade() -> None:
     with op.batch_alter_table("jobs") as batch:
         batch.drop_index("ix_jobs_state")
         batch.drop_constraint(op.f("ck_jobs_state"), type_="check")
+        batch.drop_column("pid")
         batch.drop_column("cancel_requested")
         batch.drop_column("message")
         batch.drop_column("stage")

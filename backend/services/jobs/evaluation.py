@@ -33,6 +33,7 @@ from control_core.monitor.artifact import MonitorArtifact
 from control_core.monitor.calibration import band_metrics, ideal_coverage
 from control_core.monitor.detector import DetectorSettings
 from control_core.monitor.features import MODEL_NAMES, SESSION, TARGETS, Dataset
+from control_core.plant.faults import FAULT_KINDS
 
 CHUNK_ROWS = 32_768
 FLOORS: tuple[float, float, float] = DetectorSettings(z=0.0, consecutive=1).floors
@@ -59,10 +60,11 @@ class SuiteSpec:
     healthy_sessions: int = 4
     seed: int = 0
     mismatch: float = 0.1
+    kinds: tuple[str, ...] = FAULT_KINDS
 
     def to_json(self) -> dict[str, Any]:
         return {"trials": self.trials, "healthy_sessions": self.healthy_sessions, "seed": self.seed,
-                "mismatch": self.mismatch}
+                "mismatch": self.mismatch, "kinds": list(self.kinds)}
 
 
 def eval_key(holdout_hash: str, sessions: Mapping[int, SessionInfo], suite: SuiteSpec) -> str:
@@ -157,7 +159,8 @@ def evaluate_model(artifact: MonitorArtifact, holdout: Dataset, sessions: Mappin
     held = holdout_metrics(artifact, holdout, sessions)
     report(0.1, f"fault suite: {suite.trials} trial(s) per fault kind on the simulator")
     suite_out = fault_suite(predictor=artifact.predictor(), trials=suite.trials,
-                            healthy_sessions=suite.healthy_sessions, seed=suite.seed, mismatch=suite.mismatch)
+                            healthy_sessions=suite.healthy_sessions, seed=suite.seed, mismatch=suite.mismatch,
+                            kinds=suite.kinds)
     report(1.0, "evaluated")
     return {"held_out": held, "fault_suite": suite_out, "suite": suite.to_json()}
 

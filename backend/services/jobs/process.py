@@ -5,6 +5,8 @@ the service's threads, locks or database connections). Before any work it
 
 * asks the kernel for ``SIGKILL`` if its parent thread dies (``PR_SET_PDEATHSIG``): a service that is
   killed never leaves a job computing on; the next start marks the job ``failed`` (bootstrap);
+* leaves the service's process group (``setsid``), as the worker does: a signal to the service's group
+  (Ctrl-C, ``systemctl stop``) reaches the service, whose runner then stops the job and records why;
 * lowers its priority: ``nice`` (+10 by default) and ``SCHED_BATCH`` (CPU-bound, never preempts on
   wake-up), so the 1 kHz worker — nice 0, or SCHED_FIFO where permitted — wins every contention;
 * keeps off the CPUs the worker is pinned to (``avoid_cpus``), when there are others.
@@ -64,6 +66,9 @@ def place(placement: Placement) -> dict[str, Any]:
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
         applied["pdeathsig"] = "SIGKILL"
+    with contextlib.suppress(OSError):
+        os.setsid()
+        applied["session"] = "own"
     if placement.parent_pid is not None and os.getppid() != placement.parent_pid:
         os._exit(1)  # the service died before the death signal was armed
     try:

@@ -59,7 +59,9 @@ class Prepared:
 
 
 def _suite(body: TrainJob | CompareJob) -> SuiteSpec:
-    return SuiteSpec(trials=body.suite.trials, healthy_sessions=body.suite.healthy_sessions, seed=body.suite.seed)
+    kinds = tuple(dict.fromkeys(k.value for k in body.suite.kinds))
+    return SuiteSpec(trials=body.suite.trials, healthy_sessions=body.suite.healthy_sessions, seed=body.suite.seed,
+                     kinds=kinds)
 
 
 def _run_source(session: Session, i: int, rid: int, settings: Settings) -> tuple[RunSource, float]:
@@ -124,7 +126,8 @@ def prepare_train(session: Session, body: TrainJob, settings: Settings, created_
     champion = _champion(session, settings)
     default = Monitor()
     params = {"runs": list(body.runs), "preset": body.preset, "effort": body.effort, "name": body.name,
-              "seed": body.seed, "synthetic": syn.model_dump() if syn else None, "suite": body.suite.model_dump(),
+              "seed": body.seed, "synthetic": syn.model_dump() if syn else None,
+              "suite": body.suite.model_dump(mode="json"),
               "rows": rows, "champion_id": champion.model_id if champion else None, "code_version": code_version()}
 
     def build(job_id: int) -> TrainSpec:
@@ -162,7 +165,7 @@ def prepare_compare(session: Session, body: CompareJob, settings: Settings) -> P
         sessions = {int(k): SessionInfo(**v) for k, v in earlier.result.get("sessions", {}).items()}
     holdout_file = earlier.holdout_path if earlier is not None and sessions else None
     default = Monitor()
-    params = {**body.model_dump(), "holdout_file": holdout_file}
+    params = {**body.model_dump(mode="json"), "holdout_file": holdout_file}
 
     def build(job_id: int) -> CompareSpec:
         return CompareSpec(job_id=job_id, model=refs[0], other=refs[1], out_dir=settings.models_dir,

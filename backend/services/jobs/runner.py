@@ -221,7 +221,7 @@ class JobRunner:
                 job = session.get(Job, job_id)
                 if job is None:
                     continue
-                job.state, job.started_at, job.stage = "running", utcnow(), "starting"
+                job.state, job.started_at, job.stage, job.pid = "running", utcnow(), "starting", proc.pid
                 job.message = f"job process {proc.pid}"
                 session.commit()
                 self._publish(job, "started")
