@@ -53,6 +53,8 @@ POLL_S: Final = 0.1
 PROGRESS_WRITE_S: Final = 0.5
 """A running job's row (and its ``job`` event) is updated at a stage change, else at most this often."""
 TERM_WAIT_S: Final = 0.5
+"""A job process still alive this long after SIGTERM (or after reporting its end) gets SIGKILL / SIGTERM."""
+EOF_WAIT_S: Final = 5.0
 SHUTDOWN_REASON: Final = "the service stopped during the job"
 
 
@@ -68,6 +70,8 @@ class _Active:
     terminated_at: float | None = None
     final: tuple[str, Any] | None = None
     eof: bool = False
+    eof_at: float | None = None
+    concluded_at: float | None = None
     stage: str | None = None
     written_at: float = 0.0
     progress: tuple[float, str, str] | None = None
@@ -89,6 +93,7 @@ class JobRunner:
         self._lock = threading.Lock()
         self._queue: collections.deque[tuple[int, str, Any]] = collections.deque()
         self._active: dict[int, _Active] = {}
+        self._reaping: list[_Active] = []  # ended jobs whose processes are still exiting
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -167,7 +172,7 @@ class JobRunner:
         while True:
             if self._stop.is_set():
                 self._stop_all()
-                if not self._active:
+                if not self._active and not self._reaping:
                     return
             else:
                 self._start_queued()
@@ -184,7 +189,10 @@ class JobRunner:
                 except Exception:  # a bug here must not stop the runner: fail that job, keep the rest
                     log.exception("job runner: watching job %d failed", active.job_id)
                     self._active.pop(active.job_id, None)
+                    active.concluded_at = time.monotonic()
+                    self._reaping.append(active)  # its process, if alive, is terminated
                     self._end(active, "failed", None, "internal error in the job runner (see the service log)")
+            self._reap()
 
     def _placement(self) -> Placement:
         avoid: frozenset[int] = frozenset()
@@ -256,16 +264,32 @@ class JobRunner:
                         self._publish(job, "progress")
         if a.cancel_deadline is not None and a.final is None and now > a.cancel_deadline:
             self._terminate(a, now)
-        if a.final is not None or a.eof or not a.process.is_alive():
-            if a.final is None and a.process.is_alive():
-                return  # pipe closed early; wait for the exit code
-            a.process.join(5.0)
-            if a.process.is_alive():
-                self._terminate(a, time.monotonic())
-                return
-            with self._lock:
-                self._active.pop(a.job_id, None)
-            self._conclude(a)
+        alive = a.process.is_alive()
+        if a.final is None and alive:
+            if a.eof and a.eof_at is None:
+                a.eof_at = now
+            if a.eof_at is not None and now - a.eof_at > EOF_WAIT_S:
+                self._terminate(a, now)  # closed its pipe but does not exit
+            return
+        # a final message, or the process is gone: the job's state is known now; the process (if it is
+        # still exiting) is reaped in the background, terminated if it lingers
+        with self._lock:
+            self._active.pop(a.job_id, None)
+        a.concluded_at = now
+        if alive:
+            self._reaping.append(a)
+        else:
+            a.process.join(0)
+        self._conclude(a)
+
+    def _reap(self) -> None:
+        now = time.monotonic()
+        for a in list(self._reaping):
+            if not a.process.is_alive():
+                a.process.join(0)
+                self._reaping.remove(a)
+            elif a.concluded_at is not None and now - a.concluded_at > TERM_WAIT_S:
+                self._terminate(a, now)
 
     def _terminate(self, a: _Active, now: float) -> None:
         if a.terminated_at is None:
