@@ -111,12 +111,6 @@ class JobRunner:
         self._publish(job, "queued")
         self._wake.set()
 
-    def busy(self, kind: str) -> list[int]:
-        """Ids of queued or running jobs of ``kind``."""
-        with self._lock:
-            return [j for j, k, _ in self._queue if k == kind] + [a.job_id for a in self._active.values()
-                                                                 if a.kind == kind]
-
     def counts(self) -> dict[str, int]:
         """``{"running", "queued", "workers"}`` for the health endpoint."""
         with self._lock:
@@ -144,7 +138,7 @@ class JobRunner:
             elif job.state in FINAL_STATES:
                 raise ConflictError(f"job {job_id} has already {job.state}: there is nothing to cancel")
             else:
-                raise ConflictError(f"job {job_id} is {job.state} but not known to this runner")
+                raise ConflictError(f"job {job_id} is ending ({job.state}): there is nothing left to cancel")
         if queued is not None:
             self._publish(job, "finished")
             self._cleanup_files(job_id, keep=False)
