@@ -125,6 +125,7 @@ async def test_upload_checks_the_file_and_keeps_nothing_it_refuses(client: httpx
     assert r.status_code == 422
 
 
+@pytest.mark.slow  # ~60 s: two fault suites on the simulator (the training job's comparison runs in make test)
 async def test_compare_job_measures_both_models_on_the_same_data(client: httpx.AsyncClient, ctx: AppContext,
                                                                   headers: Headers) -> None:
     eng = headers[Role.ENGINEER]
