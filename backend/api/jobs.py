@@ -58,7 +58,7 @@ def create_job(body: JobBody, who: Engineer, ctx: Ctx, session: SessionDep, line
                audit: AuditDep) -> JobPublic:
     runner = _runner(ctx)
     if isinstance(body, TrainJob):
-        prepared = requests.prepare_train(session, body, ctx.settings, who.name)
+        prepared = requests.prepare_train(session, body, ctx.settings)
     elif isinstance(body, SysidJob):
         prepared = requests.prepare_sysid(body, ctx.settings)
     else:

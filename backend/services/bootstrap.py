@@ -14,7 +14,7 @@ from backend.db.base import utcnow
 from backend.db.models import Job, Model
 from backend.roles import Role
 from backend.services import alarms, models, recipes, runs, users
-from backend.services.jobs.runner import remove_job_files
+from backend.services.model_files import remove_job_files
 from backend.services.passwords import Passwords
 from backend.settings import Settings, write_private_file
 

@@ -10,10 +10,14 @@ Z) and its feature layout fits the running code (:func:`check_layout`): the thre
 ``features.MODEL_NAMES`` with the targets ``features.TARGETS``, and every input a column the worker's
 compiled monitor fills (``control_core.monitor.compiled.VALUE_NAMES``, lagged or not). The worker
 re-checks on ``LOAD_MODEL``; checking here first means a bad file is refused before the line is asked.
+
+Job processes write only ``job-<id>.npz`` / ``job-<id>-holdout.npz`` here (never registered under those
+names); :func:`remove_job_files` removes what a failed or cancelled job left.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import re
@@ -95,3 +99,17 @@ def adopt_file(src: Path, models_dir: Path, prefix: str) -> tuple[str, str]:
         shutil.copyfile(src, tmp)
         os.replace(tmp, dest)
     return name, digest
+
+
+def remove_job_files(models_dir: Path, job_id: int | None = None) -> list[str]:
+    """Delete ``job-<id>*`` files from ``models_dir`` — with ``job_id`` None every job's, and uploads an
+    interrupted request left (``.upload-*``); returns their names."""
+    if not models_dir.is_dir():
+        return []
+    patterns = [f"job-{job_id}[.-]*"] if job_id is not None else ["job-*", ".upload-*"]
+    removed = []
+    for p in (p for pattern in patterns for p in models_dir.glob(pattern)):
+        with contextlib.suppress(OSError):
+            p.unlink()
+            removed.append(p.name)
+    return removed

@@ -60,7 +60,7 @@ def test_jobs_a_crash_left_behind_become_failed_and_their_files_go(tmp_path: Pat
                              Job(kind="train", state="succeeded", progress=1.0, result={"model_id": 3})])
             session.commit()
         settings.models_dir.mkdir(parents=True)
-        for name in ("job-1.npz", "job-1-holdout.npz", "gpr-3-00ff.npz"):
+        for name in ("job-1.npz", "job-1-holdout.npz", ".upload-x1.npz", "gpr-3-00ff.npz"):
             (settings.models_dir / name).write_bytes(b"x")
         with sessions() as session:
             assert bootstrap.fail_stale_jobs(session, settings) == [1, 2]

@@ -108,7 +108,7 @@ def _champion(session: Session, settings: Settings) -> ModelRef | None:
         return None  # an unusable active model is no yardstick; the candidate is still evaluated
 
 
-def prepare_train(session: Session, body: TrainJob, settings: Settings, created_by: str) -> Prepared:
+def prepare_train(session: Session, body: TrainJob, settings: Settings) -> Prepared:
     sources, seconds = [], 0.0
     for i, rid in enumerate(body.runs):
         src, duration = _run_source(session, i, rid, settings)
@@ -135,7 +135,7 @@ def prepare_train(session: Session, body: TrainJob, settings: Settings, created_
                          out_dir=settings.models_dir, synthetic_sessions=syn.sessions if syn else 0,
                          synthetic_seconds=syn.seconds if syn else 0.0, synthetic_z=default.z,
                          synthetic_consecutive=default.consecutive_samples, effort=body.effort, seed=body.seed,
-                         suite=_suite(body), champion=champion, provenance={"created_by": created_by})
+                         suite=_suite(body), champion=champion)
 
     return Prepared("train", params, build)
 

@@ -33,7 +33,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from multiprocessing.process import BaseProcess
-from pathlib import Path
 from typing import Any, Final
 
 from sqlalchemy.orm import Session, sessionmaker
@@ -44,6 +43,7 @@ from backend.errors import ConflictError, NotFoundError
 from backend.services.events import EventBus
 from backend.services.jobs.process import Placement, job_main
 from backend.services.jobs.results import register_result
+from backend.services.model_files import remove_job_files
 from backend.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -373,19 +373,6 @@ class JobRunner:
             self.events.publish("job", data)
         except Exception:
             log.exception("job %d: publishing the %s event failed", job.id, event)
-
-
-def remove_job_files(models_dir: Path, job_id: int | None = None) -> list[str]:
-    """Delete ``job-<id>*`` files (every job's, with ``job_id`` None) from ``models_dir``; their names."""
-    if not models_dir.is_dir():
-        return []
-    pattern = f"job-{job_id}[.-]*" if job_id is not None else "job-*"
-    removed = []
-    for p in models_dir.glob(pattern):
-        with contextlib.suppress(OSError):
-            p.unlink()
-            removed.append(p.name)
-    return removed
 
 
 def _exit_text(code: int | None) -> str:

@@ -80,7 +80,6 @@ class TrainSpec:
     mismatch: float = 0.1
     suite: SuiteSpec = field(default_factory=SuiteSpec)
     champion: ModelRef | None = None
-    provenance: dict[str, Any] = field(default_factory=dict)
 
 
 def read_runs(database_url: str, runs: tuple[RunSource, ...], report: Report) -> list[dict[str, np.ndarray]]:
