@@ -59,6 +59,12 @@ class TwinHealth(Public):
     clients: int = Field(0, description="browsers viewing the twin")
     updates: int = Field(0, description="scene updates applied since start")
     detail: str | None = Field(None, description="why it is not running, or its last error")
+class JobsStatus(Public):
+    """The engineering-job runner: job processes running, jobs waiting, processes allowed at once."""
+
+    running: int
+    queued: int
+    workers: int
 
 
 class Health(Public):
@@ -69,3 +75,4 @@ class Health(Public):
     recorder: RecorderStatus | None = None
     opcua: OpcUaStatus | None = None
     twin: TwinHealth | None = None
+    jobs: JobsStatus | None = None
