@@ -6,10 +6,11 @@ the routers; the lifespan, when the server starts, resolves the signing key, app
 users, registers the shipped monitor models, marks runs a crash left ``running`` as ``aborted`` and
 jobs it left ``queued``/``running`` as ``failed``; then it starts the control worker
 (:class:`~backend.services.supervisor.Supervisor`), the telemetry recorder, the worker-backed line
-service (which loads the active monitor model), the job runner, and the OPC UA server
-(``backend.services.opcua``, on its own thread). On exit it stops them in the reverse order: running
-jobs are stopped, the worker gets SIGTERM (SIGKILL after a timeout), the recorder writes what is left
-of the ring, a run still active is ended ``aborted``.
+service (which loads the active monitor model), the job runner, the alarm sources
+(``backend.services.alarming``), the live-stream hub and the OPC UA server (``backend.services.opcua``,
+on its own thread). On exit it stops them in the reverse order: running jobs are stopped, the worker
+gets SIGTERM (SIGKILL after a timeout), the recorder writes what is left of the ring, a run still
+active is ended ``aborted``.
 A test may inject its own ``line`` service instead; then no worker is started.
 """
 
@@ -26,6 +27,7 @@ import anyio.to_thread
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
 
 from backend import __version__
 from backend.api import API_PREFIX
@@ -40,7 +42,11 @@ from backend.middleware.audit import AuditMiddleware
 from backend.middleware.metrics import MetricsMiddleware
 from backend.services import bootstrap, machine
 from backend.services import models as model_registry
+from backend.services.alarming import AlarmManager
+from backend.services.alarming.conditions import ConditionSettings
+from backend.services.alarming.sources import AlarmSources, HealthSettings
 from backend.services.auth import Authenticator
+from backend.services.events import EventBus
 from backend.services.jobs.runner import JobRunner
 from backend.services.line import LineService
 from backend.services.line_values import LineValuesReader
@@ -81,7 +87,7 @@ def startup(ctx: AppContext) -> None:
         if seeded:
             log.info("seeded built-in recipes: %s", ", ".join(seeded))
         admin = bootstrap.bootstrap_admin(session, settings, ctx.passwords)
-        aborted = bootstrap.recover_runs(session)
+        aborted = bootstrap.recover_runs(session, ctx.alarms)
         registered = bootstrap.register_models(session, settings)
         failed_jobs = bootstrap.fail_stale_jobs(session, settings)
     if admin is not None and admin.generated_password is not None:
@@ -220,6 +226,30 @@ def _release_after_sysid(line: LineService) -> Callable[[int, str], None]:
     return on_finished
 
 
+def database_dir(settings: Settings) -> Path:
+    """Where the database's file lives (SQLite), else the data dir: the disk the free-space alarm watches."""
+    url = make_url(settings.database_url)
+    if url_kind(settings.database_url) == "sqlite" and url.database not in (None, "", ":memory:"):
+        return Path(url.database).expanduser().resolve().parent
+    return settings.data_dir
+
+
+def make_alarm_sources(settings: Settings, alarms: AlarmManager, sessions: sessionmaker[Session],
+                       supervisor: Supervisor | None, recorder: Recorder | None) -> AlarmSources:
+    """The alarm sources of ``settings`` (``R2R_ALARM_*``; docs/ALARMS.md) on this app's parts."""
+    conditions = ConditionSettings(
+        on_delay_s=settings.alarm_on_delay_s, off_delay_s=settings.alarm_off_delay_s,
+        deadband_pct=settings.alarm_deadband_pct, prewarning_fraction=settings.alarm_prewarning_fraction,
+        prewarning_window_s=settings.alarm_prewarning_window_s, roll_warning_s=settings.alarm_roll_warning_s)
+    health = HealthSettings(recorder_backlog_s=settings.alarm_recorder_backlog_s,
+                            disk_free_min_mb=settings.alarm_disk_free_min_mb,
+                            deadline_burst_misses=settings.alarm_deadline_burst_misses)
+    return AlarmSources(alarms, sessions, conditions=conditions, health=health, data_dir=database_dir(settings),
+                        recorder_stats=recorder.stats if recorder is not None else None,
+                        worker_status=(lambda: (supervisor.generation, supervisor.status()))
+                        if supervisor is not None else None)
+
+
 def create_app(settings: Settings, *, line: LineService | None = None,
                passwords: Passwords | None = None) -> FastAPI:
     """The service for ``settings``: by default the line is the supervised control worker on
@@ -229,20 +259,24 @@ def create_app(settings: Settings, *, line: LineService | None = None,
     engine = make_engine(settings.database_url)
     registry = Registry()
     sessions = make_sessionmaker(engine)
+    events = EventBus()
+    alarms = AlarmManager(sessions, events, shelve_max_minutes=settings.alarm_shelve_max_minutes,
+                          first_out_window_s=settings.alarm_first_out_window_s)
     supervisor = recorder = None
     if line is None:
         supervisor = Supervisor(WorkerConfig(plant=settings.plant, log_path=settings.data_dir / "worker.log"))
         recorder = Recorder(sessions, supervisor)
         line = WorkerLineService(sessions, supervisor, recorder, plant=settings.plant,
                                  model_for=model_registry.selector(sessions, settings.models_dir),
-                                 nominal_for=machine.nominal_provider(sessions))
+                                 nominal_for=machine.nominal_provider(sessions), alarms=alarms, events=events)
     if recorder is not None:
         register_recorder_gauges(registry, recorder)
     ctx = AppContext(settings=settings, engine=engine, sessions=sessions,
                      passwords=passwords or Passwords(),
                      login_limiter=SlidingWindowLimiter(settings.login_rate_limit, settings.login_rate_window_s),
-                     line=line, registry=registry,
-                     http_metrics=HttpMetrics(registry), supervisor=supervisor, recorder=recorder)
+                     line=line, registry=registry, http_metrics=HttpMetrics(registry), events=events,
+                     alarms=alarms, alarm_sources=make_alarm_sources(settings, alarms, sessions, supervisor, recorder),
+                     supervisor=supervisor, recorder=recorder)
     ctx.jobs = JobRunner(sessions, settings, ctx.events, worker_pid=lambda: supervisor.pid if supervisor else None,
                          on_finished=_release_after_sysid(line))
 
@@ -256,6 +290,7 @@ def create_app(settings: Settings, *, line: LineService | None = None,
             opcua = start_opcua(app)  # a port in use fails here, before the worker is spawned
             worker_started = True
             await anyio.to_thread.run_sync(start_worker, ctx)
+            ctx.alarm_sources.start()
             stream_hub = await start_stream_hub(app)  # live-data WebSocket hub (backend/services/stream.py)
             await anyio.to_thread.run_sync(start_twin, ctx, stream_hub)  # viser 3D twin (backend/services/twin.py)
             if opcua is not None:
@@ -267,6 +302,7 @@ def create_app(settings: Settings, *, line: LineService | None = None,
                 await anyio.to_thread.run_sync(opcua.stop)
             if stream_hub is not None:
                 await stream_hub.stop()
+            await anyio.to_thread.run_sync(ctx.alarm_sources.stop)
             if worker_started:
                 await anyio.to_thread.run_sync(stop_worker, ctx)
             engine.dispose()

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
+from backend.services.alarming import AlarmManager
+from backend.services.alarming.sources import AlarmSources
 from backend.services.auth import Authenticator
 from backend.services.events import EventBus
 from backend.services.jobs.runner import JobRunner
@@ -30,12 +32,16 @@ class AppContext:
     line: LineService
     registry: Registry
     http_metrics: HttpMetrics
+    events: EventBus
+    """Line, alarm, run, job and model events for every push transport (``backend.services.events``)."""
+    alarms: AlarmManager
+    """Every alarm state change goes through it (``backend.services.alarming``)."""
+    alarm_sources: AlarmSources
+    """The thread that raises and clears condition and health alarms."""
     db_head: str | None = None
     supervisor: Supervisor | None = None
     """The control-worker supervisor (None when the app runs without a worker, e.g. an injected line)."""
     recorder: Recorder | None = None
-    events: EventBus = field(default_factory=EventBus)
-    """Line, alarm, run, job and model events for every push transport (``backend.services.events``)."""
     twin: Twin | None = None
     """The viser 3D twin (None when turned off or when the app runs without a worker)."""
     jobs: JobRunner | None = None

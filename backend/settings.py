@@ -71,6 +71,29 @@ class Settings(BaseSettings):
                                                            "call methods)")
     opcua_update_hz: float = Field(20.0, ge=10.0, le=50.0, description="rate of the OPC UA live-value updates [Hz]")
     opcua_max_clients: int = Field(20, ge=1, le=1000, description="OPC UA connections accepted at once")
+    # alarms (docs/ALARMS.md)
+    alarm_shelve_max_minutes: int = Field(480, ge=1, le=7 * 24 * 60,
+                                          description="longest an operator may shelve an alarm [min]")
+    alarm_on_delay_s: float = Field(0.5, ge=0.001, le=60.0, description="a recipe limit must be exceeded this long "
+                                    "before its alarm is raised [s]")
+    alarm_off_delay_s: float = Field(1.0, ge=0.001, le=600.0, description="a limit alarm clears after the signal "
+                                     "has been back inside limit ∓ deadband this long [s]")
+    alarm_deadband_pct: float = Field(5.0, ge=0.0, le=50.0, description="return-to-normal deadband, % of the limit")
+    alarm_prewarning_fraction: float = Field(0.5, gt=0.0, lt=1.0, description="monitor pre-warning: mean |residual| "
+                                             "over its band above this fraction")
+    alarm_prewarning_window_s: float = Field(0.2, ge=0.001, le=10.0, description="… averaged over this long [s]")
+    alarm_roll_warning_s: float = Field(60.0, ge=1.0, le=3600.0, description="roll near core / full: warn this long "
+                                        "before, at the current line speed [s]")
+    alarm_recorder_backlog_s: float = Field(2.0, ge=0.1, le=60.0, description="recorder this far behind the ring "
+                                            "raises recorder_backlog [s]")
+    alarm_disk_free_min_mb: float = Field(500.0, ge=0.0, le=1e9, description="free space where the database lives "
+                                          "below this raises disk_space_low [MB]")
+    alarm_deadline_burst_misses: int = Field(50, ge=1, le=1000, description="deadline misses within one second "
+                                             "that raise deadline_burst")
+    alarm_first_out_window_s: float = Field(5.0, ge=0.0, le=600.0, description="alarms raised this soon after an "
+                                            "active one follow it as first-out [s]")
+    stream_event_queue_messages: int = Field(1000, ge=10, le=1_000_000, description="events a stream client may "
+                                             "leave unread before it is closed as too slow")
 
     twin_enabled: bool = Field(True, description="start the viser 3D twin with the service (r2r serve --no-twin)")
     twin_host: str | None = Field(None, description="address the twin binds; default the service's host (viser has "

@@ -82,13 +82,29 @@ class Segment(_Strict):
 
 
 class Limits(_Strict):
-    """Alarm and interlock limits."""
+    """Alarm and interlock limits.
+
+    ``tension_high_n`` bounds set-point changes and raises ``tension_high``; ``tension_low_n`` raises
+    ``tension_low`` while running; ``speed_error_max_rad_s`` raises ``speed_deviation_*``; the
+    ``web_break_*`` pair parameterises the detector's yarn-break rule (the service's alarms and their
+    delays: docs/ALARMS.md).
+    """
 
     tension_high_n: float = Field(5.0, gt=0, le=P.LOADCELL_MAX_N)
+    tension_low_n: float = Field(P.LOADCELL_MIN_N, ge=0.0, le=P.LOADCELL_MAX_N,
+                                 description="tension below this while running raises tension_low [N] (default: "
+                                             "the load cell's lower range end)")
     web_break_tension_n: float = Field(0.05, ge=0.0, le=P.LOADCELL_MAX_N,
                                        description="tension below this for web_break_delay_s = yarn break")
     web_break_delay_s: float = Field(0.002, ge=0.0, le=5.0)
     speed_error_max_rad_s: float = Field(20.0, gt=0, le=P.SPEED_LIMIT_RAD_S)
+
+    @model_validator(mode="after")
+    def _low_below_high(self) -> Limits:
+        if self.tension_low_n >= self.tension_high_n:
+            raise ValueError(f"tension_low_n = {self.tension_low_n} N: must be < tension_high_n "
+                             f"{self.tension_high_n} N")
+        return self
 
 
 class Monitor(_Strict):

@@ -13,8 +13,9 @@ from backend.api import API_PREFIX
 from backend.db.migrate import current_revision
 from backend.db.session import url_kind
 from backend.deps import PUBLIC, Ctx
-from backend.schemas.health import DbStatus, Health, JobsStatus, OpcUaStatus, RecorderStatus, TwinHealth
+from backend.schemas.health import AlarmsStatus, DbStatus, Health, JobsStatus, OpcUaStatus, RecorderStatus, TwinHealth
 from backend.schemas.line import WorkerStatus
+from backend.services.alarming import records
 
 router = APIRouter(prefix=API_PREFIX, tags=["health"])
 log = logging.getLogger(__name__)
@@ -51,6 +52,18 @@ def _twin(ctx: Ctx) -> TwinHealth:
     return TwinHealth(enabled=True, running=False, detail="not started: the service runs without a control worker")
 
 
+def _alarms(ctx: Ctx) -> AlarmsStatus | None:
+    try:
+        with ctx.sessions() as session:
+            counts = records.counts(session)
+        oos = ctx.alarms.out_of_service()
+    except SQLAlchemyError:
+        return None
+    sources = ctx.alarm_sources
+    return AlarmsStatus(**counts, out_of_service=oos, records_evaluated=sources.records_evaluated,
+                        batches_dropped=sources.batches_dropped)
+
+
 @router.get("/health", dependencies=[PUBLIC],
             summary="ok: all well; degraded: serving, but the control worker is not running; error: no DB")
 def health(ctx: Ctx, request: Request, response: Response) -> Health:
@@ -62,4 +75,4 @@ def health(ctx: Ctx, request: Request, response: Response) -> Health:
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
     jobs = JobsStatus.model_validate(ctx.jobs.counts()) if ctx.jobs is not None else None
     return Health(status=state, worker=worker, db=db, version=__version__, recorder=recorder,
-                  opcua=_opcua(request, ctx), twin=_twin(ctx), jobs=jobs)
+                  opcua=_opcua(request, ctx), twin=_twin(ctx), jobs=jobs, alarms=_alarms(ctx) if db.ok else None)

@@ -13,10 +13,13 @@ Handshake, in this order (every refusal is the WebSocket close code **1008** wit
    never skipped for the next kind. Credentials are checked again every 60 s; when they stop being
    valid (expired, password or role changed, key revoked) the stream is closed with 1008.
 
-Then the server sends ``{"type": "hello", ...}`` and, on the same socket, ``frame`` and ``event``
-messages (shapes in ``backend.services.stream`` and docs/API.md). Messages from the client after the
-first are ignored. A client that does not keep up is closed with **1013** (try again later); on
-shutdown the server closes with 1001 or 1012.
+Then the server sends ``{"type": "hello", ...}``, the snapshot (one ``state`` event, one ``alarm``
+event per standing alarm) and, on the same socket, ``frame`` and ``event`` messages (shapes in
+``backend.services.stream`` and docs/API.md). After the first, a client may send
+``{"subscribe": [topics]}`` (answered ``{"type": "subscribed", "topics"}``; anything else it sends is
+answered ``{"type": "error", "detail"}`` and changes nothing). Frames may be dropped for a slow client,
+events never: a client too slow for events is closed with **1013** (try again later); on shutdown the
+server closes with 1001 or 1012.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from collections.abc import Awaitable, Callable, Iterable
 from urllib.parse import urlsplit
 
 from fastapi import APIRouter, FastAPI, WebSocket, WebSocketDisconnect
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 from starlette.websockets import WebSocketState
 
@@ -37,8 +41,10 @@ from backend.context import AppContext
 from backend.deps import SESSION_COOKIE
 from backend.roles import Role
 from backend.services.auth import Principal
-from backend.services.frames import PROTOCOL_VERSION, SIGNALS
-from backend.services.stream import StreamClient, StreamHub
+from backend.services.frames import PROTOCOL_VERSION, SIGNALS, STREAM_TOPICS, parse_topics
+from backend.services.line_events import state_event_data
+from backend.services.stream import DEFAULT_QUEUE_MESSAGES, Snapshot, StreamClient, StreamHub
+from control_core.errors import ConfigError
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["stream"])
@@ -143,15 +149,41 @@ async def _credential(ws: WebSocket, ctx: AppContext, has_origin: bool) -> Check
 
 async def _send_loop(ws: WebSocket, hub: StreamHub, client: StreamClient) -> None:
     while True:
-        item = await client.queue.get()
+        item = await client.next()
         await ws.send_text(item.text)
         hub.count_sent(item)
 
 
-async def _receive_loop(ws: WebSocket) -> None:
-    """Returns when the client disconnects; anything it sends is ignored."""
-    while (await ws.receive())["type"] != "websocket.disconnect":
-        pass
+async def _receive_loop(ws: WebSocket, hub: StreamHub, client: StreamClient) -> None:
+    """Handles ``{"subscribe": [...]}``; returns when the client disconnects."""
+    while True:
+        message = await ws.receive()
+        if message["type"] == "websocket.disconnect":
+            return
+        try:
+            body = json.loads(message.get("text") or "")
+            if not isinstance(body, dict) or set(body) != {"subscribe"}:
+                raise ConfigError('send {"subscribe": [topics]} with topics from ' + ", ".join(STREAM_TOPICS))
+            topics = parse_topics(body["subscribe"])
+        except (ValueError, ConfigError) as exc:  # json's errors are ValueErrors
+            client.push_control({"type": "error", "detail": str(exc)[:300]})
+            continue
+        await hub.set_topics(client, topics)
+
+
+def hello(principal: Principal, hub: StreamHub) -> dict[str, object]:
+    """The first message after authentication (docs/API.md "Stream")."""
+    return {"type": "hello", "protocol": PROTOCOL_VERSION, "user": principal.name, "role": principal.role.value,
+            "frame_hz": hub.frame_hz, "queue_messages": hub.queue_messages,
+            "event_queue_messages": hub.event_queue_messages, "signals": list(SIGNALS),
+            "topics": list(STREAM_TOPICS), "subscribed": list(STREAM_TOPICS),
+            "delivery": {
+                "events": "never dropped: every event of a subscribed topic, in order, seq 1, 2, 3, ... without "
+                          f"gaps; a client with more than {hub.event_queue_messages} unread is closed with 1013",
+                "frames": f"may be dropped: at most {hub.queue_messages} wait per client, a new one pushes out the "
+                          "oldest (a gap in the frames' seq)"},
+            "subscribe": 'send {"subscribe": [topics]} to choose (it replaces the set; adding state or alarm '
+                         "sends their snapshot again)"}
 
 
 async def _revalidate(check: Check, hub: StreamHub, client: StreamClient) -> None:
@@ -163,7 +195,7 @@ async def _revalidate(check: Check, hub: StreamHub, client: StreamClient) -> Non
 
 
 async def _pump(ws: WebSocket, hub: StreamHub, client: StreamClient, check: Check) -> None:
-    tasks = [asyncio.create_task(_send_loop(ws, hub, client)), asyncio.create_task(_receive_loop(ws)),
+    tasks = [asyncio.create_task(_send_loop(ws, hub, client)), asyncio.create_task(_receive_loop(ws, hub, client)),
              asyncio.create_task(client.dropped.wait()), asyncio.create_task(_revalidate(check, hub, client))]
     try:
         done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
@@ -212,14 +244,25 @@ async def stream(websocket: WebSocket) -> None:
     if hub is None:
         await _close(websocket, CLOSE_UNAVAILABLE, "live stream not running")
         return
-    await websocket.send_text(json.dumps({
-        "type": "hello", "protocol": PROTOCOL_VERSION, "user": principal.name, "role": principal.role.value,
-        "frame_hz": hub.frame_hz, "queue_messages": hub.queue_messages, "signals": list(SIGNALS)}))
+    await websocket.send_text(json.dumps(hello(principal, hub)))
     client = hub.subscribe(principal.name)
     try:
+        await hub.open(client)
         await _pump(websocket, hub, client, check)
     finally:
         hub.unsubscribe(client)
+
+
+def snapshot_of(ctx: AppContext) -> Snapshot:
+    """What a new stream client is told first: the line service's state, the alarm manager's standing
+    alarms (blocking: the hub calls it on a worker thread)."""
+    state = state_event_data(ctx.line.state(), previous=None, cause="snapshot")
+    try:
+        alarms, alarm_seq = ctx.alarms.standing_snapshot()
+    except SQLAlchemyError:  # the line state still goes out; alarm events follow as they happen
+        log.exception("live stream: the standing alarms could not be read for a new client's snapshot")
+        alarms, alarm_seq = [], 0
+    return Snapshot(state, alarms, alarm_seq)
 
 
 async def start_stream_hub(app: FastAPI) -> StreamHub:
@@ -227,14 +270,22 @@ async def start_stream_hub(app: FastAPI) -> StreamHub:
 
     The default hub follows ``ctx.supervisor.segment_names`` and ``ctx.supervisor.generation``, read
     at every drain (no worker while the app has no supervisor). Tests and benchmarks may set
-    ``app.state.stream_hub`` to a hub with other sources before the app starts.
+    ``app.state.stream_hub`` to a hub with other sources before the app starts; either way the hub
+    gets the app's event bus and snapshot (unless it has its own) and feeds the alarm sources.
     """
+    ctx: AppContext = app.state.ctx
     hub: StreamHub | None = getattr(app.state, "stream_hub", None)
     if hub is None:
-        ctx: AppContext = app.state.ctx
         supervisor = ctx.supervisor
         hub = StreamHub(lambda: supervisor.segment_names if supervisor is not None else None,
-                        lambda: supervisor.generation if supervisor is not None else 0, registry=ctx.registry)
+                        lambda: supervisor.generation if supervisor is not None else 0, registry=ctx.registry,
+                        queue_messages=DEFAULT_QUEUE_MESSAGES,
+                        event_queue_messages=ctx.settings.stream_event_queue_messages)
         app.state.stream_hub = hub
+    if hub.events is None:
+        hub.events = ctx.events
+    if hub.snapshot is None:
+        hub.snapshot = lambda: snapshot_of(ctx)
+    hub.add_observer(ctx.alarm_sources.offer)
     await hub.start()
     return hub

@@ -32,7 +32,8 @@ from backend.db.base import Base, utcnow
 from backend.roles import ROLE_VALUES
 
 RUN_STATES = ("running", "completed", "stopped", "tripped", "aborted")
-ALARM_PRIORITIES = ("low", "medium", "high", "critical")
+ALARM_PRIORITIES = ("low", "medium", "high", "urgent")
+"""ISA-18.2's four priorities (``backend.services.alarming.catalog.Priority``)."""
 JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
 JOB_KINDS = ("train", "sysid", "compare")
 MODEL_STAGES = ("candidate", "active", "previous", "archived")
@@ -145,12 +146,20 @@ class TelemetryBlock(Base):
 
 
 class Alarm(Base):
-    """An alarm occurrence. ``shelved_*`` and ``suppressed`` leave room for the ISA-18.2 lifecycle."""
+    """An alarm occurrence and its ISA-18.2 lifecycle (``backend.services.alarming``).
+
+    ``active``/``acknowledged`` give :attr:`state`; shelving (``shelved_*``) and out-of-service
+    (``suppressed*``) are shown by their own fields. ``announced_at`` is when the alarm was last
+    annunciated (raised, or re-announced after shelving or out-of-service) — ack latency counts from
+    it. ``first_out`` marks the first alarm of a fault that raised several; the others carry
+    ``first_out_id``.
+    """
 
     __tablename__ = "alarms"
     __table_args__ = (CheckConstraint(_in("priority", ALARM_PRIORITIES), name="priority"),
                       Index("ix_alarms_active_acknowledged", "active", "acknowledged"),
-                      Index("ix_alarms_raised_at", "raised_at"))
+                      Index("ix_alarms_raised_at", "raised_at"),
+                      Index("ix_alarms_kind", "kind"))
 
     id: Mapped[int] = mapped_column(primary_key=True)
     kind: Mapped[str] = mapped_column(String(64), doc="stable machine-readable kind, e.g. yarn_break")
@@ -161,13 +170,39 @@ class Alarm(Base):
     active: Mapped[bool] = mapped_column(Boolean, default=True)
     acknowledged: Mapped[bool] = mapped_column(Boolean, default=False)
     raised_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    announced_at: Mapped[dt.datetime | None]
     cleared_at: Mapped[dt.datetime | None]
     acked_at: Mapped[dt.datetime | None]
     acked_by: Mapped[str | None] = mapped_column(String(80))
     ack_comment: Mapped[str | None] = mapped_column(Text)
     shelved_until: Mapped[dt.datetime | None]
+    shelved_at: Mapped[dt.datetime | None]
     shelved_by: Mapped[str | None] = mapped_column(String(80))
+    shelve_reason: Mapped[str | None] = mapped_column(Text)
     suppressed: Mapped[bool] = mapped_column(Boolean, default=False)
+    suppressed_at: Mapped[dt.datetime | None]
+    suppressed_by: Mapped[str | None] = mapped_column(String(80))
+    first_out: Mapped[bool] = mapped_column(Boolean, default=False)
+    first_out_id: Mapped[int | None] = mapped_column(ForeignKey("alarms.id", ondelete="SET NULL"))
+
+    @property
+    def state(self) -> str:
+        """``active_unacked``, ``active_acked``, ``cleared_unacked`` or ``cleared`` (ISA-18.2)."""
+        return f"{'active' if self.active else 'cleared'}_{'acked' if self.acknowledged else 'unacked'}" \
+            .replace("cleared_acked", "cleared")
+
+
+class AlarmSuppression(Base):
+    """An alarm kind out of service (ISA-18.2 "suppressed by design"), set by an engineer."""
+
+    __tablename__ = "alarm_suppressions"
+
+    kind: Mapped[str] = mapped_column(String(64), primary_key=True)
+    since: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    by: Mapped[str] = mapped_column(String(80))
+    reason: Mapped[str | None] = mapped_column(Text)
+    alarm_id: Mapped[int | None] = mapped_column(ForeignKey("alarms.id", ondelete="SET NULL"),
+                                                 doc="the alarm the engineer suppressed it from")
 
 
 class AuditEntry(Base):

@@ -67,6 +67,19 @@ class JobsStatus(Public):
     workers: int
 
 
+class AlarmsStatus(Public):
+    """The alarm system (``backend.services.alarming``): counts now, and the sources' progress."""
+
+    standing: int = Field(description="active or unacknowledged, not shelved, not out of service")
+    active: int
+    unacked: int
+    shelved: int
+    suppressed: int
+    out_of_service: list[str] = Field(description="alarm kinds an engineer has taken out of service")
+    records_evaluated: int = Field(description="telemetry records the condition alarms have seen since start")
+    batches_dropped: int = Field(description="telemetry batches skipped because evaluation fell behind (0 normally)")
+
+
 class Health(Public):
     status: Literal["ok", "degraded", "error"]
     worker: WorkerStatus
@@ -76,3 +89,4 @@ class Health(Public):
     opcua: OpcUaStatus | None = None
     twin: TwinHealth | None = None
     jobs: JobsStatus | None = None
+    alarms: AlarmsStatus | None = None

@@ -13,7 +13,8 @@ from sqlalchemy.orm import Session
 from backend.db.base import utcnow
 from backend.db.models import Job, Model
 from backend.roles import Role
-from backend.services import alarms, models, recipes, runs, users
+from backend.services import models, recipes, runs, users
+from backend.services.alarming import AlarmManager
 from backend.services.model_files import remove_job_files
 from backend.services.passwords import Passwords
 from backend.settings import Settings, write_private_file
@@ -48,15 +49,16 @@ def bootstrap_admin(session: Session, settings: Settings, passwords: Passwords) 
     return AdminBootstrap(ADMIN_USERNAME, password, path)
 
 
-def recover_runs(session: Session) -> list[int]:
-    """Mark runs left ``running`` as ``aborted`` and raise one alarm per run; returns their ids."""
+def recover_runs(session: Session, alarms: AlarmManager) -> list[int]:
+    """Mark runs left ``running`` as ``aborted`` and raise one alarm per run (an event: raised cleared,
+    listed until acknowledged); returns their ids."""
     stale = runs.abort_stale_runs(session)
     for run in stale:
         alarms.raise_alarm(
-            session, "run_aborted_on_restart",
+            "run_aborted_on_restart",
             f"Run {run.id} ({run.recipe_name} v{run.recipe_version}) was still running when the service "
             "stopped unexpectedly; it has been marked aborted. Its telemetry up to then is kept.",
-            "medium", values={"run_id": run.id}, run_id=run.id)
+            values={"run_id": run.id}, run_id=run.id, momentary=True)
     return [r.id for r in stale]
 
 

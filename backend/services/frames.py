@@ -1,28 +1,33 @@
-"""Display frames and events of the live stream (pure: no I/O, no clock, no threads).
+"""Display frames and event messages of the live stream (pure: no I/O, no clock, no threads).
 
 A frame summarises the telemetry records read since the previous one: per signal the minimum, the
 maximum and the last value (:func:`summarize`), so a one-tick spike shows in ``max`` although only one
 frame in 40 ticks reaches the browser. :class:`FrameBuilder` collects records and makes the frame;
-:func:`validate_event` checks what the app publishes. The hub that drives them is
+:func:`event_message` wraps an event of the bus for one connection. The hub that drives them is
 :mod:`backend.services.stream`; the wire format is docs/API.md "Stream".
 """
 
 from __future__ import annotations
 
+import json
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable
 from typing import Final
 
 import numpy as np
 from numpy.lib.recfunctions import structured_to_unstructured
 
+from backend.services.events import TOPICS
 from control_core.errors import ConfigError
 from control_core.runtime.telemetry import FIELDS, TELEMETRY_DTYPE, LineState
 
 SIGNALS: Final[tuple[str, ...]] = tuple(f for f in FIELDS if f != "t_s")
 """The signals of a frame: every floating-point telemetry column except time (units in the names)."""
-EVENT_TYPES: Final = frozenset({"state", "alarm"})
-PROTOCOL_VERSION: Final = 1
+PROTOCOL_VERSION: Final = 2
+"""2: events are ``{"type": "event", "seq", "ts", "topic", "data"}`` with per-connection ``seq``; topics."""
+FRAMES_TOPIC: Final = "frames"
+STREAM_TOPICS: Final[tuple[str, ...]] = (FRAMES_TOPIC, *TOPICS)
+"""What a client may subscribe to: telemetry frames and every event topic of the bus."""
 
 SignalSummary = dict[str, float | None]
 
@@ -73,15 +78,19 @@ class FrameBuilder:
             self._batches.append(records)
         self._skipped += skipped
 
-    def take(self, *, live: bool) -> dict[str, object]:
-        """The frame of everything added since the last call (see docs/API.md "Stream")."""
+    def drain(self) -> tuple[np.ndarray, int]:
+        """The records added since the last drain (one array, tick order) and the records lost."""
         batches, self._batches = self._batches, []
-        records = np.concatenate(batches) if len(batches) > 1 else (batches[0] if batches else
-                                                                    np.zeros(0, TELEMETRY_DTYPE))
+        skipped, self._skipped = self._skipped, 0
+        if len(batches) == 1:
+            return batches[0], skipped
+        return (np.concatenate(batches) if batches else np.zeros(0, TELEMETRY_DTYPE)), skipped
+
+    def frame(self, records: np.ndarray, skipped: int, *, live: bool) -> dict[str, object]:
+        """The frame of ``records`` (what :meth:`drain` gave; see docs/API.md "Stream")."""
         self._seq += 1
         frame: dict[str, object] = {"type": "frame", "seq": self._seq, "n": len(records),
-                                    "skipped": self._skipped, "live": live}
-        self._skipped = 0
+                                    "skipped": skipped, "live": live}
         if len(records):
             last = records[-1]
             self._state = state_name(int(last["state"]))
@@ -95,15 +104,30 @@ class FrameBuilder:
         frame.update(state=self._state, run_id=self._run_id, fault_bits=self._fault_bits)
         return frame
 
+    def take(self, *, live: bool) -> dict[str, object]:
+        """The frame of everything added since the last call."""
+        records, skipped = self.drain()
+        return self.frame(records, skipped, live=live)
 
-def validate_event(event: Mapping[str, object]) -> dict[str, object]:
-    """A copy of ``event`` if it is a valid stream event (module docstring), else ConfigError."""
-    if not isinstance(event, Mapping):
-        raise ConfigError(f"stream event must be a mapping, got {type(event).__name__}")
-    kind = event.get("type")
-    if kind not in EVENT_TYPES:
-        raise ConfigError(f"stream event type={kind!r} is invalid: use one of {sorted(EVENT_TYPES)}")
-    required = "state" if kind == "state" else "kind"
-    if not isinstance(event.get(required), str) or not event[required]:
-        raise ConfigError(f"a {kind} event needs a non-empty string {required!r}; got {event.get(required)!r}")
-    return dict(event)
+
+def event_message(seq: int, ts: str, topic: str, data_json: str) -> str:
+    """The wire text of one event for one connection: ``{"type": "event", "seq", "ts", "topic",
+    "data"}``, ``data_json`` already encoded (once for every client)."""
+    return f'{{"type":"event","seq":{seq},"ts":{json.dumps(ts)},"topic":{json.dumps(topic)},"data":{data_json}}}'
+
+
+def parse_topics(value: object) -> frozenset[str]:
+    """The topic set of a client's ``{"subscribe": [...]}``; ConfigError naming what is wrong."""
+    if not isinstance(value, list) or not all(isinstance(t, str) for t in value):
+        raise ConfigError(f'subscribe must be a list of topic names, e.g. ["alarm", "state"]; got {value!r:.80}')
+    unknown = sorted(set(value) - set(STREAM_TOPICS))
+    if unknown:
+        raise ConfigError(f"unknown topic{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}: "
+                          f"use {', '.join(STREAM_TOPICS)}")
+    return frozenset(value)
+
+
+def topic_list(topics: Iterable[str]) -> list[str]:
+    """``topics`` in the order of :data:`STREAM_TOPICS`."""
+    chosen = set(topics)
+    return [t for t in STREAM_TOPICS if t in chosen]

@@ -10,11 +10,14 @@ supervisor's dispatcher thread, never a request thread):
 
 * running → idle: the run ends ``completed`` (the profile ran out) or ``stopped`` (a stop command);
 * → tripped: the run ends ``tripped`` with the first-out cause; an alarm of a stable kind per cause
-  (:data:`TRIP_KINDS`) is raised with the worker's cause text and the values at the trip tick;
+  (``backend.services.alarming.catalog``) is raised with the worker's cause text, the values at the
+  trip tick and the monitor's evidence (``alarming.evidence``);
 * worker lost: the line is ``tripped`` (a supervisor-level latch), alarm ``worker_lost``, the run ends
   ``aborted``; its telemetry up to the death is kept (the recorder drains the dead worker's ring).
 
 Each ended run gets summary metrics computed from its recorded data (``history.summarize_run``).
+Every line state change is published as a ``state`` event, every run start and end as a ``run``
+event (``backend.services.line_events``); alarms go through the alarm manager, which publishes them.
 ``reset`` clears a latched trip once every alarm raised for it is acknowledged: it sends ``RESET`` to
 the worker, or, after a lost worker, starts a fresh one.
 
@@ -40,8 +43,11 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from backend.db.base import utcnow
 from backend.db.models import Alarm, RecipeVersion, Run
-from backend.services import alarms, history, runs
-from backend.services.alarms import Priority
+from backend.services import history, runs
+from backend.services.alarming import AlarmManager
+from backend.services.alarming.catalog import trip_alarm_kind
+from backend.services.alarming.evidence import trip_evidence
+from backend.services.events import EventBus
 from backend.services.line import (
     LineSnapshot,
     LineStateName,
@@ -50,6 +56,7 @@ from backend.services.line import (
     TripInfo,
     WorkerHealth,
 )
+from backend.services.line_events import run_event_data, state_event_data
 from backend.services.line_models import ModelChoice, ensure_loaded, loaded_model_id
 from backend.services.recorder import Recorder
 from backend.services.supervisor import StatusChanged, Supervisor, SupervisorEvent, WorkerLost, WorkerUnavailableError
@@ -67,12 +74,9 @@ STATE_NAMES: Final[dict[LineState, LineStateName]] = {
 _RUN_STATES: Final = (LineState.STARTING, LineState.RUNNING, LineState.STOPPING)
 _TRIP_STATES: Final = (LineState.TRIPPED, LineState.FAULTED_WORKER)
 
-TRIP_KINDS: Final[dict[str, Priority]] = {
-    "yarn_break": "high", "unwinder_power_loss": "high", "rewinder_power_loss": "high",
-    "loadcell_stuck": "high", "loadcell_drift": "high", "encoder_loss_unwinder": "high",
-    "encoder_loss_rewinder": "high", "monitor_trip": "high", "estop": "high", "supervisor_lost": "high",
-    "deadline": "high", "plant_io": "critical", "worker_lost": "critical"}
-"""Alarm kind of every trip cause, with its priority."""
+TRIP_VALUES: Final = ("t_s", "tension_meas_n", "tension_ref_n", "tension_est_n", "omega_u_rad_s", "omega_r_rad_s",
+                      "line_speed_ref_m_s", "radius_u_m", "radius_r_m")
+"""The signals at the trip tick a trip alarm's ``values`` carry (beside the monitor ``evidence``)."""
 START_TIMEOUT_S: Final = 2.0
 FLUSH_TIMEOUT_S: Final = 3.0
 
@@ -80,7 +84,7 @@ FLUSH_TIMEOUT_S: Final = 3.0
 def trip_kind(snap: StatusSnapshot) -> str:
     """The stable alarm kind of a worker trip: the worker's own ``fault_kind`` (the isolated fault
     kind, or the runtime cause; ``control_core.runtime.tick.trip_kind``)."""
-    return snap.fault_kind if snap.fault_kind in TRIP_KINDS else "monitor_trip"
+    return trip_alarm_kind(snap.fault_kind)
 
 
 @dataclass(frozen=True)
@@ -104,7 +108,8 @@ class WorkerLineService:
     def __init__(self, sessions: sessionmaker[Session], supervisor: Supervisor, recorder: Recorder, *,
                  plant: Literal["sim", "quanser"],
                  model_for: Callable[[Recipe | None], ModelChoice | None] | None = None,
-                 nominal_for: Callable[[], dict[str, Any] | None] | None = None) -> None:
+                 nominal_for: Callable[[], dict[str, Any] | None] | None = None, alarms: AlarmManager | None = None,
+                 events: EventBus | None = None) -> None:
         self.sessions = sessions
         self.supervisor = supervisor
         self.recorder = recorder
@@ -112,6 +117,10 @@ class WorkerLineService:
         self.model_for = model_for
         self.nominal_for = nominal_for
         self._reserved: str | None = None
+        self.events = events if events is not None else (alarms.events if alarms is not None else EventBus())
+        self.alarms = alarms if alarms is not None else AlarmManager(sessions, self.events)
+        self._announced: str | None = None  # the line state the last state event said
+        self._cause: str | None = None  # the command whose effect the next state event reports
         self._lock = threading.RLock()  # commands and event handling; state() reads without it
         self._active: ActiveRun | None = None
         self._trip: LatchedTrip | None = None
@@ -209,6 +218,9 @@ class WorkerLineService:
             self._active = ActiveRun(run_id, recipe.name, recipe.version)
             first = recipe.recipe.profile[0]
             self._setpoints = {"tension_n": first.tension_n, "line_speed_m_s": first.line_speed_m_s}
+            self._cause = "start"
+            self._announce(f"start of {recipe.name} v{recipe.version} by {started_by} (run {run_id})")
+            self._publish_run(run_id, "started")
             return run_id
 
     def _undo_start(self, run_id: int, version_id: int, was_used: bool) -> None:
@@ -265,6 +277,7 @@ class WorkerLineService:
         with self._lock:
             self._require_worker_state("stop", (LineState.RUNNING,))
             self._send("stop", CommandKind.STOP)
+            self._cause = "stop"
 
     def estop(self) -> None:
         """Always accepted: with no worker running no drive is powered, so the line is already stopped."""
@@ -309,11 +322,13 @@ class WorkerLineService:
                 self.supervisor.restart()  # WorkerStartError is an InterlockError: 409 with the reason
             else:
                 self._send("reset", CommandKind.RESET)
-            with self.sessions() as session:
-                for alarm_id in trip.alarm_ids:
-                    alarms.clear_alarm(session, alarm_id)
+            for alarm_id in trip.alarm_ids:
+                self.alarms.clear(alarm_id)
             self._trip = None
             self._seen = None
+            self._cause = "reset"
+            if trip.worker_lost:  # a fresh worker is idle already; a reset one says so in its next status
+                self._announce("a new control worker was started")
 
     # --- events from the supervisor (dispatcher thread) -------------------------------------------
     def _on_event(self, event: SupervisorEvent) -> None:
@@ -342,6 +357,7 @@ class WorkerLineService:
                 ended = (active.run_id, state)
                 with self.sessions() as session:
                     self._end_run(session, active.run_id, state)
+            self._announce(snap.cause_text or None, run_id=ended[0] if ended else None)
         if ended is not None:
             self._summarize(ended[0])
 
@@ -352,12 +368,18 @@ class WorkerLineService:
         info = TripInfo(kind=kind, cause=cause, at=utcnow(), code=snap.first_out_code)
         active, self._active = self._active, None
         record = self.recorder.trip_record()
+        run_id = active.run_id if active else None
         values: dict[str, Any] = {"first_out_code": snap.first_out_code}
         if record is not None:
-            values |= {"tick": record.tick, **{k: round(v, 6) for k, v in record.values.items()}}
+            values |= {"tick": record.tick, **{k: round(record.values[k], 6) for k in TRIP_VALUES}}
+            with self.sessions() as session:
+                extent = history.extent(session, run_id) if run_id is not None else None
+            values["evidence"] = trip_evidence(record.values, tick=record.tick, run_id=run_id,
+                                               origin_tick=extent.origin_tick if extent else None)
+        alarm = self.alarms.raise_alarm(kind, cause, values=values, run_id=run_id)
+        if alarm is None:  # only condition alarms are ever skipped
+            raise RuntimeError(f"the {kind} trip alarm was not raised")
         with self.sessions() as session:
-            alarm = alarms.raise_alarm(session, kind, cause, TRIP_KINDS.get(kind, "high"), values=values,
-                                       run_id=active.run_id if active else None)
             if active is not None:
                 self._end_run(session, active.run_id, "tripped", trip_cause=kind,
                               detail={"code": snap.first_out_code, "cause": cause, "values": values,
@@ -378,10 +400,11 @@ class WorkerLineService:
             values: dict[str, Any] = {"pid": event.pid, "reason": event.reason, "exit_code": event.exit_code,
                                       "generation": event.generation,
                                       "removed_segments": list(event.removed_segments)}
+            alarm = self.alarms.raise_alarm("worker_lost", f"{message} ({event.reason})", values=values,
+                                            run_id=active.run_id if active else None)
+            if alarm is None:
+                raise RuntimeError("the worker_lost alarm was not raised")
             with self.sessions() as session:
-                alarm = alarms.raise_alarm(session, "worker_lost", f"{message} ({event.reason})",
-                                           TRIP_KINDS["worker_lost"], values=values,
-                                           run_id=active.run_id if active else None)
                 if active is not None:
                     self._end_run(session, active.run_id, "aborted", trip_cause="worker_lost",
                                   detail={"code": None, "cause": message, "values": values, "alarm_id": alarm.id})
@@ -390,6 +413,7 @@ class WorkerLineService:
             ids = (previous.alarm_ids if previous is not None else ()) + (alarm.id,)
             self._trip = LatchedTrip(info, ids, worker_lost=True)
             self._seen = None
+            self._announce(event.reason, run_id=active.run_id if active else None)
         if active is not None:
             self._summarize(active.run_id)
 
@@ -419,6 +443,39 @@ class WorkerLineService:
                 summary["wall_duration_s"] = round((run.ended_at - run.started_at).total_seconds(), 3)
             run.summary = summary
             session.commit()
+        self._publish_run(run_id, "ended")
+
+    def _publish_run(self, run_id: int, action: str) -> None:
+        with self.sessions() as session:
+            run = session.get(Run, run_id)
+            if run is not None:
+                self.events.publish("run", run_event_data(run, action))
+
+    def _announce(self, worker_cause: str | None = None, detail: str | None = None, *,
+                  run_id: int | None = None) -> None:
+        """Publish a ``state`` event if the line state, as ``GET /line`` shows it, has changed since the
+        last one (under the lock). ``worker_cause`` is the worker's cause text (``completed`` or
+        ``stopped`` for the end of a run); ``run_id`` the run affected when the line has none now."""
+        snap = self.state()
+        if snap.state == self._announced:
+            return
+        name, command = snap.state, self._cause
+        if name == "tripped":
+            cause = self._trip.info.kind if self._trip is not None else "tripped"
+            detail = detail or (self._trip.info.cause if self._trip is not None else None)
+        elif command is not None and (command, name) in (("start", "starting"), ("start", "running"),
+                                                         ("stop", "stopping"), ("reset", "idle")):
+            cause = command
+            self._cause = None if name != "starting" else command
+        elif name == "stopping":
+            cause = "profile_end" if worker_cause == "completed" else "stop"
+        elif name == "idle":
+            cause = worker_cause if worker_cause in ("completed", "stopped") else "idle"
+        else:
+            cause = name
+        previous, self._announced = self._announced, name
+        self.events.publish("state", state_event_data(snap, previous=previous, cause=cause, detail=detail,
+                                                      run_id=run_id))
 
     def shutdown(self) -> None:
         """At service shutdown: a run still active is ended ``aborted`` (cause ``service_shutdown``)."""
@@ -432,13 +489,10 @@ class WorkerLineService:
         self._summarize(active.run_id)
 
     def _recorder_alarm(self, kind: str, message: str, priority: str, values: dict[str, Any]) -> None:
-        with self.sessions() as session:
-            active = self._active
-            alarms.raise_alarm(session, kind, message, priority,  # type: ignore[arg-type]
-                               values=values, run_id=active.run_id if active else None)
+        """The recorder's alarms (its priority is the catalog's); lost samples are an event, raised cleared."""
+        active = self._active
+        self.alarms.raise_alarm(kind, message, values=values, run_id=active.run_id if active else None,
+                                momentary=kind == "recorder_lag", unique=kind != "recorder_lag")
 
     def _recorder_clear(self, kind: str) -> None:
-        with self.sessions() as session:
-            for alarm in session.scalars(select(Alarm).where(Alarm.kind == kind, Alarm.active.is_(True))):
-                alarm.active, alarm.cleared_at = False, utcnow()
-            session.commit()
+        self.alarms.clear_kind(kind)

@@ -48,7 +48,7 @@ from backend.db.models import TelemetryBlock
 from control_core import params as P
 from control_core.errors import SharedMemoryError
 from control_core.runtime.shm import RingReader, SegmentNames
-from control_core.runtime.telemetry import TELEMETRY_DTYPE, LineState
+from control_core.runtime.telemetry import FIELDS, TELEMETRY_DTYPE, LineState
 
 log = logging.getLogger(__name__)
 
@@ -227,7 +227,8 @@ class _RunBuffer:
 
 @dataclass(frozen=True)
 class TripRecord:
-    """The telemetry record of the tick a trip latched (first record in TRIPPED after another state)."""
+    """The telemetry record of the tick a trip latched (first record in TRIPPED after another state):
+    every floating-point column (``telemetry.FIELDS``)."""
 
     tick: int
     run_id: int
@@ -389,9 +390,7 @@ class Recorder:
         trips = np.flatnonzero((states == int(LineState.TRIPPED)) & (prev != int(LineState.TRIPPED)))
         if len(trips):
             r = records[trips[-1]]
-            self._trip = TripRecord(int(r["tick"]), int(r["run_id"]), {
-                k: float(r[k]) for k in ("t_s", "tension_meas_n", "tension_ref_n", "tension_est_n", "omega_u_rad_s",
-                                         "omega_r_rad_s", "line_speed_ref_m_s", "radius_u_m", "radius_r_m")})
+            self._trip = TripRecord(int(r["tick"]), int(r["run_id"]), {k: float(r[k]) for k in FIELDS})
         self._prev_state = int(states[-1])
         run_ids = records["run_id"]
         now = time.monotonic()

@@ -1,4 +1,4 @@
-"""The live-data hub behind ``/api/v1/stream``: one ring reader, display frames, bounded fan-out.
+"""The live-data hub behind ``/api/v1/stream``: one ring reader, display frames, events, fan-out.
 
 Data path. One reader thread attaches a :class:`~control_core.runtime.shm.RingReader` to the
 worker's telemetry ring (``start="latest"``) and drains it about every millisecond, so it never
@@ -6,30 +6,28 @@ falls behind the 1 kHz tick. Every frame period (default 40 ms = 25 Hz; 20–50 
 the records read since the previous frame into **one frame**: for every signal the minimum, the
 maximum and the last value over those records (``backend.services.frames.summarize``), so a
 one-tick spike shows up in the frame's ``max`` even though only one frame in 40 ticks reaches the
-browser. The frame is encoded
-to JSON once and handed to the event loop, which puts the same string on every client's queue.
+browser. The frame is encoded to JSON once and handed to the event loop, which offers the same string
+to every client. The same records go to the **record observers** (:meth:`StreamHub.add_observer`;
+the alarm sources), on the reader thread, which must only queue them.
 
-Re-attaching. The hub asks ``get_names()`` and ``get_generation()`` (the worker supervisor's segment
-names and restart counter) at every drain: a new generation or new names means a new worker, so the
-reader re-attaches. A ring that stops moving for half a second is probed: if its segment is gone the
-hub detaches (frames say ``"live": false``) and retries; if another ring now has its name (a new worker
-the hub was not told about) it switches to that one.
+Events. The hub subscribes to the service's :class:`~backend.services.events.EventBus`: every
+``state``, ``alarm``, ``run``, ``job`` and ``model`` event is encoded once and offered to every client,
+which numbers its own events ``seq`` = 1, 2, 3, ... with no gap. A new client first gets a
+**snapshot** — one ``state`` event with the current line state, then one ``alarm`` event per standing
+alarm (``snapshot()``: the line service and the alarm manager are asked, nothing is replayed) — and
+then the live events; events published while the snapshot was taken are held back and delivered
+after it, except the alarm events the snapshot already reflects (the alarm manager says up to which
+bus ``seq``).
 
-Fan-out. Each client has a bounded :class:`asyncio.Queue` (default 64 messages ≈ 2.6 s of frames).
-The hub only ever calls ``put_nowait``: it never awaits a client. A client whose queue is full is
-dropped — its handler closes it with code 1013 and a reason — and the others are not slowed.
+Topics. A client receives ``frames`` and every event topic until it sends ``{"subscribe": [...]}``,
+which replaces its set; adding ``state`` or ``alarm`` sends a fresh snapshot of those.
 
-Events. The rest of the app calls :meth:`StreamHub.publish_event` (from any thread) with a dict
-whose ``"type"`` is ``"state"`` or ``"alarm"``:
+Fan-out. The hub never awaits a client. Each client has one ordered queue:
 
-* ``{"type": "state", "state": "tripped", "previous": "running", "run_id": 3, "detail": "..."}`` —
-  ``state`` (required) is a line state name of ``GET /api/v1/line``; the others are optional.
-* ``{"type": "alarm", "action": "raised", "id": 12, "kind": "yarn_break", "message": "...",
-  "priority": "critical", "run_id": 3, "values": {...}}`` — ``kind`` (required) is the alarm's stable
-  kind; ``action`` is ``raised``, ``cleared``, ``acknowledged`` or ``shelved``.
-
-Clients receive it as ``{"type": "event", "seq": n, "at": "<ISO 8601 UTC>", "event": {...as
-published...}}``. The latest state event is replayed to each new client right after its ``hello``.
+* **frames may be dropped** — at most ``queue_messages`` frames wait per client; a new frame
+  pushes out the oldest waiting one (the client sees a gap in the frames' ``seq``);
+* **events are never dropped** — a client with more than ``event_queue_messages`` events unread is
+  closed with 1013 and the reason ``too slow for events: ...``; the others are not slowed.
 
 Threads. Only the reader thread touches shared memory (closing a segment under a concurrent reader
 would read unmapped memory). It leaves a :class:`~control_core.runtime.shm.StatusSnapshot` (immutable)
@@ -41,19 +39,20 @@ leaves the newest record it read, with the Unix time it read it, in :attr:`Strea
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import json
 import logging
 import threading
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
-from datetime import UTC, datetime
-from typing import Final, Literal
+from collections.abc import Callable, Collection
+from dataclasses import dataclass, field
+from typing import Any, Final, Literal
 
 import numpy as np
 
-from backend.services.frames import FrameBuilder, validate_event
+from backend.services.events import Event, EventBus, iso_utc
+from backend.services.frames import STREAM_TOPICS, FrameBuilder, event_message
 from backend.services.metrics import Counter, Registry
 from control_core.errors import ConfigError, SharedMemoryError
 from control_core.runtime.shm import RingReader, SegmentNames, StatusBlock, StatusSnapshot
@@ -65,6 +64,9 @@ MIN_FRAME_HZ: Final = 20.0
 MAX_FRAME_HZ: Final = 50.0
 DEFAULT_FRAME_HZ: Final = 25.0
 DEFAULT_QUEUE_MESSAGES: Final = 64
+"""Frames waiting per client (≈ 2.6 s at 25 Hz) before the oldest is dropped."""
+DEFAULT_EVENT_QUEUE_MESSAGES: Final = 1000
+"""Events waiting per client before the client is closed as too slow."""
 DRAIN_PERIOD_S: Final = 1e-3
 READ_MAX_RECORDS: Final = 4096
 RETRY_ATTACH_S: Final = 0.2
@@ -75,6 +77,20 @@ CLOSE_GOING_AWAY: Final = 1001
 NamesFn = Callable[[], SegmentNames | None]
 GenerationFn = Callable[[], int]
 FrameListener = Callable[[Mapping[str, object]], None]
+RecordObserver = Callable[[np.ndarray], None]
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What a new client is told first: the line's ``state`` event data and the standing alarms'
+    records, current at bus ``seq`` ``alarm_seq`` (no later alarm event is reflected in them)."""
+
+    state: dict[str, Any]
+    alarms: list[dict[str, Any]]
+    alarm_seq: int
+
+
+SnapshotFn = Callable[[], Snapshot]
 
 
 @dataclass(frozen=True)
@@ -89,30 +105,90 @@ class LatestRecord:
 
 @dataclass(frozen=True)
 class Outgoing:
-    """One message for the clients, already encoded (the same string goes to every client)."""
+    """One message for a client, already encoded."""
 
-    kind: Literal["frame", "event"]
+    kind: Literal["frame", "event", "control"]
     text: str
-    is_state: bool = False
 
 
+@dataclass(frozen=True)
+class BusEvent:
+    """A bus event with its data encoded once for every client."""
+
+    seq: int
+    ts: str
+    topic: str
+    data_json: str
+
+
+@dataclass(eq=False)
 class StreamClient:
-    """One subscriber: its bounded queue, and the close code and reason if the hub dropped it."""
+    """One subscriber: its topics, its ordered queue and, if the hub dropped it, the close code and
+    reason. Everything here runs on the event loop."""
 
-    def __init__(self, name: str, maxsize: int) -> None:
-        self.name = name
-        self.queue: asyncio.Queue[Outgoing] = asyncio.Queue(maxsize)
-        self.dropped = asyncio.Event()
-        self.close_code: int | None = None
-        self.close_reason = ""
+    name: str
+    frame_limit: int
+    event_limit: int
+    topics: frozenset[str] = frozenset(STREAM_TOPICS)
+    event_seq: int = 0
+    frames_dropped: int = 0
+    close_code: int | None = None
+    close_reason: str = ""
+    pending: bool = True
+    """Taking its snapshot: live events wait in ``backlog``, frames are not offered."""
+    backlog: list[BusEvent] = field(default_factory=list)
+    queue: collections.deque[Outgoing] = field(default_factory=collections.deque)
+    frames_queued: int = 0
+    events_queued: int = 0
+    ready: asyncio.Event = field(default_factory=asyncio.Event)
+    dropped: asyncio.Event = field(default_factory=asyncio.Event)
 
-    def offer(self, item: Outgoing) -> bool:
-        """Queue ``item`` without waiting; False if the queue is full."""
-        try:
-            self.queue.put_nowait(item)
-        except asyncio.QueueFull:
-            return False
-        return True
+    def offer_frame(self, item: Outgoing) -> None:
+        """Queue a frame; with ``frame_limit`` frames waiting, the oldest waiting one is dropped."""
+        if self.pending or "frames" not in self.topics:
+            return
+        if self.frames_queued >= self.frame_limit:
+            for i, queued in enumerate(self.queue):
+                if queued.kind == "frame":
+                    del self.queue[i]
+                    break
+            self.frames_queued -= 1
+            self.frames_dropped += 1
+        self.queue.append(item)
+        self.frames_queued += 1
+        self.ready.set()
+
+    def offer_event(self, event: BusEvent) -> bool:
+        """Queue ``event`` if subscribed (numbered for this client); False once too many are waiting."""
+        if self.pending:
+            self.backlog.append(event)
+            return True
+        if event.topic not in self.topics:
+            return True
+        self.push_event(event.ts, event.topic, event.data_json)
+        return self.events_queued <= self.event_limit
+
+    def push_event(self, ts: str, topic: str, data_json: str) -> None:
+        self.event_seq += 1
+        self.queue.append(Outgoing("event", event_message(self.event_seq, ts, topic, data_json)))
+        self.events_queued += 1
+        self.ready.set()
+
+    def push_control(self, message: dict[str, Any]) -> None:
+        self.queue.append(Outgoing("control", json.dumps(message, separators=(",", ":"))))
+        self.ready.set()
+
+    async def next(self) -> Outgoing:
+        """The next message to send, in order (waits while there is none)."""
+        while not self.queue:
+            self.ready.clear()
+            await self.ready.wait()
+        item = self.queue.popleft()
+        if item.kind == "frame":
+            self.frames_queued -= 1
+        elif item.kind == "event":
+            self.events_queued -= 1
+        return item
 
 
 class RingSource:
@@ -225,38 +301,45 @@ class RingSource:
 
 
 class StreamHub:
-    """Reads the live ring on one thread and fans frames and events out to bounded client queues.
+    """Reads the live ring on one thread and fans frames and events out to the clients' queues.
 
     ``get_names`` gives the live worker's segment names (None: no worker); ``get_generation`` its
-    restart counter. ``frame_hz`` (20–50) sets the frame rate, ``queue_messages`` each client's queue.
-    With a ``registry`` the hub exposes its counters, the client gauge and the worker's timing
-    gauges (from the status block) on ``/metrics``. ``clock`` (monotonic) and ``wall_clock``
-    (Unix time, for event timestamps) are injectable for tests.
+    restart counter. ``events`` is the bus whose events go out; ``snapshot`` what a new client is
+    told first (module docstring). ``frame_hz`` (20–50) sets the frame rate; ``queue_messages`` the
+    frames and ``event_queue_messages`` the events that may wait per client. With a ``registry`` the
+    hub exposes its counters, the client gauge and the worker's timing gauges (from the status block)
+    on ``/metrics``. ``clock`` (monotonic) and ``wall_clock`` (Unix time, for :attr:`latest`) are
+    injectable for tests.
 
-    :meth:`start`, :meth:`stop`, :meth:`subscribe`, :meth:`unsubscribe` and :meth:`drop` run on the
-    event loop; :meth:`publish_event` may be called from any thread.
+    :meth:`start`, :meth:`stop`, :meth:`subscribe`, :meth:`open`, :meth:`set_topics`,
+    :meth:`unsubscribe` and :meth:`drop` run on the event loop; :meth:`add_observer` before start.
     """
 
     def __init__(self, get_names: NamesFn, get_generation: GenerationFn, *, registry: Registry | None = None,
+                 events: EventBus | None = None, snapshot: SnapshotFn | None = None,
                  frame_hz: float = DEFAULT_FRAME_HZ, queue_messages: int = DEFAULT_QUEUE_MESSAGES,
-                 drain_period_s: float = DRAIN_PERIOD_S, clock: Callable[[], float] = time.monotonic,
-                 wall_clock: Callable[[], float] = time.time) -> None:
+                 event_queue_messages: int = DEFAULT_EVENT_QUEUE_MESSAGES, drain_period_s: float = DRAIN_PERIOD_S,
+                 clock: Callable[[], float] = time.monotonic, wall_clock: Callable[[], float] = time.time) -> None:
         if not MIN_FRAME_HZ <= frame_hz <= MAX_FRAME_HZ:
             raise ConfigError(f"stream frame_hz={frame_hz} is out of range: need {MIN_FRAME_HZ:g} to {MAX_FRAME_HZ:g}")
         if not 2 <= queue_messages <= 10_000:
             raise ConfigError(f"stream queue_messages={queue_messages} is out of range: need 2 to 10000")
+        if not 2 <= event_queue_messages <= 1_000_000:
+            raise ConfigError(f"stream event_queue_messages={event_queue_messages} is out of range: "
+                              "need 2 to 1000000")
         if not 1e-4 <= drain_period_s <= 0.02:
             raise ConfigError(f"stream drain_period_s={drain_period_s} is out of range: need 0.0001 to 0.02")
         self._get_names, self._get_generation = get_names, get_generation
         self.frame_hz, self.queue_messages, self._drain_s = frame_hz, queue_messages, drain_period_s
+        self.event_queue_messages = event_queue_messages
+        self.events, self.snapshot = events, snapshot
         self._clock, self._wall_clock = clock, wall_clock
         self._clients: set[StreamClient] = set()
+        self._observers: list[RecordObserver] = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
+        self._unsubscribe: Callable[[], None] | None = None
         self._stop = threading.Event()
-        self._event_lock = threading.Lock()
-        self._event_seq = 0
-        self._last_state: Outgoing | None = None
         self.status: StatusSnapshot | None = None
         """The worker's status at the last frame (None when not attached); written by the reader thread."""
         self.latest: LatestRecord | None = None
@@ -267,6 +350,8 @@ class StreamHub:
         self._frame_listeners: list[FrameListener] = []
         self.frames_sent = Counter("r2r_stream_frames_sent_total", "Stream frames sent to clients.")
         self.events_sent = Counter("r2r_stream_events_sent_total", "Stream events sent to clients.")
+        self.frames_dropped = Counter("r2r_stream_frames_dropped_total",
+                                      "Frames a slow client's queue pushed out (events are never dropped).")
         self.clients_dropped = Counter("r2r_stream_clients_dropped_total",
                                        "Stream clients closed by the server, by reason.", ("reason",))
         self.records_skipped = Counter("r2r_stream_records_skipped_total",
@@ -277,7 +362,8 @@ class StreamHub:
     # -- metrics ----------------------------------------------------------------------------------
 
     def _register(self, registry: Registry) -> None:
-        for counter in (self.frames_sent, self.events_sent, self.clients_dropped, self.records_skipped):
+        for counter in (self.frames_sent, self.events_sent, self.frames_dropped, self.clients_dropped,
+                        self.records_skipped):
             registry.add(counter)
         self.clients_dropped.inc("slow", amount=0)
         registry.register_gauge("r2r_stream_clients", "Connected live-stream clients.", lambda: len(self._clients))
@@ -303,17 +389,27 @@ class StreamHub:
 
     # -- lifecycle (event loop) -------------------------------------------------------------------
 
+    def add_observer(self, observer: RecordObserver) -> None:
+        """``observer(records)`` with every batch of telemetry records the reader drained (each frame
+        period), on the reader thread: it must return at once (queue them)."""
+        self._observers.append(observer)
+
     async def start(self) -> None:
-        """Start the reader thread; frames go to the running event loop."""
+        """Start the reader thread and follow the event bus; frames and events go to the running loop."""
         if self._thread is not None and self._thread.is_alive():
             return
         self._loop = asyncio.get_running_loop()
+        if self.events is not None and self._unsubscribe is None:
+            self._unsubscribe = self.events.subscribe(self._on_bus)
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="r2r-stream-reader", daemon=True)
         self._thread.start()
 
     async def stop(self) -> None:
         """Stop the reader thread and close every client with 1001 (going away)."""
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+            self._unsubscribe = None
         self._stop.set()
         thread, self._thread = self._thread, None
         if thread is not None:
@@ -329,12 +425,48 @@ class StreamHub:
         return len(self._clients)
 
     def subscribe(self, name: str) -> StreamClient:
-        """A new client queue; it starts with the latest state event, if there was one."""
-        client = StreamClient(name, self.queue_messages)
-        if self._last_state is not None:
-            client.offer(self._last_state)
+        """A new client; live events wait in its backlog until :meth:`open` has sent its snapshot."""
+        client = StreamClient(name, self.queue_messages, self.event_queue_messages)
         self._clients.add(client)
         return client
+
+    async def open(self, client: StreamClient) -> None:
+        """Send ``client`` its snapshot (the line state, then the standing alarms), then the events
+        published meanwhile, and start its live feed. The snapshot is taken on a worker thread."""
+        await self._send_snapshot(client, {"state", "alarm"})
+
+    async def set_topics(self, client: StreamClient, topics: frozenset[str]) -> None:
+        """Replace ``client``'s topics (confirmed with a ``subscribed`` message); a newly added
+        ``state`` or ``alarm`` topic gets a fresh snapshot of its own."""
+        added = (topics - client.topics) & {"state", "alarm"}
+        client.topics = topics
+        client.push_control({"type": "subscribed", "topics": [t for t in STREAM_TOPICS if t in topics]})
+        if added:
+            client.pending = True
+            await self._send_snapshot(client, added)
+
+    async def _send_snapshot(self, client: StreamClient, parts: Collection[str]) -> None:
+        snap = await asyncio.to_thread(self.snapshot) if self.snapshot is not None else None
+        if client not in self._clients:
+            return
+        now = _iso_now()
+        cutoff = 0
+        if snap is not None:
+            if "state" in parts and "state" in client.topics:
+                client.push_event(now, "state", json.dumps(snap.state, separators=(",", ":"), allow_nan=False))
+            if "alarm" in parts and "alarm" in client.topics:
+                cutoff = snap.alarm_seq
+                for alarm in snap.alarms:
+                    data = {"action": "snapshot", **alarm}
+                    client.push_event(now, "alarm", json.dumps(data, separators=(",", ":"), allow_nan=False))
+        backlog, client.backlog = client.backlog, []
+        client.pending = False
+        for event in backlog:
+            if event.topic == "alarm" and event.seq <= cutoff:
+                continue  # already in the snapshot
+            if not client.offer_event(event):
+                self._too_slow(client)
+                return
 
     def unsubscribe(self, client: StreamClient) -> None:
         self._clients.discard(client)
@@ -351,25 +483,34 @@ class StreamHub:
 
     def count_sent(self, item: Outgoing) -> None:
         """A client's handler sent ``item``."""
-        (self.frames_sent if item.kind == "frame" else self.events_sent).inc()
+        if item.kind == "frame":
+            self.frames_sent.inc()
+        elif item.kind == "event":
+            self.events_sent.inc()
 
-    def _deliver(self, item: Outgoing) -> None:
-        if item.is_state:
-            self._last_state = item
+    def _too_slow(self, client: StreamClient) -> None:
+        self.drop(client, CLOSE_TOO_SLOW, f"too slow for events: more than {self.event_queue_messages} events "
+                                          "unread; reconnect", reason_label="slow")
+
+    def _deliver_frame(self, item: Outgoing) -> None:
         for client in tuple(self._clients):
-            if not client.offer(item):
-                self.drop(client, CLOSE_TOO_SLOW,
-                          f"too slow: {self.queue_messages} messages queued unread; reconnect", reason_label="slow")
+            before = client.frames_dropped
+            client.offer_frame(item)
+            if client.frames_dropped != before:
+                self.frames_dropped.inc()
 
-    def _post(self, item: Outgoing) -> None:
-        """From any thread: deliver ``item`` on the event loop (never waits for a client)."""
+    def _deliver_event(self, event: BusEvent) -> None:
+        for client in tuple(self._clients):
+            if not client.offer_event(event):
+                self._too_slow(client)
+
+    def _post(self, fn: Callable[[Any], None], item: object) -> None:
+        """From any thread: run ``fn(item)`` on the event loop (never waits for a client)."""
         loop = self._loop
         if loop is None or loop.is_closed():
-            if item.is_state:
-                self._last_state = item
             return
         with contextlib.suppress(RuntimeError):  # the loop closed between the check and the call
-            loop.call_soon_threadsafe(self._deliver, item)
+            loop.call_soon_threadsafe(fn, item)
 
     # -- in-process frame listeners (any thread) ---------------------------------------------------
 
@@ -393,20 +534,12 @@ class StreamHub:
             except Exception:  # a broken listener must not stop the live stream
                 log.exception("live stream: frame listener %r failed", listener)
 
-    # -- events (any thread) ----------------------------------------------------------------------
+    # -- events (the publisher's thread) ----------------------------------------------------------
 
-    def publish_event(self, event: Mapping[str, object]) -> None:
-        """Send a state or alarm event (module docstring) to every client; ConfigError if invalid."""
-        payload = validate_event(event)
-        with self._event_lock:
-            self._event_seq += 1
-            at = datetime.fromtimestamp(self._wall_clock(), UTC).isoformat(timespec="milliseconds")
-            message = {"type": "event", "seq": self._event_seq, "at": at.replace("+00:00", "Z"), "event": payload}
-            try:
-                text = json.dumps(message, separators=(",", ":"), allow_nan=False)
-            except (TypeError, ValueError) as exc:
-                raise ConfigError(f"stream event {payload!r} is not JSON-serialisable: {exc}") from exc
-            self._post(Outgoing("event", text, is_state=payload["type"] == "state"))
+    def _on_bus(self, event: Event) -> None:
+        """Bus subscriber: encode the data once and hand the event to the loop (returns at once)."""
+        data_json = json.dumps(event.data, separators=(",", ":"), allow_nan=False)
+        self._post(self._deliver_event, BusEvent(event.seq, event.ts, event.topic, data_json))
 
     # -- the reader thread ------------------------------------------------------------------------
 
@@ -430,9 +563,12 @@ class StreamHub:
                         continue
                     self.status = source.status()
                     self.live = source.attached
-                    frame = builder.take(live=self.live)
+                    batch, lost = builder.drain()
+                    self._observe(batch)
+                    frame = builder.frame(batch, lost, live=self.live)
                     self._tell_listeners(frame)
-                    self._post(Outgoing("frame", json.dumps(frame, separators=(",", ":"), allow_nan=False)))
+                    self._post(self._deliver_frame,
+                               Outgoing("frame", json.dumps(frame, separators=(",", ":"), allow_nan=False)))
                     self.frames_built += 1
                     next_frame += period
                     if now - next_frame > period:  # fell behind (suspended?): resume the cadence, no burst
@@ -446,3 +582,16 @@ class StreamHub:
         finally:
             source.close()
             self.live, self.status = False, None
+
+    def _observe(self, records: np.ndarray) -> None:
+        if not len(records):
+            return
+        for observer in self._observers:
+            try:
+                observer(records)
+            except Exception:
+                log.exception("live stream: record observer %r failed", observer)
+
+
+def _iso_now() -> str:
+    return iso_utc(time.time())

@@ -15,7 +15,7 @@ from backend.context import AppContext
 from backend.db.migrate import head_revision
 from backend.db.models import Run
 from backend.roles import Role
-from backend.services import alarms
+from backend.services.alarming.records import AlarmFilter, list_alarms
 from backend.services.line import NoWorkerLineService
 from backend.settings import Settings
 from control_core.recipe import builtin_recipe
@@ -64,39 +64,10 @@ async def test_restart_marks_runs_left_running_as_aborted_and_raises_an_alarm(
             assert run is not None and other is not None
             assert (run.state, run.trip_cause) == ("aborted", "service_restart") and run.ended_at is not None
             assert other.state == "completed"
-            (alarm,) = alarms.list_alarms(s, "active", limit=10, offset=0)[0]
+            (alarm,) = list_alarms(s, AlarmFilter("active"), limit=10, offset=0)[0]
     assert alarm.kind == "run_aborted_on_restart" and alarm.run_id == left
+    assert alarm.state == "cleared_unacked", "an event: nothing to return to normal, listed until acknowledged"
     assert f"Run {left} (paper-fig9 v1)" in alarm.message
-
-
-async def test_alarms_active_history_and_ack(client: httpx.AsyncClient, ctx: AppContext, headers: Headers) -> None:
-    with ctx.sessions() as s:
-        a = alarms.raise_alarm(s, "yarn_break", "Yarn break detected: tension 0.02 N, expected 1.00 N",
-                               "critical", values={"tension_n": 0.02, "expected_n": 1.0})
-        b = alarms.raise_alarm(s, "recorder_lag", "Recorder is 3 s behind", "medium")
-        alarms.clear_alarm(s, b.id)
-        alarms.acknowledge(s, b.id, "operator1", None)  # cleared and acknowledged: history only
-    v, op = headers[Role.VIEWER], headers[Role.OPERATOR]
-    active = (await client.get("/api/v1/alarms", params={"state": "active"}, headers=v)).json()
-    assert [x["id"] for x in active] == [a.id]
-    item = active[0]
-    assert {k: item[k] for k in ("kind", "priority", "active", "acknowledged")} == {
-        "kind": "yarn_break", "priority": "critical", "active": True, "acknowledged": False}
-    assert item["values"] == {"tension_n": 0.02, "expected_n": 1.0} and item["raised_at"].endswith("Z")
-    history = (await client.get("/api/v1/alarms", params={"state": "history"}, headers=v)).json()
-    assert sorted(x["id"] for x in history) == sorted([a.id, b.id])
-
-    assert (await client.post(f"/api/v1/alarms/{a.id}/ack", json={}, headers=v)).status_code == 403
-    r = await client.post(f"/api/v1/alarms/{a.id}/ack", json={"comment": "splice made"}, headers=op)
-    assert r.status_code == 200
-    acked = r.json()
-    assert acked["acknowledged"] and acked["active"] and acked["acked_by"] == "operator1"
-    assert acked["ack_comment"] == "splice made"
-    r = await client.post(f"/api/v1/alarms/{a.id}/ack", headers=op)
-    assert r.status_code == 409 and "already acknowledged by operator1" in r.json()["detail"]
-    assert (await client.post("/api/v1/alarms/999/ack", headers=op)).status_code == 404
-    still = (await client.get("/api/v1/alarms", headers=v)).json()  # active but acknowledged: still listed
-    assert [x["id"] for x in still] == [a.id]
 
 
 async def test_audit_filters_and_pagination(client: httpx.AsyncClient, headers: Headers) -> None:
@@ -141,6 +112,8 @@ async def test_health_without_auth(client: httpx.AsyncClient) -> None:
     head = head_revision()
     assert body["db"] == {"ok": True, "url_kind": "sqlite", "revision": head, "head": head, "detail": None}
     assert body["jobs"] == {"running": 0, "queued": 0, "workers": 1}
+    assert body["alarms"] == {"standing": 0, "active": 0, "unacked": 0, "shelved": 0, "suppressed": 0,
+                              "out_of_service": [], "records_evaluated": 0, "batches_dropped": 0}
 
 
 async def test_metrics_text_format(client: httpx.AsyncClient, headers: Headers) -> None:

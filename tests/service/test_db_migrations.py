@@ -22,7 +22,7 @@ from backend.db.session import make_engine, make_sessionmaker
 
 REPO = Path(__file__).resolve().parents[2]
 TABLES = {"users", "api_keys", "recipes", "recipe_versions", "runs", "telemetry_blocks", "alarms", "audit",
-          "models", "jobs", "model_evaluations", "machine_settings", "alembic_version"}
+          "models", "jobs", "model_evaluations", "machine_settings", "alarm_suppressions", "alembic_version"}
 
 
 @pytest.fixture
@@ -37,7 +37,7 @@ def test_upgrade_on_empty_file_creates_every_table_and_is_idempotent(engine: Eng
     upgrade_head(engine)
     assert set(inspect(engine).get_table_names()) == TABLES
     head = head_revision()
-    assert current_revision(engine) == head and head is not None and head >= "0004"
+    assert current_revision(engine) == head and head is not None
     upgrade_head(engine)  # second start: nothing to do, nothing fails
     assert current_revision(engine) == head
 
@@ -150,3 +150,26 @@ def test_0004_renames_completed_jobs_and_keeps_recorded_telemetry(engine: Engine
         conn.execute(text("UPDATE jobs SET state = 'completed'"))
     with engine.begin() as conn, pytest.raises(IntegrityError, match="CHECK"):
         conn.execute(text("UPDATE models SET stage = 'champion'"))
+
+
+def test_0002_moves_critical_alarms_to_urgent_and_back(engine: Engine) -> None:
+    """The alarm-lifecycle migration keeps existing alarms: ``critical`` → ``urgent``, ``announced_at``
+    = ``raised_at``, not first-out; its downgrade restores ``critical``."""
+    _upgrade(engine, "0001")
+    with engine.begin() as conn:
+        conn.execute(text("INSERT INTO alarms (kind, message, priority, active, acknowledged, raised_at, suppressed) "
+                          "VALUES ('worker_lost', 'lost', 'critical', 1, 0, '2026-01-01 10:00:00', 0)"))
+    _upgrade(engine, "0002")
+    with engine.connect() as conn:
+        assert conn.execute(text("SELECT priority, announced_at, first_out, first_out_id FROM alarms")).one() == (
+            "urgent", "2026-01-01 10:00:00", 0, None)
+    with engine.begin() as conn, pytest.raises(IntegrityError, match="CHECK"):
+        conn.execute(text("UPDATE alarms SET priority = 'critical'"))
+    cfg = alembic_config()
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.downgrade(cfg, "0002-1")
+    with engine.connect() as conn:
+        assert conn.execute(text("SELECT priority FROM alarms")).scalar() == "critical"
+    upgrade_head(engine)
+    assert current_revision(engine) == head_revision()

@@ -20,7 +20,8 @@ from service_helpers import ADMIN_PASSWORD, USER_PASSWORD, cheap_passwords, ctx_
 from backend.app import create_app
 from backend.db.models import AuditEntry, User
 from backend.roles import Role
-from backend.services import alarms, users
+from backend.services import users
+from backend.services.alarming.records import AlarmFilter, list_alarms
 from backend.services.line import NoWorkerLineService
 from backend.services.opcua import OpcUaStartError
 from backend.settings import Settings
@@ -67,8 +68,7 @@ async def app(tmp_path_factory: pytest.TempPathFactory) -> AsyncIterator[FastAPI
     and an alarm raised before the OPC UA server started."""
     data_dir = tmp_path_factory.mktemp("opcua-app") / "data"
     async with running(opcua_settings(data_dir, opcua_enabled=False)) as before:
-        with ctx_of(before).sessions() as s:
-            alarms.raise_alarm(s, "worker_lost", "Control worker lost (pid 7): line stopped", "critical")
+        ctx_of(before).alarms.raise_alarm("worker_lost", "Control worker lost (pid 7): line stopped")
     settings = opcua_settings(data_dir, opcua_allow_anonymous=True, opcua_allow_none_security=True,
                               login_rate_limit=2)
     async with running(settings) as started:
@@ -82,7 +82,7 @@ async def test_alarms_are_condition_events_and_condition_refresh_replays_them(
         app: FastAPI, certs: tuple[Path, Path]) -> None:
     ctx = ctx_of(app)
     with ctx.sessions() as s:
-        (old,), _ = alarms.list_alarms(s, "active", limit=10, offset=0)
+        (old,), _ = list_alarms(s, AlarmFilter("active"), limit=10, offset=0)
         old_id = old.id
     async with session(endpoint(app), certs, "view1", USER_PASSWORD) as client:
         assert await read(client, "ActiveAlarms") == 1

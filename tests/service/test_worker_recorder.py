@@ -20,7 +20,8 @@ from sqlalchemy.orm import Session, sessionmaker
 from backend.db.migrate import upgrade_head
 from backend.db.models import Run
 from backend.db.session import make_engine, make_sessionmaker
-from backend.services import alarms, history
+from backend.services import history
+from backend.services.alarming.records import AlarmFilter, list_alarms
 from backend.services.line_worker import WorkerLineService
 from backend.services.recorder import BlockWriter, Recorder
 from backend.services.supervisor import Supervisor, WorkerConfig, WorkerStartError
@@ -208,11 +209,11 @@ def test_a_worker_that_cannot_start_trips_the_line_and_reset_says_why(sessions: 
         assert snap.state == "tripped" and snap.trip is not None and snap.trip.kind == "worker_lost"
         assert snap.worker.alive is False and "during start-up" in (snap.worker.detail or "")
         with sessions() as s:
-            (alarm,) = alarms.list_alarms(s, "active", limit=10, offset=0)[0]
+            (alarm,) = list_alarms(s, AlarmFilter("active"), limit=10, offset=0)[0]
             assert alarm.kind == "worker_lost" and alarm.message.startswith("Control worker could not be started")
             with pytest.raises(InterlockError, match=f"acknowledge alarm {alarm.id} \\(worker_lost\\)"):
                 line.reset()
-            alarms.acknowledge(s, alarm.id, "tester", None)
+            line.alarms.acknowledge(alarm.id, "tester", None)
         with pytest.raises(WorkerStartError, match="exited with code 1 during start-up"):
             line.reset()
         assert line.state().state == "tripped", "a failed restart leaves the trip latched"

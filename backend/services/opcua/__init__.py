@@ -15,8 +15,7 @@ from __future__ import annotations
 from typing import Any
 
 from backend.context import AppContext
-from backend.schemas.alarms import AlarmPublic
-from backend.services import alarms
+from backend.services.alarming.records import AlarmFilter, list_alarms, record
 from backend.services.line_values import LineValuesReader
 from backend.services.opcua.access import ServiceUserManager, password_checker
 from backend.services.opcua.commands import LineCommands
@@ -34,8 +33,8 @@ def from_context(ctx: AppContext, values: LineValuesReader) -> OpcUaServer:
 
     def initial_alarms() -> list[dict[str, Any]]:
         with ctx.sessions() as session:
-            rows, _ = alarms.list_alarms(session, "active", limit=INITIAL_ALARMS_MAX, offset=0)
-            return [AlarmPublic.model_validate(r).model_dump(mode="json") for r in reversed(rows)]
+            rows, _ = list_alarms(session, AlarmFilter("active"), limit=INITIAL_ALARMS_MAX, offset=0)
+            return [record(r) for r in reversed(rows)]
 
     return OpcUaServer(ctx.settings, values=values, commands=LineCommands(ctx.sessions, ctx.line), events=ctx.events,
                        users=users, initial_alarms=initial_alarms)

@@ -1,0 +1,41 @@
+"""The data of ``state`` and ``run`` events (docs/API.md "Events"), built in one place.
+
+``state`` — the line state as ``GET /line`` shows it, with what changed it::
+
+    {"state": "tripped", "previous": "running", "cause": "yarn_break", "detail": "Yarn break detected: …",
+     "run_id": 3, "recipe": "paper-fig8", "recipe_version": 1, "trip": {"kind", "cause", "at", "code"},
+     "worker_alive": true}
+
+``cause`` is a stable word: the command that did it (``start``, ``stop``, ``reset``), what the worker
+reached by itself (``running``, ``profile_end`` — the profile ran out and the line ramps down —,
+``completed``, ``stopped``), the trip's alarm kind (``yarn_break``, ``estop``, ``worker_lost``, …), or
+``snapshot`` for the event a client gets when it connects.
+
+``run`` — ``{"action": "started" | "ended", <the GET /runs item>, "summary": {...} | null}``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from backend.db.models import Run
+from backend.schemas.runs import RunSummary
+from backend.services.line import LineSnapshot
+
+
+def state_event_data(snap: LineSnapshot, *, previous: str | None, cause: str, detail: str | None = None,
+                     run_id: int | None = None) -> dict[str, Any]:
+    """A ``state`` event for ``snap``; ``run_id`` names the run affected when the line no longer has one
+    (a trip or the end of a run)."""
+    trip = snap.trip
+    return {"state": snap.state, "previous": previous, "cause": cause, "detail": detail or snap.detail,
+            "run_id": snap.run_id if snap.run_id is not None else run_id, "recipe": snap.recipe,
+            "recipe_version": snap.recipe_version,
+            "trip": None if trip is None else {"kind": trip.kind, "cause": trip.cause,
+                                               "at": trip.at.isoformat().replace("+00:00", "Z"), "code": trip.code},
+            "worker_alive": snap.worker.alive}
+
+
+def run_event_data(run: Run, action: str) -> dict[str, Any]:
+    """A ``run`` event for ``run`` (``action`` ``started`` or ``ended``)."""
+    return {"action": action, **RunSummary.model_validate(run).model_dump(mode="json"), "summary": run.summary}
