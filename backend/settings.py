@@ -92,8 +92,10 @@ class Settings(BaseSettings):
                                              "that raise deadline_burst")
     alarm_first_out_window_s: float = Field(5.0, ge=0.0, le=600.0, description="alarms raised this soon after an "
                                             "active one follow it as first-out [s]")
-    stream_event_queue_messages: int = Field(1000, ge=10, le=1_000_000, description="events a stream client may "
-                                             "leave unread before it is closed as too slow")
+    stream_event_lag_s: float = Field(10.0, ge=0.5, le=600.0, description="a stream client that leaves an event "
+                                      "unread this long is closed as too slow [s]")
+    stream_event_queue_messages: int = Field(10_000, ge=10, le=1_000_000, description="… or that has this many "
+                                             "events waiting")
 
     twin_enabled: bool = Field(True, description="start the viser 3D twin with the service (r2r serve --no-twin)")
     twin_host: str | None = Field(None, description="address the twin binds; default the service's host (viser has "

@@ -175,11 +175,13 @@ def hello(principal: Principal, hub: StreamHub) -> dict[str, object]:
     """The first message after authentication (docs/API.md "Stream")."""
     return {"type": "hello", "protocol": PROTOCOL_VERSION, "user": principal.name, "role": principal.role.value,
             "frame_hz": hub.frame_hz, "queue_messages": hub.queue_messages,
-            "event_queue_messages": hub.event_queue_messages, "signals": list(SIGNALS),
+            "event_queue_messages": hub.event_queue_messages, "event_lag_s": hub.event_lag_s,
+            "signals": list(SIGNALS),
             "topics": list(STREAM_TOPICS), "subscribed": list(STREAM_TOPICS),
             "delivery": {
                 "events": "never dropped: every event of a subscribed topic, in order, seq 1, 2, 3, ... without "
-                          f"gaps; a client with more than {hub.event_queue_messages} unread is closed with 1013",
+                          f"gaps; a client that leaves one unread for {hub.event_lag_s:g} s, or more than "
+                          f"{hub.event_queue_messages}, is closed with 1013",
                 "frames": f"may be dropped: at most {hub.queue_messages} wait per client, a new one pushes out the "
                           "oldest (a gap in the frames' seq)"},
             "subscribe": 'send {"subscribe": [topics]} to choose (it replaces the set; adding state or alarm '
@@ -280,7 +282,8 @@ async def start_stream_hub(app: FastAPI) -> StreamHub:
         hub = StreamHub(lambda: supervisor.segment_names if supervisor is not None else None,
                         lambda: supervisor.generation if supervisor is not None else 0, registry=ctx.registry,
                         queue_messages=DEFAULT_QUEUE_MESSAGES,
-                        event_queue_messages=ctx.settings.stream_event_queue_messages)
+                        event_queue_messages=ctx.settings.stream_event_queue_messages,
+                        event_lag_s=ctx.settings.stream_event_lag_s)
         app.state.stream_hub = hub
     if hub.events is None:
         hub.events = ctx.events

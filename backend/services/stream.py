@@ -22,12 +22,15 @@ bus ``seq``).
 Topics. A client receives ``frames`` and every event topic until it sends ``{"subscribe": [...]}``,
 which replaces its set; adding ``state`` or ``alarm`` sends a fresh snapshot of those.
 
-Fan-out. The hub never awaits a client. Each client has one ordered queue:
+Fan-out. The hub never awaits a client. Each client has two queues, and its sender takes the
+waiting events (in order) before the waiting frames:
 
 * **frames may be dropped** — at most ``queue_messages`` frames wait per client; a new frame
   pushes out the oldest waiting one (the client sees a gap in the frames' ``seq``);
-* **events are never dropped** — a client with more than ``event_queue_messages`` events unread is
-  closed with 1013 and the reason ``too slow for events: ...``; the others are not slowed.
+* **events are never dropped** — a client that leaves an event unsent for more than ``event_lag_s``
+  (it is not reading), or has more than ``event_queue_messages`` waiting, is closed with 1013 and the
+  reason ``too slow for events: ...``; the others are not slowed. (A burst of events published at once
+  is no reason to close anyone: what counts is how long a client leaves them waiting.)
 
 Threads. Only the reader thread touches shared memory (closing a segment under a concurrent reader
 would read unmapped memory). It leaves a :class:`~control_core.runtime.shm.StatusSnapshot` (immutable)
@@ -65,8 +68,10 @@ MAX_FRAME_HZ: Final = 50.0
 DEFAULT_FRAME_HZ: Final = 25.0
 DEFAULT_QUEUE_MESSAGES: Final = 64
 """Frames waiting per client (≈ 2.6 s at 25 Hz) before the oldest is dropped."""
-DEFAULT_EVENT_QUEUE_MESSAGES: Final = 1000
-"""Events waiting per client before the client is closed as too slow."""
+DEFAULT_EVENT_QUEUE_MESSAGES: Final = 10_000
+"""Events waiting per client before the client is closed as too slow (a memory bound)."""
+DEFAULT_EVENT_LAG_S: Final = 10.0
+"""A client that leaves an event waiting this long is closed as too slow."""
 DRAIN_PERIOD_S: Final = 1e-3
 READ_MAX_RECORDS: Final = 4096
 RETRY_ATTACH_S: Final = 0.2
@@ -129,6 +134,7 @@ class StreamClient:
     name: str
     frame_limit: int
     event_limit: int
+    event_lag_s: float = DEFAULT_EVENT_LAG_S
     topics: frozenset[str] = frozenset(STREAM_TOPICS)
     event_seq: int = 0
     frames_dropped: int = 0
@@ -137,9 +143,9 @@ class StreamClient:
     pending: bool = True
     """Taking its snapshot: live events wait in ``backlog``, frames are not offered."""
     backlog: list[BusEvent] = field(default_factory=list)
-    queue: collections.deque[Outgoing] = field(default_factory=collections.deque)
-    frames_queued: int = 0
-    events_queued: int = 0
+    events: collections.deque[tuple[Outgoing, float]] = field(default_factory=collections.deque)
+    """Events and control messages waiting, in order, each with when it was queued (monotonic [s])."""
+    frames: collections.deque[Outgoing] = field(default_factory=collections.deque)
     ready: asyncio.Event = field(default_factory=asyncio.Event)
     dropped: asyncio.Event = field(default_factory=asyncio.Event)
 
@@ -147,48 +153,50 @@ class StreamClient:
         """Queue a frame; with ``frame_limit`` frames waiting, the oldest waiting one is dropped."""
         if self.pending or "frames" not in self.topics:
             return
-        if self.frames_queued >= self.frame_limit:
-            for i, queued in enumerate(self.queue):
-                if queued.kind == "frame":
-                    del self.queue[i]
-                    break
-            self.frames_queued -= 1
+        if len(self.frames) >= self.frame_limit:
+            self.frames.popleft()
             self.frames_dropped += 1
-        self.queue.append(item)
-        self.frames_queued += 1
+        self.frames.append(item)
         self.ready.set()
 
-    def offer_event(self, event: BusEvent) -> bool:
-        """Queue ``event`` if subscribed (numbered for this client); False once too many are waiting."""
+    def offer_event(self, event: BusEvent) -> None:
+        """Queue ``event`` if subscribed, numbered for this client (while pending: in the backlog)."""
         if self.pending:
             self.backlog.append(event)
-            return True
-        if event.topic not in self.topics:
-            return True
-        self.push_event(event.ts, event.topic, event.data_json)
-        return self.events_queued <= self.event_limit
+        elif event.topic in self.topics:
+            self.push_event(event.ts, event.topic, event.data_json)
 
     def push_event(self, ts: str, topic: str, data_json: str) -> None:
         self.event_seq += 1
-        self.queue.append(Outgoing("event", event_message(self.event_seq, ts, topic, data_json)))
-        self.events_queued += 1
+        self.events.append((Outgoing("event", event_message(self.event_seq, ts, topic, data_json)), time.monotonic()))
         self.ready.set()
 
     def push_control(self, message: dict[str, Any]) -> None:
-        self.queue.append(Outgoing("control", json.dumps(message, separators=(",", ":"))))
+        self.events.append((Outgoing("control", json.dumps(message, separators=(",", ":"))), time.monotonic()))
         self.ready.set()
 
+    @property
+    def frames_queued(self) -> int:
+        return len(self.frames)
+
+    @property
+    def events_queued(self) -> int:
+        return len(self.events)
+
+    def too_slow(self) -> str | None:
+        """Why this client cannot keep up with its events, or None while it does."""
+        if len(self.events) > self.event_limit:
+            return f"more than {self.event_limit} events unread"
+        if self.events and time.monotonic() - self.events[0][1] > self.event_lag_s:
+            return f"an event unread for more than {self.event_lag_s:g} s"
+        return None
+
     async def next(self) -> Outgoing:
-        """The next message to send, in order (waits while there is none)."""
-        while not self.queue:
+        """The next message to send: the oldest waiting event, else the oldest waiting frame."""
+        while not self.events and not self.frames:
             self.ready.clear()
             await self.ready.wait()
-        item = self.queue.popleft()
-        if item.kind == "frame":
-            self.frames_queued -= 1
-        elif item.kind == "event":
-            self.events_queued -= 1
-        return item
+        return self.events.popleft()[0] if self.events else self.frames.popleft()
 
 
 class RingSource:
@@ -306,7 +314,8 @@ class StreamHub:
     ``get_names`` gives the live worker's segment names (None: no worker); ``get_generation`` its
     restart counter. ``events`` is the bus whose events go out; ``snapshot`` what a new client is
     told first (module docstring). ``frame_hz`` (20–50) sets the frame rate; ``queue_messages`` the
-    frames and ``event_queue_messages`` the events that may wait per client. With a ``registry`` the
+    frames that may wait per client; ``event_lag_s`` how long, and ``event_queue_messages`` how many,
+    events may wait before a client is closed as too slow. With a ``registry`` the
     hub exposes its counters, the client gauge and the worker's timing gauges (from the status block)
     on ``/metrics``. ``clock`` (monotonic) and ``wall_clock`` (Unix time, for :attr:`latest`) are
     injectable for tests.
@@ -318,8 +327,9 @@ class StreamHub:
     def __init__(self, get_names: NamesFn, get_generation: GenerationFn, *, registry: Registry | None = None,
                  events: EventBus | None = None, snapshot: SnapshotFn | None = None,
                  frame_hz: float = DEFAULT_FRAME_HZ, queue_messages: int = DEFAULT_QUEUE_MESSAGES,
-                 event_queue_messages: int = DEFAULT_EVENT_QUEUE_MESSAGES, drain_period_s: float = DRAIN_PERIOD_S,
-                 clock: Callable[[], float] = time.monotonic, wall_clock: Callable[[], float] = time.time) -> None:
+                 event_queue_messages: int = DEFAULT_EVENT_QUEUE_MESSAGES, event_lag_s: float = DEFAULT_EVENT_LAG_S,
+                 drain_period_s: float = DRAIN_PERIOD_S, clock: Callable[[], float] = time.monotonic,
+                 wall_clock: Callable[[], float] = time.time) -> None:
         if not MIN_FRAME_HZ <= frame_hz <= MAX_FRAME_HZ:
             raise ConfigError(f"stream frame_hz={frame_hz} is out of range: need {MIN_FRAME_HZ:g} to {MAX_FRAME_HZ:g}")
         if not 2 <= queue_messages <= 10_000:
@@ -327,11 +337,13 @@ class StreamHub:
         if not 2 <= event_queue_messages <= 1_000_000:
             raise ConfigError(f"stream event_queue_messages={event_queue_messages} is out of range: "
                               "need 2 to 1000000")
+        if not 0.1 <= event_lag_s <= 3600.0:
+            raise ConfigError(f"stream event_lag_s={event_lag_s} is out of range: need 0.1 to 3600")
         if not 1e-4 <= drain_period_s <= 0.02:
             raise ConfigError(f"stream drain_period_s={drain_period_s} is out of range: need 0.0001 to 0.02")
         self._get_names, self._get_generation = get_names, get_generation
         self.frame_hz, self.queue_messages, self._drain_s = frame_hz, queue_messages, drain_period_s
-        self.event_queue_messages = event_queue_messages
+        self.event_queue_messages, self.event_lag_s = event_queue_messages, event_lag_s
         self.events, self.snapshot = events, snapshot
         self._clock, self._wall_clock = clock, wall_clock
         self._clients: set[StreamClient] = set()
@@ -426,7 +438,7 @@ class StreamHub:
 
     def subscribe(self, name: str) -> StreamClient:
         """A new client; live events wait in its backlog until :meth:`open` has sent its snapshot."""
-        client = StreamClient(name, self.queue_messages, self.event_queue_messages)
+        client = StreamClient(name, self.queue_messages, self.event_queue_messages, self.event_lag_s)
         self._clients.add(client)
         return client
 
@@ -464,9 +476,7 @@ class StreamHub:
         for event in backlog:
             if event.topic == "alarm" and event.seq <= cutoff:
                 continue  # already in the snapshot
-            if not client.offer_event(event):
-                self._too_slow(client)
-                return
+            client.offer_event(event)
 
     def unsubscribe(self, client: StreamClient) -> None:
         self._clients.discard(client)
@@ -488,9 +498,10 @@ class StreamHub:
         elif item.kind == "event":
             self.events_sent.inc()
 
-    def _too_slow(self, client: StreamClient) -> None:
-        self.drop(client, CLOSE_TOO_SLOW, f"too slow for events: more than {self.event_queue_messages} events "
-                                          "unread; reconnect", reason_label="slow")
+    def _check(self, client: StreamClient) -> None:
+        why = client.too_slow()
+        if why is not None:
+            self.drop(client, CLOSE_TOO_SLOW, f"too slow for events: {why}; reconnect", reason_label="slow")
 
     def _deliver_frame(self, item: Outgoing) -> None:
         for client in tuple(self._clients):
@@ -498,11 +509,12 @@ class StreamHub:
             client.offer_frame(item)
             if client.frames_dropped != before:
                 self.frames_dropped.inc()
+            self._check(client)  # at the frame rate: a client that stopped reading is noticed without new events
 
     def _deliver_event(self, event: BusEvent) -> None:
         for client in tuple(self._clients):
-            if not client.offer_event(event):
-                self._too_slow(client)
+            client.offer_event(event)
+            self._check(client)
 
     def _post(self, fn: Callable[[Any], None], item: object) -> None:
         """From any thread: run ``fn(item)`` on the event loop (never waits for a client)."""

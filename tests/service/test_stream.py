@@ -47,6 +47,8 @@ from control_core.runtime.telemetry import LineState, empty_records
 
 REPO = Path(__file__).resolve().parents[2]
 EXTRA_ORIGIN = "http://hmi.example:8080"
+FRAME_QUEUE, EVENT_LAG_S = 16, 1.0
+"""The test hub's per-client limits: frames waiting, how long an event may wait unread [s]."""
 SERVER_SNDBUF = 32 * 1024
 
 
@@ -107,7 +109,8 @@ def serve(data_dir: Path, source: Source | None) -> Iterator[ServerThread]:
     else:
         app = create_app(settings, passwords=cheap_passwords(), line=NoWorkerLineService(settings.plant))
         app.state.stream_hub = StreamHub(lambda: source.names, lambda: source.generation,
-                                         registry=ctx_of(app).registry)
+                                         registry=ctx_of(app).registry, queue_messages=FRAME_QUEUE,
+                                         event_lag_s=EVENT_LAG_S)
     ctx = ctx_of(app)
     sock = socket.socket()
     # Accepted sockets inherit a fixed send buffer (no autotuning up to megabytes), so a client that
@@ -251,7 +254,7 @@ def test_first_message_token_authenticates_a_viewer(live: ServerThread) -> None:
             return hello, await collect(ws, 0.5)
 
     hello, messages = asyncio.run(scenario())
-    assert (hello["user"], hello["role"], hello["protocol"]) == ("viewer1", "viewer", 1)
+    assert (hello["user"], hello["role"], hello["protocol"]) == ("viewer1", "viewer", 2)
     assert hello["frame_hz"] == 25.0 and "tension_meas_n" in hello["signals"]
     assert any(f["n"] > 0 and f["live"] for f in frames_of(messages))
 
@@ -399,9 +402,25 @@ def test_spike_shows_in_its_frame_max_and_hub_follows_the_source(live: ServerThr
 # --- fan-out -------------------------------------------------------------------------------------------
 
 
-def test_a_client_that_never_reads_is_dropped_and_others_keep_the_rate(live: ServerThread) -> None:
+def events_of(messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [m for m in messages if m["type"] == "event"]
+
+
+BURST = 1000
+
+
+def publish_jobs(st: ServerThread, n: int) -> None:
+    """``n`` job events on the app's bus, from another thread (as the job runner would)."""
+    bus = ctx_of(st.app).events
+    for i in range(n):
+        bus.publish("job", {"id": 1, "progress": i / n, "n": i})
+
+
+def test_a_client_that_never_reads_loses_frames_then_is_closed_when_too_slow_for_events(live: ServerThread) -> None:
+    """Frames may be dropped for a slow client, events never: it is closed once it leaves an event
+    unread for ``event_lag_s``; a client that keeps up gets every event of a burst and the frame rate."""
     hub = live.hub
-    dropped_before = hub.clients_dropped.value("slow")
+    dropped_before, frames_dropped_before = hub.clients_dropped.value("slow"), hub.frames_dropped.value()
 
     async def scenario() -> tuple[list[dict[str, Any]], float, tuple[int, str]]:
         fast, _ = await open_client(live)
@@ -412,52 +431,121 @@ def test_a_client_that_never_reads_is_dropped_and_others_keep_the_rate(live: Ser
         slow, _ = await open_client(live, sock=sock, max_queue=1, compression=None, ping_interval=None)
         messages: list[dict[str, Any]] = []
         t0 = time.monotonic()
+        while hub.frames_dropped.value() == frames_dropped_before and time.monotonic() - t0 < 60:
+            messages += await collect(fast, 0.25)
+        frames_dropped_after_s = time.monotonic() - t0
+        assert hub.clients_dropped.value("slow") == dropped_before, "frames alone never close a client"
+        messages += await collect(fast, 0.5)
+        await asyncio.to_thread(publish_jobs, live, BURST)
         while hub.clients_dropped.value("slow") == dropped_before and time.monotonic() - t0 < 60:
             messages += await collect(fast, 0.25)
-        dropped_after_s = time.monotonic() - t0
         messages += await collect(fast, 1.0)
         closed = await refused(slow)  # reads its backlog, then the close frame
         await fast.close()
-        return messages, dropped_after_s, closed
+        return messages, frames_dropped_after_s, closed
 
-    messages, dropped_after_s, (code, reason) = asyncio.run(scenario())
-    assert hub.clients_dropped.value("slow") == dropped_before + 1, f"not dropped within {dropped_after_s:.1f} s"
-    assert code == 1013 and "too slow" in reason
+    messages, frames_dropped_after_s, (code, reason) = asyncio.run(scenario())
+    assert hub.frames_dropped.value() > frames_dropped_before, f"no frame dropped in {frames_dropped_after_s:.1f} s"
+    assert hub.clients_dropped.value("slow") == dropped_before + 1
+    assert code == 1013 and reason == f"too slow for events: an event unread for more than {EVENT_LAG_S:g} s; reconnect"
     frames = frames_of(messages)
     assert rate_hz(frames) >= 20.0
-    assert all(b["seq"] == a["seq"] + 1 for a, b in itertools.pairwise(frames))  # none lost
+    assert all(b["seq"] == a["seq"] + 1 for a, b in itertools.pairwise(frames))  # the fast one lost none
+    events = events_of(messages)
+    assert [e["seq"] for e in events] == list(range(events[0]["seq"], events[0]["seq"] + len(events)))
+    jobs = [e["data"]["n"] for e in events if e["topic"] == "job"]
+    assert jobs == list(range(BURST)), "every event, in order"
+
+
+def test_a_slow_reader_gets_every_event_while_its_frames_are_thinned(live: ServerThread,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """A client reading 4 messages a second (a sixth of the frame rate) while an event a second comes:
+    its frames are thinned, its events all arrive, in order, with no gap in ``seq``."""
+    monkeypatch.setattr(live.hub, "event_lag_s", 10.0)  # the production limit (the module's hub has 1 s)
+
+    async def scenario() -> list[dict[str, Any]]:
+        sock = socket.socket()
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        sock.connect(("127.0.0.1", live.port))
+        ws, _ = await open_client(live, sock=sock, max_queue=1, compression=None, ping_interval=None)
+        got: list[dict[str, Any]] = []
+
+        def publish_slowly() -> None:
+            for _ in range(8):
+                publish_jobs(live, 1)
+                time.sleep(1.0)
+
+        publisher = asyncio.ensure_future(asyncio.to_thread(publish_slowly))
+        end = time.monotonic() + 9.0
+        while time.monotonic() < end:
+            got.append(json.loads(await asyncio.wait_for(ws.recv(), 10)))
+            await asyncio.sleep(0.25)
+        await publisher
+        while len([m for m in events_of(got) if m["topic"] == "job"]) < 8:
+            got.append(json.loads(await asyncio.wait_for(ws.recv(), 10)))  # then catches up: the socket
+        got += await collect(ws, 1.0)  # buffers held the oldest frames; the newest come after the gap
+        await ws.close()
+        return got
+
+    got = asyncio.run(scenario())
+    frames = frames_of(got)
+    gaps = sum(b["seq"] - a["seq"] - 1 for a, b in itertools.pairwise(frames))
+    assert gaps > 0, "frames were dropped for the slow reader"
+    events = events_of(got)
+    assert [e["seq"] for e in events] == list(range(1, len(events) + 1)), "events: no gap"
+    assert [e["data"]["n"] for e in events if e["topic"] == "job"] == [0] * 8
 
 
 # --- events and metrics -------------------------------------------------------------------------------
 
 
-def test_events_are_delivered_and_state_is_replayed_to_new_clients(live: ServerThread) -> None:
-    from control_core.errors import ConfigError
+def test_a_late_client_gets_the_line_state_and_the_standing_alarms_first(live: ServerThread) -> None:
+    ctx = ctx_of(live.app)
+    first = ctx.alarms.raise_alarm("tension_high", "Tension high: 1.62 N, limit 1.50 N")
+    second = ctx.alarms.raise_alarm("db_error", "Telemetry cannot be written to the database (disk I/O error)")
+    assert first is not None and second is not None
+    headers = {"Authorization": f"Bearer {live.tokens['operator']}"}
 
-    hub = live.hub
-    alarm = {"type": "alarm", "action": "raised", "id": 7, "kind": "yarn_break", "priority": "critical",
-             "message": "Yarn break detected: tension 0.02 N, expected 1.00 N", "run_id": 3}
-    state = {"type": "state", "state": "tripped", "previous": "running", "run_id": 3}
-
-    async def scenario() -> tuple[list[dict[str, Any]], dict[str, Any]]:
-        ws, _ = await open_client(live)
+    async def scenario() -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[dict[str, Any]]]:
+        ws, hello = await open_client(live)
+        assert hello["protocol"] == 2 and hello["topics"] == ["frames", "state", "alarm", "run", "job", "model"]
+        assert "never dropped" in hello["delivery"]["events"] and "may be dropped" in hello["delivery"]["frames"]
         async with ws:
-            await asyncio.to_thread(hub.publish_event, alarm)  # from another thread, as the supervisor may
-            hub.publish_event(state)
-            events = [m for m in await collect(ws, 0.5) if m["type"] == "event"]
-        late, _ = await open_client(live)
-        async with late:
-            first = json.loads(await asyncio.wait_for(late.recv(), 5))
-        return events, first
+            snapshot = [json.loads(await asyncio.wait_for(ws.recv(), 5)) for _ in range(3)]
+            async with httpx.AsyncClient(base_url=live.base, headers=headers) as http:
+                assert (await http.post(f"/api/v1/alarms/{first.id}/ack")).status_code == 200
+            after = events_of(await collect(ws, 0.5))
+            await ws.send(json.dumps({"subscribe": ["alarm"]}))
+            await ws.send(json.dumps({"subscribe": ["alarms"]}))
+            await ws.send("not json")
+            narrowed = await collect(ws, 0.5)
+            await ws.send(json.dumps({"subscribe": ["frames", "state", "alarm"]}))
+            widened = await collect(ws, 0.5)
+        for alarm in (first, second):
+            ctx.alarms.clear(alarm.id)
+        ctx.alarms.acknowledge(second.id, "tester", None)
+        return snapshot, after, narrowed + widened
 
-    events, first = asyncio.run(scenario())
-    assert [e["event"] for e in events] == [alarm, state]
-    assert events[1]["seq"] == events[0]["seq"] + 1 and events[0]["at"].endswith("Z")
-    assert first["type"] == "event" and first["event"] == state
-    with pytest.raises(ConfigError, match="type"):
-        hub.publish_event({"type": "bogus"})
-    with pytest.raises(ConfigError, match="kind"):
-        hub.publish_event({"type": "alarm", "message": "no kind"})
+    snapshot, after, later = asyncio.run(scenario())
+    assert [(m["type"], m["seq"], m["topic"]) for m in snapshot] == [("event", 1, "state"), ("event", 2, "alarm"),
+                                                                     ("event", 3, "alarm")]
+    state = snapshot[0]["data"]
+    assert (state["state"], state["cause"], state["previous"], state["run_id"]) == ("idle", "snapshot", None, None)
+    assert [(m["data"]["action"], m["data"]["id"], m["data"]["state"]) for m in snapshot[1:]] == [
+        ("snapshot", first.id, "active_unacked"), ("snapshot", second.id, "active_unacked")]
+    assert snapshot[0]["ts"].endswith("Z")
+    assert [(e["seq"], e["data"]["action"], e["data"]["id"], e["data"]["acked_by"]) for e in after] == [
+        (4, "acknowledged", first.id, "operator1")]
+    controls = [{k: v for k, v in m.items() if k != "_t"} for m in later if m["type"] in ("subscribed", "error")]
+    assert controls[0] == {"type": "subscribed", "topics": ["alarm"]}
+    assert controls[1]["type"] == "error" and "unknown topic 'alarms'" in controls[1]["detail"]
+    assert controls[2]["type"] == "error" and controls[3] == {"type": "subscribed",
+                                                              "topics": ["frames", "state", "alarm"]}
+    i = max(n for n, m in enumerate(later) if m["type"] == "subscribed")  # the second subscription
+    assert not frames_of(later[1:i]), "frames off while only alarm is subscribed"
+    (resent,) = events_of(later[i:])  # state added back: its snapshot again, numbered on
+    assert (resent["seq"], resent["topic"], resent["data"]["cause"]) == (5, "state", "snapshot")
+    assert frames_of(later[i:])
 
 
 def metric_values(text: str) -> dict[str, float]:

@@ -10,9 +10,18 @@ import numpy as np
 import pytest
 
 from backend.api.stream import origin_problem
-from backend.services.frames import SIGNALS, FrameBuilder, state_name, summarize, validate_event
+from backend.services.events import EventBus
+from backend.services.frames import (
+    SIGNALS,
+    FrameBuilder,
+    event_message,
+    parse_topics,
+    state_name,
+    summarize,
+    topic_list,
+)
 from backend.services.metrics import Registry
-from backend.services.stream import Outgoing, StreamHub
+from backend.services.stream import Outgoing, Snapshot, StreamHub
 from control_core.errors import ConfigError
 from control_core.runtime.telemetry import LineState, empty_records
 
@@ -54,12 +63,16 @@ def test_frame_builder_spans_the_records_since_the_last_frame() -> None:
     assert state_name(99) == "unknown_99"
 
 
-@pytest.mark.parametrize("event, match", [
-    ({"type": "trip"}, "type"), ({"kind": "x"}, "type"), ({"type": "state"}, "state"),
-    ({"type": "state", "state": ""}, "state"), ({"type": "alarm", "id": 1}, "kind")])
-def test_invalid_events_are_refused(event: dict[str, object], match: str) -> None:
-    with pytest.raises(ConfigError, match=match):
-        validate_event(event)
+def test_event_messages_and_topics() -> None:
+    text = event_message(3, "2026-01-01T00:00:00.000Z", "alarm", '{"id":1}')
+    assert json.loads(text) == {"type": "event", "seq": 3, "ts": "2026-01-01T00:00:00.000Z", "topic": "alarm",
+                                "data": {"id": 1}}
+    assert parse_topics(["alarm", "frames"]) == frozenset({"alarm", "frames"}) and parse_topics([]) == frozenset()
+    with pytest.raises(ConfigError, match="unknown topic 'trip': use frames, state, alarm, run, job, model"):
+        parse_topics(["alarm", "trip"])
+    with pytest.raises(ConfigError, match="list of topic names"):
+        parse_topics("alarm")
+    assert topic_list({"model", "frames", "state"}) == ["frames", "state", "model"]
 
 
 @pytest.mark.parametrize("origin, host, ok", [
@@ -85,24 +98,51 @@ def test_hub_settings_are_checked() -> None:
         StreamHub(lambda: None, lambda: 0, queue_messages=1)
 
 
-def test_a_full_queue_drops_that_client_only() -> None:
+def test_a_slow_client_loses_frames_not_events_and_is_closed_only_when_too_slow_for_events() -> None:
     async def scenario() -> None:
-        hub = StreamHub(lambda: None, lambda: 0, queue_messages=4)
+        bus = EventBus()
+        hub = StreamHub(lambda: None, lambda: 0, events=bus, queue_messages=4, event_queue_messages=10,
+                        event_lag_s=1.0)
         await hub.start()  # no worker: frames with n = 0 every 40 ms
         try:
             stuck, reader = hub.subscribe("stuck"), hub.subscribe("reader")
-            got = 0
-            deadline = asyncio.get_running_loop().time() + 0.6
-            while asyncio.get_running_loop().time() < deadline:
-                try:
-                    await asyncio.wait_for(reader.queue.get(), 0.1)
-                    got += 1
-                except TimeoutError:
-                    pass
-            assert stuck.dropped.is_set() and (stuck.close_code, stuck.queue.qsize()) == (1013, 4)
-            assert "too slow" in stuck.close_reason
-            assert not reader.dropped.is_set() and got >= 10
+            await hub.open(stuck)
+            await hub.open(reader)
+            got: list[Outgoing] = []
+
+            async def read_for(seconds: float) -> None:
+                loop = asyncio.get_running_loop()
+                end = loop.time() + seconds
+                while loop.time() < end:
+                    try:
+                        got.append(await asyncio.wait_for(reader.next(), 0.05))
+                    except TimeoutError:
+                        pass
+
+            await read_for(0.5)
+            assert not stuck.dropped.is_set() and stuck.frames_queued == 4 and stuck.frames_dropped >= 5
+            assert hub.frames_dropped.value() == stuck.frames_dropped
+            for i in range(10):  # as many events as it may hold: kept, in order, among its frames
+                bus.publish("job", {"n": i})
+            await read_for(0.2)
+            assert not stuck.dropped.is_set() and stuck.events_queued == 10
+            events = [json.loads(m.text) for m, _ in stuck.events]
+            assert [(e["seq"], e["data"]["n"]) for e in events] == [(i + 1, i) for i in range(10)]
+            bus.publish("job", {"n": 10})  # one more than it may leave unread
+            await read_for(0.2)
+            assert stuck.dropped.is_set() and stuck.close_code == 1013
+            assert stuck.close_reason == "too slow for events: more than 10 events unread; reconnect"
+            assert not reader.dropped.is_set() and sum(m.kind == "frame" for m in got) >= 15
+            seqs = [json.loads(m.text)["seq"] for m in got if m.kind == "event"]
+            assert seqs == list(range(1, 12)), "the reader got every event"
             assert hub.client_count == 1 and hub.clients_dropped.value("slow") == 1
+
+            late = hub.subscribe("late")  # reads nothing: its one event waits past event_lag_s
+            await hub.open(late)
+            bus.publish("model", {"id": 3})
+            await read_for(1.5)
+            assert late.close_reason == "too slow for events: an event unread for more than 1 s; reconnect"
+            assert not reader.dropped.is_set()
         finally:
             await hub.stop()
         assert reader.close_code == 1001  # shutdown closes the rest
@@ -110,16 +150,45 @@ def test_a_full_queue_drops_that_client_only() -> None:
     asyncio.run(scenario())
 
 
-def test_state_events_before_start_are_replayed() -> None:
-    async def scenario() -> Outgoing:
-        hub = StreamHub(lambda: None, lambda: 0, wall_clock=lambda: 0.0)
-        hub.publish_event({"type": "state", "state": "idle"})
-        return await hub.subscribe("late").queue.get()
+def test_the_snapshot_comes_first_and_events_published_meanwhile_follow_it_exactly_once() -> None:
+    """Events published while the snapshot is taken wait; the alarm events it already reflects (bus
+    ``seq`` ≤ its ``alarm_seq``) are not sent twice; every event is numbered for this client."""
+    bus = EventBus(clock=lambda: 0.0)
 
-    item = asyncio.run(scenario())
-    assert item.kind == "event" and item.is_state
-    assert json.loads(item.text) == {"type": "event", "seq": 1, "at": "1970-01-01T00:00:00.000Z",
-                                     "event": {"type": "state", "state": "idle"}}
+    def snapshot() -> Snapshot:  # runs on a worker thread, while the bus keeps publishing
+        bus.publish("alarm", {"action": "raised", "id": 1})  # bus seq 1: reflected below
+        cutoff = bus.last_seq
+        bus.publish("alarm", {"action": "acknowledged", "id": 1})  # seq 2: after the snapshot's reading
+        bus.publish("state", {"state": "running"})  # seq 3
+        return Snapshot({"state": "idle", "cause": "snapshot"}, [{"id": 1, "state": "active_unacked"}], cutoff)
+
+    async def scenario() -> list[dict[str, object]]:
+        hub = StreamHub(lambda: None, lambda: 0, events=bus, snapshot=snapshot)
+        await hub.start()
+        try:
+            client = hub.subscribe("late")
+            await hub.open(client)
+            await asyncio.sleep(0.05)  # the loop delivers what the bus handed it
+            messages = [json.loads(m.text) for m, _ in client.events]
+            await hub.set_topics(client, frozenset({"alarm"}))
+            bus.publish("state", {"state": "stopping"})  # not subscribed any more
+            bus.publish("alarm", {"action": "cleared", "id": 1})
+            await asyncio.sleep(0.05)
+            later = [json.loads(m.text) for m, _ in client.events][len(messages):]
+            return messages + later
+        finally:
+            await hub.stop()
+
+    got = asyncio.run(scenario())
+    assert [(m.get("seq"), m.get("topic"), m.get("data")) for m in got] == [
+        (1, "state", {"state": "idle", "cause": "snapshot"}),
+        (2, "alarm", {"action": "snapshot", "id": 1, "state": "active_unacked"}),
+        (3, "alarm", {"action": "acknowledged", "id": 1}),
+        (4, "state", {"state": "running"}),
+        (None, None, None),  # the "subscribed" confirmation
+        (5, "alarm", {"action": "cleared", "id": 1})]
+    assert got[4] == {"type": "subscribed", "topics": ["alarm"]}
+    assert all(m["ts"] == "1970-01-01T00:00:00.000Z" for m in got[2:4])
 
 
 def test_register_gauge_renders_and_survives_a_broken_gauge() -> None:
