@@ -219,8 +219,8 @@ class WorkerLineService:
             first = recipe.recipe.profile[0]
             self._setpoints = {"tension_n": first.tension_n, "line_speed_m_s": first.line_speed_m_s}
             self._cause = "start"
-            self._announce(f"start of {recipe.name} v{recipe.version} by {started_by} (run {run_id})")
             self._publish_run(run_id, "started")
+            self._announce(f"start of {recipe.name} v{recipe.version} by {started_by} (run {run_id})")
             return run_id
 
     def _undo_start(self, run_id: int, version_id: int, was_used: bool) -> None:

@@ -187,7 +187,7 @@ def test_a_killed_worker_trips_the_line_aborts_the_run_and_reset_starts_a_new_on
     assert np.all(np.diff(data["tick"]) == 1)
     alarm = active_alarm(s, "worker_lost", run_id)
     assert alarm["message"].startswith(f"Control worker lost (pid {before['pid']}): line stopped, run {run_id} "
-                                       "aborted") and alarm["priority"] == "critical"
+                                       "aborted") and alarm["priority"] == "urgent"
     assert "SIGKILL" in alarm["message"]
 
     assert s.post("/api/v1/line/start", {"recipe": "paper-fig9"}).status_code == 409
