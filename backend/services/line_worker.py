@@ -375,7 +375,8 @@ class WorkerLineService:
             with self.sessions() as session:
                 extent = history.extent(session, run_id) if run_id is not None else None
             values["evidence"] = trip_evidence(record.values, tick=record.tick, run_id=run_id,
-                                               origin_tick=extent.origin_tick if extent else None)
+                                               origin_tick=extent.origin_tick if extent else None,
+                                               code=snap.first_out_code)
         alarm = self.alarms.raise_alarm(kind, cause, values=values, run_id=run_id)
         if alarm is None:  # only condition alarms are ever skipped
             raise RuntimeError(f"the {kind} trip alarm was not raised")

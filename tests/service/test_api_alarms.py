@@ -4,6 +4,7 @@ requests (clear 4xx naming the field and the limit; nothing changed)."""
 
 from __future__ import annotations
 
+import asyncio
 import datetime as dt
 import time
 from collections.abc import Iterator
@@ -362,3 +363,39 @@ async def test_kpi_window_is_checked(client: httpx.AsyncClient, headers: Headers
                          ({"since": at(0).isoformat()}, "since")):
         r = await client.get("/api/v1/alarms/kpi", params=params, headers=v)
         assert r.status_code == 422 and r.json()["detail"][0]["field"] == name, (params, r.text)
+
+
+async def test_a_chattering_tension_is_held_to_one_alarm_by_the_delays_and_deadband(
+        client: httpx.AsyncClient, ctx: AppContext, headers: Headers, alarm_events: list[Event]) -> None:
+    """A tension swinging ±50 mN around its 1.5 N limit at 0.5 Hz, with ±5 mN noise, through the running
+    service's alarm sources (the default 0.5 s on-delay, 1 s off-delay, 5 % deadband): one alarm, which
+    clears when the tension comes back down; the bare comparison would have toggled dozens of times."""
+    import math
+
+    import numpy as np
+
+    from control_core.runtime.telemetry import LineState, empty_records
+
+    recipe = builtin_recipe("paper-fig8")
+    recipe = recipe.model_copy(update={"limits": recipe.limits.model_copy(update={"tension_high_n": 1.5})})
+    with ctx.sessions() as s:
+        run = Run(recipe_name="chatter", recipe_version=1, state="running", recipe_snapshot=recipe.model_dump(
+            mode="json"))
+        s.add(run)
+        s.commit()
+        run_id = run.id
+    t = np.arange(13_000) * 1e-3
+    x = 1.5 + 0.05 * np.sin(2 * math.pi * 0.5 * t) + np.random.default_rng(1).uniform(-0.005, 0.005, len(t))
+    x[10_000:] = 1.0
+    assert np.count_nonzero(np.diff(x[:10_000] > 1.5)) > 20
+    rec = empty_records(len(t))
+    rec["tick"] = np.arange(50_000, 50_000 + len(t))
+    rec["tension_est_n"], rec["state"], rec["run_id"] = x, int(LineState.RUNNING), run_id
+    for batch in np.split(rec, range(40, len(t), 40)):  # as the stream hub hands them over, 40 a frame
+        ctx.alarm_sources.offer(batch)
+    assert await asyncio.to_thread(ctx.alarm_sources.drain, 20.0)
+    r = await client.get("/api/v1/alarms", params={"state": "history", "kind": "tension_high", "run_id": run_id},
+                         headers=headers[Role.VIEWER])
+    (alarm,) = r.json()
+    assert alarm["state"] == "cleared_unacked" and alarm["message"].endswith(", limit 1.50 N")
+    assert actions(alarm_events, alarm["id"]) == ["raised", "cleared"]

@@ -159,6 +159,8 @@ def test_start_fault_trip_ack_reset_as_events_in_order_and_a_late_client_is_in_s
         assert monitor["band_low"] == pytest.approx(monitor["predicted_mean"] - monitor["threshold"], abs=1e-5)
         assert monitor["band_high"] == pytest.approx(monitor["predicted_mean"] + monitor["threshold"], abs=1e-5)
     assert evidence["monitor"]["tension_n"]["measured"] < 0.3 and evidence["tick"] == alarm["values"]["tick"]
+    assert evidence["detector"]["code"] == alarm["values"]["first_out_code"]
+    assert evidence["detector"]["channel"] == "tension", evidence["detector"]  # the web-break rule or the GPR
     ticks = window["tick"]
     assert evidence["tick"] in ticks and ticks == list(range(ticks[0], ticks[-1] + 1)), "the raw samples around it"
     assert window["state"][ticks.index(evidence["tick"])] == 4 and window["state"][0] == 2  # running, then tripped
@@ -183,15 +185,15 @@ def test_events_arrive_promptly_while_twenty_frame_clients_are_connected(server:
             sent = time.monotonic()  # latency: from sending the command to the event (HTTP round trip included)
             r = await call(s.post, "/api/v1/line/estop")
             assert r.status_code == 202, r.text
-            raised = await watcher.wait("e-stop alarm", lambda e: e["topic"] == "alarm" and e["data"]["action"] ==
-                                        "raised" and e["data"]["kind"] == "estop" and e["_t"] > sent)
+            raised = await watcher.wait("e-stop alarm", lambda e, t=sent: e["topic"] == "alarm" and e["data"][
+                "action"] == "raised" and e["data"]["kind"] == "estop" and e["_t"] > t)
             latencies.append(raised["_t"] - sent)
             published = dt.datetime.fromisoformat(raised["ts"]).timestamp()
             delivery.append(raised["_wall"] - published)
             assert (await call(s.post, f"/api/v1/alarms/{raised['data']['id']}/ack")).status_code == 200
             assert (await call(s.post, "/api/v1/line/reset")).status_code == 202
-            await watcher.wait("reset", lambda e: e["topic"] == "state" and e["data"]["cause"] == "reset"
-                               and e["_t"] > sent)
+            await watcher.wait("reset", lambda e, t=sent: e["topic"] == "state" and e["data"]["cause"] == "reset"
+                               and e["_t"] > t)
         elapsed = time.monotonic() - t0
         rates = []
         for v in viewers:

@@ -7,8 +7,11 @@ telemetry record (PAPER-NOTES "GPR fault monitor", ``control_core.monitor.detect
     Th_i = max(z·σ_i, floor_i)
     μ_i = y_i − e_i,  band = [μ_i − Th_i, μ_i + Th_i];  out of band ⇔ |e_i| > Th_i
 
-plus the telemetry query that returns the raw samples around the trip (1 s before to 0.5 s after; the
-run keeps 5 s of coast-down after a trip), so a run view can plot why it tripped.
+plus which detector fired first (``detector``: the first-out code, its cause — a GPR channel or one of
+the rules of ``control_core.monitor.detector`` — and the channel it watches; a rule can trip with every
+residual inside its band), and the telemetry query that returns the raw samples around the trip (1 s
+before to 0.5 s after; the run keeps 5 s of coast-down after a trip), so a run view can plot why it
+tripped.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from collections.abc import Mapping
 from typing import Any, Final
 
 from control_core import params as P
+from control_core.monitor.detector import CHANNEL, Cause
 
 CHANNELS: Final = {"tension_n": "tension_meas_n", "omega_u_rad_s": "omega_u_rad_s", "omega_r_rad_s": "omega_r_rad_s"}
 """Residual channel → the measured telemetry column it is a residual of."""
@@ -33,12 +37,25 @@ def _num(x: float | None, digits: int = 6) -> float | None:
     return round(x, digits) if x is not None and math.isfinite(x) else None
 
 
-def trip_evidence(values: Mapping[str, float], *, tick: int, run_id: int | None,
-                  origin_tick: int | None) -> dict[str, Any]:
-    """``{"tick", "monitor": {channel: {...}}, "window": {...} | None}`` (module docstring).
+def detector_cause(code: int | None) -> dict[str, Any]:
+    """``{"code", "cause", "channel"}`` of a first-out code: the detector's cause (e.g.
+    ``encoder_stopped_r`` on ``encoder_r``); None for the worker's runtime causes (the trip kind names
+    them)."""
+    try:
+        cause = Cause(code) if code is not None else None
+    except ValueError:
+        cause = None
+    if cause is None or cause is Cause.NONE:
+        return {"code": code, "cause": None, "channel": None}
+    return {"code": code, "cause": cause.name.lower(), "channel": CHANNEL.get(cause)}
 
-    ``values`` is the trip tick's telemetry record by column; ``origin_tick`` the run's first stored
-    tick (run time 0), without which there is no window to point at.
+
+def trip_evidence(values: Mapping[str, float], *, tick: int, run_id: int | None, origin_tick: int | None,
+                  code: int | None = None) -> dict[str, Any]:
+    """``{"tick", "detector", "monitor": {channel: {...}}, "window": {...} | None}`` (module docstring).
+
+    ``values`` is the trip tick's telemetry record by column; ``code`` the worker's first-out code;
+    ``origin_tick`` the run's first stored tick (run time 0), without which there is no window.
     """
     monitor: dict[str, Any] = {}
     for channel, column in CHANNELS.items():
@@ -58,4 +75,4 @@ def trip_evidence(values: Mapping[str, float], *, tick: int, run_id: int | None,
         window = {"t_s": round(t_s, 3), "from_s": lo, "to_s": hi,
                   "href": f"/api/v1/runs/{run_id}/telemetry?from_s={lo:g}&to_s={hi:g}&resolution=raw"
                           f"&columns={','.join(WINDOW_COLUMNS)}"}
-    return {"tick": tick, "monitor": monitor, "window": window}
+    return {"tick": tick, "detector": detector_cause(code), "monitor": monitor, "window": window}
