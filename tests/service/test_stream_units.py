@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 
@@ -114,10 +115,8 @@ def test_a_slow_client_loses_frames_not_events_and_is_closed_only_when_too_slow_
                 loop = asyncio.get_running_loop()
                 end = loop.time() + seconds
                 while loop.time() < end:
-                    try:
+                    with contextlib.suppress(TimeoutError):
                         got.append(await asyncio.wait_for(reader.next(), 0.05))
-                    except TimeoutError:
-                        pass
 
             await read_for(0.5)
             assert not stuck.dropped.is_set() and stuck.frames_queued == 4 and stuck.frames_dropped >= 5
