@@ -43,7 +43,8 @@ from backend.roles import Role
 from backend.services.auth import Principal
 from backend.services.frames import PROTOCOL_VERSION, SIGNALS, STREAM_TOPICS, parse_topics
 from backend.services.line_events import state_event_data
-from backend.services.stream import DEFAULT_QUEUE_MESSAGES, Snapshot, StreamClient, StreamHub
+from backend.services.stream import DEFAULT_QUEUE_MESSAGES, StreamHub
+from backend.services.stream_client import Snapshot, StreamClient
 from control_core.errors import ConfigError
 
 log = logging.getLogger(__name__)

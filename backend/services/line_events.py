@@ -16,7 +16,7 @@ reached by itself (``running``, ``profile_end`` — the profile ran out and the 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Final
 
 from backend.db.models import Run
 from backend.schemas.runs import RunSummary
@@ -34,6 +34,26 @@ def state_event_data(snap: LineSnapshot, *, previous: str | None, cause: str, de
             "trip": None if trip is None else {"kind": trip.kind, "cause": trip.cause,
                                                "at": trip.at.isoformat().replace("+00:00", "Z"), "code": trip.code},
             "worker_alive": snap.worker.alive}
+
+
+COMMAND_EFFECTS: Final = frozenset({("start", "starting"), ("start", "running"), ("stop", "stopping"),
+                                    ("reset", "idle")})
+"""(command, line state it leads to): a state event reaching one says the command caused it."""
+
+
+def state_cause(state: str, *, command: str | None, worker_cause: str | None, trip_kind: str | None) -> str:
+    """The ``cause`` of a state event for the line reaching ``state`` (module docstring): the trip's
+    kind, the pending ``command`` if this is its effect, else what the worker reached by itself
+    (``worker_cause`` is its cause text: ``completed`` or ``stopped`` at the end of a run)."""
+    if state == "tripped":
+        return trip_kind or "tripped"
+    if command is not None and (command, state) in COMMAND_EFFECTS:
+        return command
+    if state == "stopping":
+        return "profile_end" if worker_cause == "completed" else "stop"
+    if state == "idle":
+        return worker_cause if worker_cause in ("completed", "stopped") else "idle"
+    return state
 
 
 def run_event_data(run: Run, action: str) -> dict[str, Any]:

@@ -56,7 +56,7 @@ from backend.services.line import (
     TripInfo,
     WorkerHealth,
 )
-from backend.services.line_events import run_event_data, state_event_data
+from backend.services.line_events import run_event_data, state_cause, state_event_data
 from backend.services.line_models import ModelChoice, ensure_loaded, loaded_model_id
 from backend.services.recorder import Recorder
 from backend.services.supervisor import StatusChanged, Supervisor, SupervisorEvent, WorkerLost, WorkerUnavailableError
@@ -457,24 +457,16 @@ class WorkerLineService:
         """Publish a ``state`` event if the line state, as ``GET /line`` shows it, has changed since the
         last one (under the lock). ``worker_cause`` is the worker's cause text (``completed`` or
         ``stopped`` for the end of a run); ``run_id`` the run affected when the line has none now."""
-        snap = self.state()
+        snap, trip = self.state(), self._trip
         if snap.state == self._announced:
             return
-        name, command = snap.state, self._cause
-        if name == "tripped":
-            cause = self._trip.info.kind if self._trip is not None else "tripped"
-            detail = detail or (self._trip.info.cause if self._trip is not None else None)
-        elif command is not None and (command, name) in (("start", "starting"), ("start", "running"),
-                                                         ("stop", "stopping"), ("reset", "idle")):
-            cause = command
-            self._cause = None if name != "starting" else command
-        elif name == "stopping":
-            cause = "profile_end" if worker_cause == "completed" else "stop"
-        elif name == "idle":
-            cause = worker_cause if worker_cause in ("completed", "stopped") else "idle"
-        else:
-            cause = name
-        previous, self._announced = self._announced, name
+        cause = state_cause(snap.state, command=self._cause, worker_cause=worker_cause,
+                            trip_kind=trip.info.kind if trip else None)
+        if cause == self._cause and snap.state != "starting":
+            self._cause = None  # the command has had its effect ("start" lasts until running)
+        if trip is not None and snap.state == "tripped":
+            detail = detail or trip.info.cause
+        previous, self._announced = self._announced, snap.state
         self.events.publish("state", state_event_data(snap, previous=previous, cause=cause, detail=detail,
                                                       run_id=run_id))
 

@@ -42,24 +42,24 @@ leaves the newest record it read, with the Unix time it read it, in :attr:`Strea
 from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
 import json
 import logging
 import threading
 import time
-from collections.abc import Callable, Collection
-from dataclasses import dataclass, field
-from typing import Any, Final, Literal
+from collections.abc import Callable, Collection, Mapping
+from dataclasses import dataclass
+from typing import Any, Final
 
 import numpy as np
 
 from backend.services.events import Event, EventBus, iso_utc
-from backend.services.frames import STREAM_TOPICS, FrameBuilder, event_message
+from backend.services.frames import STREAM_TOPICS, FrameBuilder
 from backend.services.metrics import Counter, Registry
-from control_core.errors import ConfigError, SharedMemoryError
-from control_core.runtime.shm import RingReader, SegmentNames, StatusBlock, StatusSnapshot
-from control_core.runtime.telemetry import TELEMETRY_DTYPE
+from backend.services.ring_source import GenerationFn, NamesFn, RingSource
+from backend.services.stream_client import DEFAULT_EVENT_LAG_S, BusEvent, Outgoing, SnapshotFn, StreamClient
+from control_core.errors import ConfigError
+from control_core.runtime.shm import StatusSnapshot
 
 log = logging.getLogger(__name__)
 
@@ -70,32 +70,12 @@ DEFAULT_QUEUE_MESSAGES: Final = 64
 """Frames waiting per client (≈ 2.6 s at 25 Hz) before the oldest is dropped."""
 DEFAULT_EVENT_QUEUE_MESSAGES: Final = 10_000
 """Events waiting per client before the client is closed as too slow (a memory bound)."""
-DEFAULT_EVENT_LAG_S: Final = 10.0
-"""A client that leaves an event waiting this long is closed as too slow."""
 DRAIN_PERIOD_S: Final = 1e-3
-READ_MAX_RECORDS: Final = 4096
-RETRY_ATTACH_S: Final = 0.2
-STALE_PROBE_S: Final = 0.5
 CLOSE_TOO_SLOW: Final = 1013
 CLOSE_GOING_AWAY: Final = 1001
 
-NamesFn = Callable[[], SegmentNames | None]
-GenerationFn = Callable[[], int]
 FrameListener = Callable[[Mapping[str, object]], None]
 RecordObserver = Callable[[np.ndarray], None]
-
-
-@dataclass(frozen=True)
-class Snapshot:
-    """What a new client is told first: the line's ``state`` event data and the standing alarms'
-    records, current at bus ``seq`` ``alarm_seq`` (no later alarm event is reflected in them)."""
-
-    state: dict[str, Any]
-    alarms: list[dict[str, Any]]
-    alarm_seq: int
-
-
-SnapshotFn = Callable[[], Snapshot]
 
 
 @dataclass(frozen=True)
@@ -106,206 +86,6 @@ class LatestRecord:
     """One TELEMETRY_DTYPE record (a row of a fresh array the ring copied out; never shared memory)."""
     read_at_unix_s: float
     """Unix time [s] of the read (the record was published at most one drain period before)."""
-
-
-@dataclass(frozen=True)
-class Outgoing:
-    """One message for a client, already encoded."""
-
-    kind: Literal["frame", "event", "control"]
-    text: str
-
-
-@dataclass(frozen=True)
-class BusEvent:
-    """A bus event with its data encoded once for every client."""
-
-    seq: int
-    ts: str
-    topic: str
-    data_json: str
-
-
-@dataclass(eq=False)
-class StreamClient:
-    """One subscriber: its topics, its ordered queue and, if the hub dropped it, the close code and
-    reason. Everything here runs on the event loop."""
-
-    name: str
-    frame_limit: int
-    event_limit: int
-    event_lag_s: float = DEFAULT_EVENT_LAG_S
-    topics: frozenset[str] = frozenset(STREAM_TOPICS)
-    event_seq: int = 0
-    frames_dropped: int = 0
-    close_code: int | None = None
-    close_reason: str = ""
-    pending: bool = True
-    """Taking its snapshot: live events wait in ``backlog``, frames are not offered."""
-    backlog: list[BusEvent] = field(default_factory=list)
-    events: collections.deque[tuple[Outgoing, float]] = field(default_factory=collections.deque)
-    """Events and control messages waiting, in order, each with when it was queued (monotonic [s])."""
-    frames: collections.deque[Outgoing] = field(default_factory=collections.deque)
-    ready: asyncio.Event = field(default_factory=asyncio.Event)
-    dropped: asyncio.Event = field(default_factory=asyncio.Event)
-
-    def offer_frame(self, item: Outgoing) -> None:
-        """Queue a frame; with ``frame_limit`` frames waiting, the oldest waiting one is dropped."""
-        if self.pending or "frames" not in self.topics:
-            return
-        if len(self.frames) >= self.frame_limit:
-            self.frames.popleft()
-            self.frames_dropped += 1
-        self.frames.append(item)
-        self.ready.set()
-
-    def offer_event(self, event: BusEvent) -> None:
-        """Queue ``event`` if subscribed, numbered for this client (while pending: in the backlog)."""
-        if self.pending:
-            self.backlog.append(event)
-        elif event.topic in self.topics:
-            self.push_event(event.ts, event.topic, event.data_json)
-
-    def push_event(self, ts: str, topic: str, data_json: str) -> None:
-        self.event_seq += 1
-        self.events.append((Outgoing("event", event_message(self.event_seq, ts, topic, data_json)), time.monotonic()))
-        self.ready.set()
-
-    def push_control(self, message: dict[str, Any]) -> None:
-        self.events.append((Outgoing("control", json.dumps(message, separators=(",", ":"))), time.monotonic()))
-        self.ready.set()
-
-    @property
-    def frames_queued(self) -> int:
-        return len(self.frames)
-
-    @property
-    def events_queued(self) -> int:
-        return len(self.events)
-
-    def too_slow(self) -> str | None:
-        """Why this client cannot keep up with its events, or None while it does."""
-        if len(self.events) > self.event_limit:
-            return f"more than {self.event_limit} events unread"
-        if self.events and time.monotonic() - self.events[0][1] > self.event_lag_s:
-            return f"an event unread for more than {self.event_lag_s:g} s"
-        return None
-
-    async def next(self) -> Outgoing:
-        """The next message to send: the oldest waiting event, else the oldest waiting frame."""
-        while not self.events and not self.frames:
-            self.ready.clear()
-            await self.ready.wait()
-        return self.events.popleft()[0] if self.events else self.frames.popleft()
-
-
-class RingSource:
-    """The reader thread's handle on the live ring and status block: attach, re-attach, read.
-
-    Only the reader thread may call it. ``clock`` is a monotonic clock [s].
-    """
-
-    def __init__(self, get_names: NamesFn, get_generation: GenerationFn, clock: Callable[[], float]) -> None:
-        self._get_names, self._get_generation, self._clock = get_names, get_generation, clock
-        self._ring: RingReader | None = None
-        self._status: StatusBlock | None = None
-        self._names: SegmentNames | None = None
-        self._generation: int | None = None
-        self._retry_at = 0.0
-        self._last_data = 0.0
-        self._next_probe = 0.0
-        self._empty = np.zeros(0, TELEMETRY_DTYPE)
-
-    @property
-    def attached(self) -> bool:
-        return self._ring is not None
-
-    def read(self) -> tuple[np.ndarray, int]:
-        """New records and how many were lost since the last read (empty when not attached)."""
-        self._follow_source()
-        ring = self._ring
-        if ring is None:
-            return self._empty, 0
-        try:
-            records, skipped = ring.read_new(READ_MAX_RECORDS)
-        except SharedMemoryError as exc:
-            log.warning("live stream: ring %s unreadable (%s); re-attaching", ring.name, exc)
-            self.close()
-            return self._empty, 0
-        now = self._clock()
-        if len(records):
-            self._last_data = now
-        elif now - self._last_data > STALE_PROBE_S and now >= self._next_probe:
-            self._next_probe = now + STALE_PROBE_S
-            self._probe()
-        return records, skipped
-
-    def status(self) -> StatusSnapshot | None:
-        """A snapshot of the worker's status block, or None when there is none to read."""
-        if self._status is None and self._names is not None and self._ring is not None:
-            try:
-                self._status = StatusBlock.attach(self._names.status)
-            except SharedMemoryError:
-                return None
-        if self._status is None:
-            return None
-        try:
-            return self._status.snapshot(stuck_after_s=0.05)
-        except SharedMemoryError:
-            return None
-
-    def close(self) -> None:
-        for seg in (self._ring, self._status):
-            if seg is not None:
-                seg.close()
-        self._ring = self._status = None
-        self._retry_at = self._clock() + RETRY_ATTACH_S
-
-    def _follow_source(self) -> None:
-        names = self._get_names()
-        generation = self._get_generation()
-        if not isinstance(names, SegmentNames):
-            if self._ring is not None:
-                self.close()
-            self._names = None
-            return
-        if self._ring is not None and (generation != self._generation or names != self._names):
-            log.info("live stream: worker changed (generation %s → %s); re-attaching", self._generation, generation)
-            self.close()
-            self._retry_at = 0.0
-        if self._ring is None and self._clock() >= self._retry_at:
-            self._attach(names, generation)
-
-    def _attach(self, names: SegmentNames, generation: int) -> None:
-        try:
-            self._ring = RingReader.attach(names.ring, start="latest")
-        except SharedMemoryError:
-            self._retry_at = self._clock() + RETRY_ATTACH_S
-            return
-        self._names, self._generation = names, generation
-        self._last_data = self._clock()
-        log.info("live stream: attached to %s", names.ring)
-
-    def _probe(self) -> None:
-        """The ring has not moved for a while: is its segment gone, or replaced by a new worker's?"""
-        ring = self._ring
-        if ring is None:
-            return
-        try:
-            fresh = RingReader.attach(ring.name, start="latest")
-        except SharedMemoryError:
-            log.info("live stream: ring %s is gone; waiting for a worker", ring.name)
-            self.close()
-            return
-        if fresh.write_index == ring.write_index:  # the same segment, just quiet
-            fresh.close()
-            return
-        log.info("live stream: ring %s was replaced; switching to the new one", ring.name)
-        ring.close()
-        if self._status is not None:
-            self._status.close()
-            self._status = None
-        self._ring = fresh
 
 
 class StreamHub:

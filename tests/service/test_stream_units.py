@@ -22,7 +22,8 @@ from backend.services.frames import (
     topic_list,
 )
 from backend.services.metrics import Registry
-from backend.services.stream import Outgoing, Snapshot, StreamHub
+from backend.services.stream import StreamHub
+from backend.services.stream_client import Outgoing, Snapshot
 from control_core.errors import ConfigError
 from control_core.runtime.telemetry import LineState, empty_records
 

@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Final, Literal, get_args
 
-from sqlalchemy import Select, and_, func, not_, or_, select
+from sqlalchemy import ColumnElement, Select, and_, func, not_, or_, select
 from sqlalchemy.orm import Session
 
 from backend.db.models import Alarm
@@ -42,7 +42,7 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-def standing() -> Any:
+def standing() -> ColumnElement[bool]:
     """The alarms an operator must see (ISA-18.2 standing alarms): active or not yet acknowledged,
     and neither shelved nor out of service."""
     return and_(or_(Alarm.active.is_(True), Alarm.acknowledged.is_(False)), Alarm.shelved_until.is_(None),
