@@ -191,3 +191,9 @@ def test_roll_near_core_by_the_radius_estimate_and_the_line_speed() -> None:
     full = records(100, start_tick=400)
     full["radius_r_m"] = 0.0899
     assert ("rewinder_near_full", True) in kinds(mon.feed(full, limits_of))
+
+
+def test_driven_states_are_consecutive_codes() -> None:
+    from backend.services.alarming.conditions import DRIVEN
+
+    assert DRIVEN == tuple(range(DRIVEN[0], DRIVEN[-1] + 1))

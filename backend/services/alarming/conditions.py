@@ -47,6 +47,7 @@ from control_core.runtime.telemetry import LineState
 TICK_S: Final = P.CONTROL_DT_S
 RUNNING: Final = int(LineState.RUNNING)
 DRIVEN: Final = (int(LineState.STARTING), int(LineState.RUNNING), int(LineState.STOPPING))
+"""Consecutive codes (checked by a test)."""
 MIN_SPEED_M_S: Final = 0.01
 ROLLS: Final = ("unwinder", "rewinder")
 
@@ -105,6 +106,10 @@ def first_run_end(cond: np.ndarray, carry: int, need: int) -> tuple[int | None, 
     n = len(cond)
     if n == 0:
         return None, carry
+    if not cond.any():  # the usual case: nothing past its limit
+        return None, 0
+    if cond.all():
+        return (max(need - carry, 1) - 1, 0) if carry + n >= need else (None, carry + n)
     idx = np.arange(n)
     last_false = np.maximum.accumulate(np.where(cond, -1, idx))
     runs = idx - last_false + np.where(last_false < 0, carry, 0)
@@ -153,8 +158,9 @@ class Source:
     describe: Describe
 
 
-def _in(states: np.ndarray, watched: tuple[int, ...]) -> np.ndarray:
-    return np.isin(states, watched)
+def _driven(states: np.ndarray) -> np.ndarray:
+    """Starting, running or stopping (the codes 1–3)."""
+    return (states >= DRIVEN[0]) & (states <= DRIVEN[-1])
 
 
 class ConditionMonitor:
@@ -227,7 +233,7 @@ class ConditionMonitor:
 
     # --- the sources ------------------------------------------------------------------------------
     def _tension_high(self, r: np.ndarray, lim: RunLimits) -> tuple[np.ndarray, np.ndarray]:
-        x, watched = r["tension_est_n"], _in(r["state"], DRIVEN)
+        x, watched = r["tension_est_n"], _driven(r["state"])
         return watched & (x > lim.tension_high_n), ~watched | (x < lim.tension_high_n * (1 - self.deadband))
 
     def _tension_low(self, r: np.ndarray, lim: RunLimits) -> tuple[np.ndarray, np.ndarray]:
