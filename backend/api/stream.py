@@ -43,7 +43,7 @@ from backend.roles import Role
 from backend.services.auth import Principal
 from backend.services.frames import PROTOCOL_VERSION, SIGNALS, STREAM_TOPICS, parse_topics
 from backend.services.line_events import state_event_data
-from backend.services.stream import DEFAULT_QUEUE_MESSAGES, StreamHub
+from backend.services.stream import StreamHub
 from backend.services.stream_client import Snapshot, StreamClient
 from control_core.errors import ConfigError
 
@@ -282,7 +282,6 @@ async def start_stream_hub(app: FastAPI) -> StreamHub:
         supervisor = ctx.supervisor
         hub = StreamHub(lambda: supervisor.segment_names if supervisor is not None else None,
                         lambda: supervisor.generation if supervisor is not None else 0, registry=ctx.registry,
-                        queue_messages=DEFAULT_QUEUE_MESSAGES,
                         event_queue_messages=ctx.settings.stream_event_queue_messages,
                         event_lag_s=ctx.settings.stream_event_lag_s)
         app.state.stream_hub = hub
