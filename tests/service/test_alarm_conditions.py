@@ -196,4 +196,4 @@ def test_roll_near_core_by_the_radius_estimate_and_the_line_speed() -> None:
 def test_driven_states_are_consecutive_codes() -> None:
     from backend.services.alarming.conditions import DRIVEN
 
-    assert DRIVEN == tuple(range(DRIVEN[0], DRIVEN[-1] + 1))
+    assert tuple(range(DRIVEN[0], DRIVEN[-1] + 1)) == DRIVEN
