@@ -228,10 +228,13 @@ class StreamHub:
         await self._send_snapshot(client, {"state", "alarm"})
 
     async def set_topics(self, client: StreamClient, topics: frozenset[str]) -> None:
-        """Replace ``client``'s topics (confirmed with a ``subscribed`` message); a newly added
-        ``state`` or ``alarm`` topic gets a fresh snapshot of its own."""
+        """Replace ``client``'s topics (confirmed with a ``subscribed`` message, after which no frame
+        comes if ``frames`` is not among them); a newly added ``state`` or ``alarm`` topic gets a
+        fresh snapshot of its own."""
         added = (topics - client.topics) & {"state", "alarm"}
         client.topics = topics
+        if "frames" not in topics:
+            client.frames.clear()  # frames off: none still waiting goes out after the confirmation
         client.push_control({"type": "subscribed", "topics": [t for t in STREAM_TOPICS if t in topics]})
         if added:
             client.pending = True

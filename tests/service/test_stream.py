@@ -342,8 +342,8 @@ def test_a_late_client_gets_the_line_state_and_the_standing_alarms_first(live: S
     assert controls[1]["type"] == "error" and "unknown topic 'alarms'" in controls[1]["detail"]
     assert controls[2]["type"] == "error" and controls[3] == {"type": "subscribed",
                                                               "topics": ["frames", "state", "alarm"]}
-    i = max(n for n, m in enumerate(later) if m["type"] == "subscribed")  # the second subscription
-    assert not frames_of(later[1:i]), "frames off while only alarm is subscribed"
+    j, i = (n for n, m in enumerate(later) if m["type"] == "subscribed")  # the two confirmations
+    assert not frames_of(later[j:i]), "no frame after the confirmation while only alarm is subscribed"
     (resent,) = events_of(later[i:])  # state added back: its snapshot again, numbered on
     assert (resent["seq"], resent["topic"], resent["data"]["cause"]) == (5, "state", "snapshot")
     assert frames_of(later[i:])

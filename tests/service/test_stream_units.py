@@ -209,3 +209,21 @@ def test_register_gauge_renders_and_survives_a_broken_gauge() -> None:
         reg.register_gauge("r2r_recorder_lag_records", "again", lambda: 1.0)
     with pytest.raises(ValueError, match="invalid"):
         reg.register_gauge("r2r recorder", "bad name", lambda: 1.0)
+
+
+def test_frames_off_drops_the_frames_still_waiting() -> None:
+    async def scenario() -> list[str]:
+        hub = StreamHub(lambda: None, lambda: 0, queue_messages=8)
+        await hub.start()  # frames with n = 0 every 40 ms
+        try:
+            client = hub.subscribe("c")
+            await hub.open(client)
+            await asyncio.sleep(0.3)
+            assert client.frames_queued >= 3
+            await hub.set_topics(client, frozenset({"alarm"}))
+            await asyncio.sleep(0.2)
+            return [(await client.next()).kind for _ in range(client.events_queued + client.frames_queued)]
+        finally:
+            await hub.stop()
+
+    assert asyncio.run(scenario()) == ["control"]  # the confirmation, and no frame after it
