@@ -55,7 +55,9 @@ def worker() -> Iterator[SegmentNames]:
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory, worker: SegmentNames) -> Iterator[ServerThread]:
     with serve(tmp_path_factory.mktemp("stream") / "data", Source(names=worker)) as st:
-        wait_for(lambda: st.hub.live and st.hub.status is not None, "the hub to attach to the worker")
+        # attached, and the worker ticking (its segments exist before it has loaded its model and kernels)
+        wait_for(lambda: st.hub.live and st.hub.status is not None and st.hub.status.tick > 0,
+                 "the hub to attach to the ticking worker")
         yield st
 
 
