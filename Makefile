@@ -10,7 +10,7 @@ STAMP   = $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,plot]'
+	$(BIN)/pip install --quiet -e '.[test,plot,postgres]'
 	$(BIN)/python -m control_core.jit  # compile the numba tick kernels into their on-disk cache (~10 s, once)
 	touch $(STAMP)
 

@@ -31,6 +31,7 @@ from sqlalchemy.orm import Mapped, Mapper, mapped_column, relationship
 from backend.db.base import Base, utcnow
 from backend.roles import ROLE_VALUES
 
+DEFAULT_LINE_ID = "line-1"
 RUN_STATES = ("running", "completed", "stopped", "tripped", "aborted")
 ALARM_PRIORITIES = ("low", "medium", "high", "critical")
 JOB_STATES = ("queued", "running", "completed", "failed", "cancelled")
@@ -103,9 +104,12 @@ class RecipeVersion(Base):
 class Run(Base):
     __tablename__ = "runs"
     __table_args__ = (CheckConstraint(_in("state", RUN_STATES), name="state"),
-                      Index("ix_runs_started_at", "started_at"))
+                      Index("ix_runs_started_at", "started_at"),
+                      Index("ix_runs_line_id_started_at", "line_id", "started_at"))
 
     id: Mapped[int] = mapped_column(primary_key=True)
+    line_id: Mapped[str] = mapped_column(String(64), default=DEFAULT_LINE_ID, server_default=DEFAULT_LINE_ID,
+                                         doc="the line that ran it (R2R_LINE_ID): lines may share a database")
     recipe_version_id: Mapped[int | None] = mapped_column(
         ForeignKey("recipe_versions.id", ondelete="RESTRICT"))
     recipe_name: Mapped[str] = mapped_column(String(80))
@@ -122,18 +126,46 @@ class Run(Base):
 
 
 class TelemetryBlock(Base):
-    """``n`` consecutive ticks from ``first_tick``; ``data`` holds the compressed columns."""
+    """``n`` consecutive ticks from ``first_tick``; ``data`` holds the compressed columns
+    (``backend.services.historian.blocks``); the line is the run's."""
 
     __tablename__ = "telemetry_blocks"
-    __table_args__ = (UniqueConstraint("run_id", "first_tick"), CheckConstraint("n > 0", name="n"))
+    __table_args__ = (UniqueConstraint("run_id", "first_tick"), CheckConstraint("n > 0", name="n"),
+                      Index("ix_telemetry_blocks_t0_ms", "t0_ms"))
 
     id: Mapped[int] = mapped_column(primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
     first_tick: Mapped[int] = mapped_column(BigInteger)
     n: Mapped[int] = mapped_column(Integer)
     t0_s: Mapped[float] = mapped_column(Float, doc="run time of first_tick [s]")
+    t0_ms: Mapped[int | None] = mapped_column(BigInteger, doc="first_tick on the timeline [ms since the "
+                                              "Unix epoch]; None for blocks recorded before revision 0003")
     codec: Mapped[str] = mapped_column(String(32), doc="how data is encoded, e.g. zlib+f64 columns")
     columns: Mapped[list[Any]] = mapped_column(doc="column names, in the order they are packed")
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+class TelemetryTier(Base):
+    """A chunk of one summary tier of one stream (a run, or ``run_id`` 0: the idle line): the
+    summaries of the ``tier_ms`` buckets from ``first_ms`` (``backend.services.historian.tiers``)."""
+
+    __tablename__ = "telemetry_tiers"
+    __table_args__ = (UniqueConstraint("line_id", "tier_ms", "run_id", "first_ms"),
+                      Index("ix_telemetry_tiers_line_id_tier_ms_first_ms", "line_id", "tier_ms", "first_ms"),
+                      Index("ix_telemetry_tiers_run_id", "run_id"),
+                      CheckConstraint("n_buckets > 0", name="n_buckets"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    line_id: Mapped[str] = mapped_column(String(64))
+    tier_ms: Mapped[int] = mapped_column(Integer, doc="bucket width [ms]: 100, 1000 or 60000")
+    run_id: Mapped[int] = mapped_column(BigInteger, doc="the run (0: the idle line); no foreign key, the idle "
+                                        "stream has no run")
+    first_ms: Mapped[int] = mapped_column(BigInteger, doc="chunk start on the timeline [ms since the Unix epoch]")
+    last_ms: Mapped[int] = mapped_column(BigInteger, doc="time of the chunk's last sample [ms]")
+    tick_offset_ms: Mapped[int] = mapped_column(BigInteger, doc="timeline ms − worker tick for this stream")
+    n_buckets: Mapped[int] = mapped_column(Integer)
+    codec: Mapped[str] = mapped_column(String(32))
+    columns: Mapped[list[Any]] = mapped_column(doc="the summarised columns, in the order they are packed")
     data: Mapped[bytes] = mapped_column(LargeBinary)
 
 

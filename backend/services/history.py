@@ -1,19 +1,22 @@
 """Stored telemetry of a run: window queries, min/max downsampling, CSV, summary metrics.
 
-Reads what :mod:`backend.services.recorder` wrote (blocks of consecutive ticks, see its docstring).
-Time in a query is **run time**: ``t_s`` = seconds since the run's first recorded tick
-(``(tick - first_tick) · 1 ms``); ``tick`` is the worker's own tick counter.
+Reads what :mod:`backend.services.recorder` wrote: raw blocks of consecutive ticks and the summary
+tiers (``backend.services.historian``). Time in a query is **run time**: ``t_s`` = seconds since the
+run's first recorded tick (``(tick - first_tick) · 1 ms``); ``tick`` is the worker's own tick counter.
 
-Downsampling rule (``resolution=auto``, when the window holds more than ``max_points`` samples):
-the window's ``N`` samples, in tick order, are cut into ``nb = ceil(N / s)`` consecutive buckets of
-``s = ceil(N / (max_points // 2))`` samples (the last one may be shorter). Each bucket gives exactly
-two points. For every signal column independently, point ``2b`` is the bucket's minimum or maximum,
-whichever occurs first in time, and point ``2b + 1`` the other one (the first occurrence of each when
-values repeat; a NaN counts as the extreme, so missing data shows). ``tick`` and ``t_s`` at those two
-points are the bucket's first and last sample. So every spike of every column is in the answer, in
-time order, and at most ``max_points`` points come back. A window of at most ``max_points`` samples is
-returned as it is (every sample), as is any window with ``resolution=raw`` (at most
-:data:`RAW_MAX_SAMPLES` samples).
+Downsampling rule (``resolution=auto``, when the window spans more than ``max_points`` ticks): the
+window is cut into buckets of ``s`` ticks on a fixed grid (``[j·s, (j+1)·s)`` of the timeline,
+``historian.query``): ``s`` is the smallest whole number of buckets of the coarsest tier that keeps
+the count at ``max_points // 2`` or fewer. Each bucket with samples gives exactly two points. For
+every signal column independently, point ``2b`` is the bucket's minimum or maximum, whichever occurs
+first in time, and point ``2b + 1`` the other one (the first occurrence of each when values repeat;
+a NaN counts as the extreme, so missing data shows). ``tick`` and ``t_s`` at those two points are
+the bucket's first and last sample. The buckets come from the pre-computed tiers (exact min/max: the
+tiers keep them), the window's ends from finer tiers and raw samples — so every spike of every column
+is in the answer, in time order, and at most ``max_points`` points come back. A window whose samples
+number at most ``max_points`` is returned as it is (every sample), as is any window with
+``resolution=raw`` (at most :data:`RAW_MAX_SAMPLES` samples). Runs recorded before the tiers existed
+are bucketed the same way from their raw samples.
 """
 
 from __future__ import annotations
@@ -30,16 +33,19 @@ import numpy as np
 from sqlalchemy import Text, select, type_coerce
 from sqlalchemy.orm import Session, sessionmaker
 
-from backend.db.models import TelemetryBlock
+from backend.db.models import DEFAULT_LINE_ID, Run, TelemetryBlock, TelemetryTier
 from backend.errors import FieldError
-from backend.services.recorder import BLOCK_RECORDS, COLUMNS, DT_S, decode_columns
+from backend.services.historian import query, tiers
+from backend.services.historian.blocks import BLOCK_RECORDS, DT_S, decode_block
+from backend.services.historian.columns import COLUMNS
+from backend.services.historian.tiers import Buckets
 from control_core.runtime.telemetry import LineState
 
 RAW_MAX_SAMPLES: Final = 100_000
 """Most samples a ``resolution=raw`` window may hold (100 s at 1 kHz); CSV export has no limit."""
 MAX_POINTS_MIN: Final = 2
 MAX_POINTS_MAX: Final = 20_000
-OUTPUT_COLUMNS: Final[tuple[str, ...]] = tuple(name for name, _ in COLUMNS if name != "run_id")
+OUTPUT_COLUMNS: Final[tuple[str, ...]] = tuple(c.name for c in COLUMNS if c.name != "run_id")
 """Every stored column except ``run_id`` (constant within a run), ``tick`` and ``t_s`` first."""
 _ACTIVE_STATES: Final = (int(LineState.STARTING), int(LineState.RUNNING), int(LineState.STOPPING))
 
@@ -71,6 +77,8 @@ class Window:
     columns: dict[str, np.ndarray]
     samples: int
     bucket_samples: int
+    tier: str = "raw"
+    """Where the buckets came from: ``raw``, ``100ms``, ``1s`` or ``1min`` (the coarsest level read)."""
 
     @property
     def points(self) -> int:
@@ -78,15 +86,43 @@ class Window:
 
 
 def extent(session: Session, run_id: int) -> Extent | None:
-    """The run's stored tick range, or None if nothing is stored."""
+    """The run's stored tick range, or None if nothing is stored: from its raw blocks, or from its
+    finest tier when retention has removed the blocks (``origin_tick`` is then its first sample)."""
     first = session.execute(select(TelemetryBlock.first_tick, TelemetryBlock.t0_s)
                             .where(TelemetryBlock.run_id == run_id).order_by(TelemetryBlock.first_tick)
                             .limit(1)).first()
     if first is None:
-        return None
+        return _tier_extent(session, run_id)
     last = session.execute(select(TelemetryBlock.first_tick, TelemetryBlock.n).where(TelemetryBlock.run_id == run_id)
                            .order_by(TelemetryBlock.first_tick.desc()).limit(1)).one()
     return Extent(int(first[0]) - round(first[1] / DT_S), int(last[0]) + int(last[1]))
+
+
+def _tier_extent(session: Session, run_id: int) -> Extent | None:
+    line = line_of(session, run_id)
+    for width in tiers.TIERS_MS:
+        rows = [session.execute(select(TelemetryTier.first_ms, TelemetryTier.columns, TelemetryTier.data,
+                                       TelemetryTier.tick_offset_ms)
+                                .where((TelemetryTier.line_id == line) & (TelemetryTier.tier_ms == width)
+                                       & (TelemetryTier.run_id == run_id)).order_by(order).limit(1)).first()
+                for order in (TelemetryTier.first_ms, TelemetryTier.first_ms.desc())]
+        if rows[0] is None or rows[1] is None:
+            continue
+        a, b = (tiers.decode_chunk(r.data, int(r.first_ms), width, run_id, r.columns, ()) for r in rows)
+        offset = int(rows[0].tick_offset_ms)
+        return Extent(int(a.lo[0]) - offset, int(b.hi[-1]) - offset + 1)
+    return None
+
+
+def line_of(session: Session, run_id: int) -> str:
+    """The line that recorded ``run_id``."""
+    return session.scalar(select(Run.line_id).where(Run.id == run_id)) or DEFAULT_LINE_ID
+
+
+def tick_offset(session: Session, run_id: int) -> int | None:
+    """``timeline ms − tick`` of the run (None: recorded before the tiers existed, raw blocks only)."""
+    value = session.scalar(select(TelemetryTier.tick_offset_ms).where(TelemetryTier.run_id == run_id).limit(1))
+    return None if value is None else int(value)
 
 
 def parse_columns(spec: str | None) -> tuple[str, ...]:
@@ -127,15 +163,15 @@ def iter_blocks(session: Session, run_id: int, lo: int, hi: int, columns: Sequen
     """The window's samples block by block (tick order), ``t_s`` already in run time."""
     stored = [c for c in columns if c != "t_s"] + (["tick"] if "tick" not in columns else [])
     # ``columns`` as its JSON text: it is the same list in nearly every block, so parse it once
-    q = (select(TelemetryBlock.first_tick, TelemetryBlock.n, type_coerce(TelemetryBlock.columns, Text),
-                TelemetryBlock.data)
+    q = (select(TelemetryBlock.first_tick, TelemetryBlock.n, TelemetryBlock.codec,
+                type_coerce(TelemetryBlock.columns, Text), TelemetryBlock.data)
          .where((TelemetryBlock.run_id == run_id) & _overlapping(lo, hi)).order_by(TelemetryBlock.first_tick))
-    layouts: dict[str, list[list[str]]] = {}
-    for first, n, cols_json, data in session.execute(q).yield_per(64):
+    layouts: dict[str, list[list[Any]]] = {}
+    for first, n, codec_name, cols_json, data in session.execute(q).yield_per(64):
         cols = cols_json if not isinstance(cols_json, str) else layouts.get(cols_json)
         if cols is None:
             cols = layouts[cols_json] = json.loads(cols_json)
-        block = decode_columns(data, n, cols, stored)
+        block = decode_block(codec_name, data, n, cols, stored)
         a, b = max(lo, first) - first, min(hi, first + n) - first
         ticks = block["tick"][a:b]
         out: dict[str, np.ndarray] = {}
@@ -157,36 +193,6 @@ def load(session: Session, run_id: int, lo: int, hi: int, columns: Sequence[str]
     return {c: np.concatenate([p[c] for p in parts]) for c in columns}
 
 
-def _pairs(m: np.ndarray, time_like: bool) -> np.ndarray:
-    """Bucket rows of ``m`` (shape nb × s) → 2·nb points (see the module docstring)."""
-    out = np.empty(2 * m.shape[0], dtype=m.dtype)
-    if time_like:
-        out[0::2], out[1::2] = m[:, 0], m[:, -1]
-        return out
-    imin, imax = m.argmin(axis=1), m.argmax(axis=1)
-    rows = np.arange(m.shape[0])
-    out[0::2] = m[rows, np.minimum(imin, imax)]
-    out[1::2] = m[rows, np.maximum(imin, imax)]
-    return out
-
-
-def minmax(columns: dict[str, np.ndarray], max_points: int) -> tuple[dict[str, np.ndarray], int]:
-    """Downsample to at most ``max_points`` points by min/max per bucket; returns (columns, bucket size)."""
-    n = len(columns["tick"])
-    if n <= max_points:
-        return columns, 1
-    s = math.ceil(n / (max_points // 2))
-    full = (n // s) * s
-    out = {}
-    for name, col in columns.items():
-        time_like = name in ("tick", "t_s")
-        parts = [_pairs(col[:full].reshape(-1, s), time_like)]
-        if full < n:
-            parts.append(_pairs(col[full:].reshape(1, -1), time_like))
-        out[name] = np.concatenate(parts)
-    return out, s
-
-
 def window(session: Session, run_id: int, *, from_s: float, to_s: float | None, max_points: int,
            raw: bool, columns: Sequence[str]) -> Window:
     """The window as the telemetry endpoint serves it (WindowError for a raw window that is too big)."""
@@ -194,17 +200,48 @@ def window(session: Session, run_id: int, *, from_s: float, to_s: float | None, 
     if ext is None:
         return Window(load(session, run_id, 0, 0, columns, 0), 0, 1)
     lo, hi = tick_range(ext, from_s, to_s)
-    samples = count_samples(session, run_id, lo, hi)
-    if raw and samples > RAW_MAX_SAMPLES:
-        raise WindowError("to_s", f"the window from_s = {from_s} to to_s = {to_s} holds {samples} samples; "
-                          f"resolution=raw returns at most {RAW_MAX_SAMPLES} ({RAW_MAX_SAMPLES * DT_S:.0f} s): "
-                          "narrow the window or use resolution=auto with max_points", to_s,
-                          {"max_samples": RAW_MAX_SAMPLES})
-    cols = load(session, run_id, lo, hi, columns, ext.origin_tick)
     if raw:
-        return Window(cols, samples, 1)
-    reduced, bucket = minmax(cols, max_points)
-    return Window(reduced, samples, bucket)
+        samples = count_samples(session, run_id, lo, hi)
+        if samples > RAW_MAX_SAMPLES:
+            raise WindowError("to_s", f"the window from_s = {from_s} to to_s = {to_s} holds {samples} samples; "
+                              f"resolution=raw returns at most {RAW_MAX_SAMPLES} ({RAW_MAX_SAMPLES * DT_S:.0f} s): "
+                              "narrow the window or use resolution=auto with max_points", to_s,
+                              {"max_samples": RAW_MAX_SAMPLES})
+        return Window(load(session, run_id, lo, hi, columns, ext.origin_tick), samples, 1)
+    if hi - lo <= max_points:
+        cols = load(session, run_id, lo, hi, columns, ext.origin_tick)
+        return Window(cols, len(cols["tick"]), 1)
+    offset = tick_offset(session, run_id)
+    level, width = query.plan(hi - lo, max_points, coarsest=0 if offset is None else len(query.LEVELS) - 1)
+    if level == 0 and (samples := count_samples(session, run_id, lo, hi)) <= max_points:
+        return Window(load(session, run_id, lo, hi, columns, ext.origin_tick), samples, 1)
+    off = offset or 0
+    names = tuple(c for c in columns if c not in ("tick", "t_s"))
+
+    def raw_fetch(a_ms: int, b_ms: int) -> Buckets:
+        cols = load(session, run_id, a_ms - off, b_ms - off, ("tick", *names), ext.origin_tick)
+        values = np.stack([cols[n].astype(np.float64) for n in names], axis=1) if names else \
+            np.zeros((len(cols["tick"]), 0))
+        return Buckets.from_samples(cols["tick"].astype(np.int64) + off, values, run_id, names)
+
+    fetch = query.tier_fetch(session, line_of(session, run_id), names, run_id)
+    buckets = query.gather(query.collect(level, lo + off, hi + off, raw_fetch, fetch), names)
+    out, points = query.minmax_points(buckets, width)
+    ticks = query.pair(out.lo - off, out.hi - off)
+    result: dict[str, np.ndarray] = {}
+    for c in columns:
+        if c == "tick":
+            result[c] = ticks
+        elif c == "t_s":
+            result[c] = np.round((ticks - ext.origin_tick) * DT_S, 6)
+        else:
+            result[c] = points[c].astype(np.dtype(_DTYPES[c])) if c in _INTEGER else points[c]
+    samples = int(out.count.sum())
+    return Window(result, samples, width if width is not None else hi - lo, tiers.TIER_NAMES[query.LEVELS[level]])
+
+
+_DTYPES: Final = {c.name: c.dtype for c in COLUMNS}
+_INTEGER: Final = frozenset(c.name for c in COLUMNS if np.dtype(c.dtype).kind in "iu")
 
 
 def column_json(col: np.ndarray) -> str:

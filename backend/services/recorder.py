@@ -1,32 +1,27 @@
-"""The recorder: drains the worker's telemetry ring into SQLite at the full 1 kHz, losing nothing.
+"""The recorder: drains the worker's telemetry ring into the database at the full 1 kHz, losing nothing.
 
 A :class:`~control_core.runtime.shm.RingReader` on a thread of its own (the event loop never waits
-for it) reads every record, groups the records by ``run_id`` (records with ``run_id`` 0 belong to no
-run: they are live-only and not stored) and writes them as **blocks** into ``telemetry_blocks``.
+for it) reads every record and groups the records by ``run_id`` into **streams** (``run_id`` 0: the
+idle line between runs). Every record of a run goes into **raw blocks** (``telemetry_blocks``, see
+``backend.services.historian.blocks``: 1,000 ticks, columns at their resolution, one zstd frame);
+every record of every stream, idle included, into the **summary tiers** (``telemetry_tiers``:
+min/max/first/last/mean per 100 ms, 1 s and 1 min, ``backend.services.historian.tiers``), written in
+the same transaction as the blocks they summarise. So a run is kept sample for sample, and the line's
+whole shift — runs and the idle time between them — is kept at 10 Hz and coarser.
 
-Why blocks and not a row per sample: at 1 kHz a row per sample is 3.6 M rows an hour, each with its
-own rowid, B-tree entry in the ``(run_id, first_tick)`` index and per-row header, so the index and the
-write amplification dominate the data and a 10-minute window is a 600,000-row scan. A block holds up
-to :data:`BLOCK_RECORDS` consecutive ticks of one run, column-major and compressed, written with one
-INSERT and read back with one index range scan (≈ 2 blocks a second, 7,200 rows an hour).
+Blocks are cut on the tick grid (ticks ``k·1000 … k·1000+999``) and at every gap in the ticks; a
+block is written once its grid cell is complete, so a crash of the service loses at most the last
+second or so. A stream that stops receiving records (a run that ended) is written out after
+:data:`QUIET_S`. Times on the **timeline** (ms since the Unix epoch) are ``tick + offset_ms``, the
+offset estimated once per worker start from the wall clock when the first records are read.
 
-Block format (codec :data:`CODEC`, self-describing through the row's ``columns`` list of
-``[name, numpy dtype string]``): for each column in that order, the values viewed as unsigned
-integers of their width, **delta-coded** (``d[0] = u[0]``, ``d[i] = u[i] - u[i-1]`` modulo 2^bits),
-then **byte-shuffled** (all first bytes, all second bytes, ...), then zlib-compressed (level 6) as a
-stream of its own; the blob is ``uint32 C``, ``C × uint32`` stream lengths, the ``C`` streams. Lossless;
-the delta turns ticks, time and slowly varying signals into runs of equal bytes, the shuffle groups
-the exponent bytes of the noisy float columns, and one stream per column lets a query for two
-signals decompress two streams, not 26. The tick column is kept so a block checks itself; a block
-never spans a gap in the ticks.
-
-Durability: a run's pending records are written at least every :data:`FLUSH_INTERVAL_S`, so a
-crash of the service loses at most the last second. A lost worker's ring stays mapped here until
-its last records are drained, so a run keeps its telemetry up to the worker's death.
+A lost worker's ring stays mapped here until its last records are drained, so a run keeps its
+telemetry up to the worker's death.
 
 Problems are alarms, never crashes: records the reader lost to an overrun are counted and raise
-``recorder_lag``; a database error raises ``db_error``, the encoded blocks are kept in memory and
-retried with back-off while the ring keeps being drained (up to :data:`MAX_UNWRITTEN_RECORDS`).
+``recorder_lag``; a database error raises ``db_error``, the encoded blocks (and the tier chunks) are
+kept in memory and retried with back-off while the ring keeps being drained (up to
+:data:`MAX_UNWRITTEN_RECORDS`).
 """
 
 from __future__ import annotations
@@ -34,143 +29,39 @@ from __future__ import annotations
 import logging
 import threading
 import time
-import zlib
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Final, Protocol
 
 import numpy as np
-from sqlalchemy import func, insert, select
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from backend.db.models import TelemetryBlock
-from control_core import params as P
+from backend.db.models import DEFAULT_LINE_ID
+from backend.services.historian.blocks import BLOCK_RECORDS, DT_S, Block, make_blocks
+from backend.services.historian.builder import StreamTiers
+from backend.services.historian.store import HistorianWriter
 from control_core.errors import SharedMemoryError
 from control_core.runtime.shm import RingReader, SegmentNames
-from control_core.runtime.telemetry import TELEMETRY_DTYPE, LineState
+from control_core.runtime.telemetry import LineState
 
 log = logging.getLogger(__name__)
 
-CODEC: Final = "zlib6-columns+delta+shuffle/v1"
-BLOCK_RECORDS: Final = 1000
-"""Most records in one block (a block is also cut at every flush and at every gap in the ticks)."""
-FLUSH_INTERVAL_S: Final = 0.5
-"""Pending records of a run are written once the oldest is this old (a crash loses ≤ 1 s)."""
+QUIET_S: Final = 0.3
+"""A stream with pending records and none new for this long is written out (a run that ended)."""
+MAX_AGE_S: Final = 1.5
+"""Pending records older than this are written even if their grid cell is not complete."""
 POLL_S: Final = 0.02
 READ_MAX: Final = 8192
 MAX_UNWRITTEN_RECORDS: Final = 600_000
 """Blocks kept in memory while the database refuses writes (10 min at 1 kHz); older ones are dropped."""
 RETRY_S: Final = (0.5, 1.0, 2.0, 5.0)
 LAG_ALARM_EVERY_S: Final = 60.0
-DT_S: Final = P.CONTROL_DT_S
-COLUMNS: Final[tuple[tuple[str, str], ...]] = tuple(
-    (name, TELEMETRY_DTYPE.fields[name][0].str) for name in TELEMETRY_DTYPE.names or ())  # type: ignore[index]
-_UINT: Final = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
-
-
-# --- the block codec ------------------------------------------------------------------------------
-
-
-def encode_columns(records: np.ndarray) -> bytes:
-    """``records`` (TELEMETRY_DTYPE, 1-d) → the compressed block payload described in the module doc."""
-    n = len(records)
-    streams = []
-    for name, _ in COLUMNS:
-        col = np.ascontiguousarray(records[name])
-        u = col.view(_UINT[col.dtype.itemsize])
-        d = np.empty_like(u)
-        d[:1] = u[:1]
-        np.subtract(u[1:], u[:-1], out=d[1:])  # unsigned: wraps modulo 2^bits, exactly reversible
-        streams.append(zlib.compress(d.view(np.uint8).reshape(n, col.dtype.itemsize).T.tobytes(), 6))
-    header = np.array([len(streams), *map(len, streams)], dtype="<u4").tobytes()
-    return header + b"".join(streams)
-
-
-def decode_columns(data: bytes, n: int, columns: Sequence[Sequence[str]],
-                   wanted: Iterable[str] | None = None) -> dict[str, np.ndarray]:
-    """Inverse of :func:`encode_columns` for a block of ``n`` records; only the ``wanted`` columns
-    (default all) are decompressed. Columns the block does not hold are absent from the result."""
-    count = int(np.frombuffer(data, dtype="<u4", count=1)[0])
-    if count != len(columns):
-        raise ValueError(f"telemetry block holds {count} column streams, its header names {len(columns)}")
-    lengths = np.frombuffer(data, dtype="<u4", count=count, offset=4).tolist()
-    want = None if wanted is None else set(wanted)
-    out: dict[str, np.ndarray] = {}
-    offset = 4 * (count + 1)
-    for (name, dtype_str), size in zip(columns, lengths, strict=True):
-        if want is None or name in want:
-            dtype = np.dtype(dtype_str)
-            raw = zlib.decompress(data[offset:offset + size])
-            if len(raw) != n * dtype.itemsize:
-                raise ValueError(f"telemetry block column {name}: {len(raw)} bytes for {n} × {dtype_str}")
-            shuffled = np.frombuffer(raw, dtype=np.uint8).reshape(dtype.itemsize, n)
-            d = shuffled.T.copy().view(_UINT[dtype.itemsize]).ravel()
-            out[name] = np.cumsum(d, dtype=d.dtype).view(dtype)
-        offset += size
-    return out
-
-
-@dataclass(frozen=True)
-class Block:
-    """One encoded block, ready to insert."""
-
-    run_id: int
-    first_tick: int
-    n: int
-    t0_s: float
-    data: bytes
-
-    def row(self) -> dict[str, Any]:
-        return {"run_id": self.run_id, "first_tick": self.first_tick, "n": self.n, "t0_s": self.t0_s,
-                "codec": CODEC, "columns": [list(c) for c in COLUMNS], "data": self.data}
-
-
-def make_blocks(run_id: int, records: np.ndarray, origin_tick: int,
-                block_records: int = BLOCK_RECORDS) -> list[Block]:
-    """Cut one run's records (in tick order) into contiguous blocks of at most ``block_records``.
-
-    ``origin_tick`` is the run's first tick: a block's ``t0_s`` is ``(first_tick - origin_tick) · dt``.
-    """
-    if len(records) == 0:
-        return []
-    ticks = records["tick"]
-    cuts = np.flatnonzero(np.diff(ticks) != 1) + 1
-    blocks = []
-    for seg in np.split(records, cuts):
-        for start in range(0, len(seg), block_records):
-            part = seg[start:start + block_records]
-            first = int(part["tick"][0])
-            blocks.append(Block(run_id, first, len(part), (first - origin_tick) * DT_S, encode_columns(part)))
-    return blocks
-
-
-class BlockWriter:
-    """The recorder's database side: insert blocks, find a run's tick origin (the benchmark uses it too)."""
-
-    def __init__(self, sessions: sessionmaker[Session]) -> None:
-        self.sessions = sessions
-
-    def write(self, blocks: Sequence[Block]) -> None:
-        """Insert ``blocks`` in one transaction (all or nothing)."""
-        if not blocks:
-            return
-        with self.sessions() as session:
-            session.execute(insert(TelemetryBlock), [b.row() for b in blocks])
-            session.commit()
-
-    def origin_tick(self, run_id: int) -> int | None:
-        """The first tick of ``run_id`` as already stored, or None if nothing is stored yet."""
-        with self.sessions() as session:
-            first = session.execute(select(TelemetryBlock.first_tick, TelemetryBlock.t0_s)
-                                    .where(TelemetryBlock.run_id == run_id)
-                                    .order_by(TelemetryBlock.first_tick).limit(1)).first()
-        return None if first is None else int(first[0]) - round(first[1] / DT_S)
-
-    def stored_records(self, run_id: int) -> int:
-        with self.sessions() as session:
-            return int(session.scalar(select(func.coalesce(func.sum(TelemetryBlock.n), 0))
-                                      .where(TelemetryBlock.run_id == run_id)) or 0)
+STREAM_FORGET_S: Final = 10.0
+"""A stream with nothing new for this long is dropped from memory (its tiers are in the database)."""
+BlockWriter = HistorianWriter
+"""The recorder's database side (the benchmark and tests write blocks through it too)."""
+__all__ = ["BLOCK_RECORDS", "DT_S", "Block", "BlockWriter", "Recorder", "RecorderStats", "make_blocks"]
 
 
 # --- the recorder ---------------------------------------------------------------------------------
@@ -223,6 +114,9 @@ class _RunBuffer:
     chunks: list[np.ndarray] = field(default_factory=list)
     n: int = 0
     since: float = 0.0
+    """When the oldest pending record was read [monotonic s]."""
+    touched: float = 0.0
+    """When the newest one was read."""
 
 
 @dataclass(frozen=True)
@@ -238,8 +132,10 @@ class Recorder:
     """Ring → SQLite on a thread of its own; see the module docstring."""
 
     def __init__(self, sessions: sessionmaker[Session], source: RingSource, *,
-                 on_alarm: AlarmSink | None = None, on_clear: ClearSink | None = None) -> None:
-        self.writer = BlockWriter(sessions)
+                 on_alarm: AlarmSink | None = None, on_clear: ClearSink | None = None,
+                 line_id: str = DEFAULT_LINE_ID) -> None:
+        self.writer = HistorianWriter(sessions, line_id)
+        self.line_id = line_id
         self.source = source
         self.on_alarm = on_alarm
         self.on_clear = on_clear
@@ -248,6 +144,11 @@ class Recorder:
         self._finished_gen = 0
         self._buffers: dict[int, _RunBuffer] = {}
         self._origins: dict[int, int] = {}
+        self._streams: dict[int, StreamTiers] = {}
+        self._dirty: set[int] = set()
+        self._stream_seen: dict[int, float] = {}
+        self._offset_ms: int | None = None
+        self._last_ms = -1
         self._unwritten: list[Block] = []
         self._retry_at = 0.0
         self._retries = 0
@@ -330,7 +231,8 @@ class Recorder:
                 t_rate, n_rate = now, 0
             with self._cond:
                 if req > self._flush_done:
-                    self._flush_done, self._flush_ok = req, not self._unwritten and not self._buffers
+                    self._flush_done, self._flush_ok = req, not self._unwritten and not self._buffers \
+                        and not self._dirty
                     self._cond.notify_all()
                 if stop:
                     break
@@ -338,7 +240,7 @@ class Recorder:
                     self._cond.wait(POLL_S)
         self._close_reader()
         with self._cond:
-            self._flush_done, self._flush_ok = self._flush_req, not self._unwritten
+            self._flush_done, self._flush_ok = self._flush_req, not self._unwritten and not self._dirty
             self._cond.notify_all()
 
     def _follow_source(self) -> None:
@@ -349,6 +251,9 @@ class Recorder:
             self._flush(force=True)
             self._close_reader()
             self._finished_gen = self._gen
+            if not self._dirty:  # the next worker counts ticks from 0: new timeline offset, new streams
+                self._streams.clear()
+            self._offset_ms = None
         if self._reader is None and alive and gen != self._finished_gen:
             names = self.source.segment_names
             if names is None:
@@ -393,15 +298,26 @@ class Recorder:
                 k: float(r[k]) for k in ("t_s", "tension_meas_n", "tension_ref_n", "tension_est_n", "omega_u_rad_s",
                                          "omega_r_rad_s", "line_speed_ref_m_s", "radius_u_m", "radius_r_m")})
         self._prev_state = int(states[-1])
+        if self._offset_ms is None:
+            self._offset_ms = self._timeline_offset(int(records["tick"][0]), int(records["tick"][-1]))
         run_ids = records["run_id"]
         now = time.monotonic()
-        for rid in np.unique(run_ids[run_ids != 0]):
+        for rid in np.unique(run_ids):
             part = records[run_ids == rid]
             buf = self._buffers.setdefault(int(rid), _RunBuffer(since=now))
             if buf.n == 0:
                 buf.since = now
+            buf.touched = now
             buf.chunks.append(part)
             buf.n += len(part)
+
+    def _timeline_offset(self, first_tick: int, last_tick: int) -> int:
+        """``offset_ms`` with ``tick + offset_ms`` ≈ now in ms since the Unix epoch for the newest tick
+        read, never before a time already recorded (the timeline only moves forward)."""
+        offset = round(time.time() * 1000) - last_tick
+        if first_tick + offset <= self._last_ms:
+            offset = self._last_ms + 1 - first_tick
+        return offset
 
     def _overrun(self, skipped: int) -> None:
         self._skipped += skipped
@@ -415,14 +331,44 @@ class Recorder:
 
     def _flush(self, *, force: bool) -> None:
         now = time.monotonic()
-        ready = [rid for rid, b in self._buffers.items()
-                 if b.n and (force or b.n >= BLOCK_RECORDS or now - b.since >= FLUSH_INTERVAL_S)]
-        for rid in ready:
-            buf = self._buffers.pop(rid)
-            records = np.concatenate(buf.chunks)
-            self._unwritten.extend(make_blocks(rid, records, self._origin(rid, int(records["tick"][0]))))
-        if self._unwritten and (force or now >= self._retry_at):
+        for rid in list(self._buffers):
+            buf = self._buffers[rid]
+            if not buf.n:
+                continue
+            records = np.concatenate(buf.chunks) if len(buf.chunks) > 1 else buf.chunks[0]
+            if force or now - buf.touched >= QUIET_S or now - buf.since >= MAX_AGE_S:
+                ready, rest = records, records[:0]
+            else:  # whole cells of the tick grid only: the rest waits for its cell to fill
+                boundary = (int(records["tick"][-1]) // BLOCK_RECORDS) * BLOCK_RECORDS
+                cut = int(np.searchsorted(records["tick"], boundary))
+                ready, rest = records[:cut], records[cut:]
+            if len(ready) == 0:
+                continue
+            if len(rest):
+                self._buffers[rid] = _RunBuffer([rest], len(rest), since=now, touched=buf.touched)
+            else:
+                del self._buffers[rid]
+            self._take_ready(rid, ready)
+        if (self._unwritten or self._dirty) and (force or now >= self._retry_at):
             self._write()
+        for rid in [r for r, seen in self._stream_seen.items() if now - seen > STREAM_FORGET_S]:
+            if rid not in self._dirty:
+                self._streams.pop(rid, None)
+                del self._stream_seen[rid]
+
+    def _take_ready(self, rid: int, records: np.ndarray) -> None:
+        """Records due for writing: into raw blocks (runs only) and into the stream's tiers."""
+        offset = self._offset_ms if self._offset_ms is not None else 0
+        if rid != 0:
+            self._unwritten.extend(make_blocks(rid, records, self._origin(rid, int(records["tick"][0])),
+                                               offset_ms=offset))
+        stream = self._streams.get(rid)
+        if stream is None or stream.offset_ms != offset:
+            stream = self._streams[rid] = StreamTiers(rid, offset)
+        stream.add(records)
+        self._last_ms = max(self._last_ms, stream.last_ms)
+        self._dirty.add(rid)
+        self._stream_seen[rid] = time.monotonic()
 
     def _origin(self, run_id: int, first_seen: int) -> int:
         origin = self._origins.get(run_id)
@@ -436,13 +382,18 @@ class Recorder:
 
     def _write(self) -> None:
         blocks = self._unwritten
+        streams = [self._streams[rid] for rid in sorted(self._dirty) if rid in self._streams]
+        chunks = [c for stream in streams for c in stream.pending()]
         t0 = time.perf_counter()
         try:
-            self.writer.write(blocks)
+            stored = self.writer.write(blocks, chunks)
         except IntegrityError as exc:  # never retried: it would fail forever (e.g. the run row is gone)
             self._count_error(exc)
             self._dropped += sum(b.n for b in blocks)
             self._unwritten = []
+            for stream in streams:
+                stream.finished = []
+            self._dirty.clear()
             return
         except SQLAlchemyError as exc:
             self._count_error(exc)
@@ -454,6 +405,9 @@ class Recorder:
                 self._dropped += lost.n
                 excess -= lost.n
             return
+        for stream in streams:
+            stream.written({(w, f): b for (rid, w, f), b in stored.items() if rid == stream.run_id})
+        self._dirty.clear()
         self._last_write_ms = (time.perf_counter() - t0) * 1e3
         self._last_flush = time.monotonic()
         self._stored_records += sum(b.n for b in blocks)

@@ -16,7 +16,11 @@ from backend.db.models import Run
 from backend.db.session import make_engine, make_sessionmaker
 from backend.services import history
 from backend.services.line_worker import trip_kind
-from backend.services.recorder import BlockWriter, decode_columns, encode_columns, make_blocks
+from backend.services.historian import legacy
+from backend.services.historian.blocks import COLUMNS_JSON, decode_block, encode_block
+from backend.services.historian.codec import CODEC
+from backend.services.historian.columns import COLUMNS, error_bound
+from backend.services.recorder import BlockWriter, make_blocks
 from control_core.runtime.telemetry import TELEMETRY_DTYPE, LineState, empty_records
 
 
@@ -35,16 +39,50 @@ def records(first_tick: int, n: int, run_id: int = 1, seed: int = 0) -> np.ndarr
 
 
 @settings(max_examples=25, deadline=None)
-@given(n=st.integers(1, 1500), seed=st.integers(0, 2**31))
-def test_blocks_round_trip_every_column_bit_for_bit(n: int, seed: int) -> None:
-    r = records(10_000, n, seed=seed)
+@given(n=st.integers(1, 1500), seed=st.integers(0, 2**31), first=st.integers(0, 2**40))
+def test_blocks_round_trip_each_column_within_its_stated_error_bound(n: int, seed: int, first: int) -> None:
+    rng = np.random.default_rng(seed)
+    r = records(first, n, seed=seed)
     r["tension_true_n"][::7] = np.nan
-    r["omega_u_rad_s"] = np.random.default_rng(seed).uniform(-1e300, 1e300, n)
+    r["tension_est_n"][::11] = np.inf
+    r["omega_u_rad_s"] = rng.uniform(-1e300, 1e300, n)  # off the grid's range: kept verbatim
+    r["tension_meas_n"] = np.floor(rng.normal(1.0, 0.05, n) / error_bound(COLUMNS[2]) / 2 + 0.5) \
+        * error_bound(COLUMNS[2]) * 2  # on the ADC grid, as the load cell publishes it
+    r["tau_r_n_m"] = rng.uniform(-0.96, 0.96, n)
+    r["fault_bits"] = rng.integers(0, 2**32, n, dtype=np.uint32)
+    r["lateness_us"] = rng.exponential(30.0, n)
+    back = decode_block(CODEC, encode_block(r), n, COLUMNS_JSON)
+    for spec in COLUMNS:
+        x, y = r[spec.name], back[spec.name]
+        assert y.dtype == x.dtype, spec.name
+        with np.errstate(invalid="ignore", over="ignore"):
+            off_grid = ~(np.abs(x.astype(np.float64) / (spec.quantum or 1.0)) < 2.0**50) if x.dtype.kind == "f" \
+                else np.zeros(n, bool)
+        assert x[off_grid].tobytes() == y[off_grid].tobytes(), f"{spec.name}: exceptions come back bit for bit"
+        if spec.quantum is None or spec.name == "tension_meas_n":
+            assert x.tobytes() == y.tobytes(), f"{spec.name} is lossless"
+        else:
+            err = np.abs(x[~off_grid].astype(np.float64) - y[~off_grid])
+            f32 = np.abs(x[~off_grid]).astype(np.float64) * 2.0**-24 if x.dtype == np.float32 else 0.0
+            assert np.all(err <= error_bound(spec) * (1 + 1e-9) + f32), spec.name
+
+
+def test_blocks_of_the_first_codec_are_still_read(sessions: sessionmaker[Session]) -> None:
+    from backend.db.models import TelemetryBlock
+
+    r = records(0, 700)
     cols = [[name, TELEMETRY_DTYPE.fields[name][0].str] for name in TELEMETRY_DTYPE.names]  # type: ignore[index]
-    back = decode_columns(encode_columns(r), n, cols)
-    for name in TELEMETRY_DTYPE.names or ():
-        assert back[name].dtype == r[name].dtype
-        assert back[name].tobytes() == np.ascontiguousarray(r[name]).tobytes(), name
+    with sessions() as s:
+        s.add(TelemetryBlock(run_id=1, first_tick=0, n=700, t0_s=0.0, codec=legacy.CODEC, columns=cols,
+                             data=legacy.encode_columns(r)))
+        s.commit()
+        back = history.load(s, 1, 0, 700, ("tick", "tension_meas_n", "compute_us"), 0)
+        w = history.window(s, 1, from_s=0.0, to_s=None, max_points=100, raw=False,
+                           columns=history.parse_columns("tension_meas_n"))
+    assert back["tension_meas_n"].tobytes() == r["tension_meas_n"].tobytes()
+    assert back["compute_us"].tobytes() == r["compute_us"].tobytes()
+    assert w.samples == 700 and w.tier == "raw" and w.bucket_samples == 15 and w.points == 2 * 47  # ⌈700 / 49⌉
+    assert w.columns["tension_meas_n"].max() == r["tension_meas_n"].max()
 
 
 def test_blocks_never_span_a_gap_and_hold_at_most_1000_ticks() -> None:
@@ -68,8 +106,8 @@ def sessions(tmp_path: Path) -> Iterator[sessionmaker[Session]]:
 
 def test_minmax_keeps_every_spike_in_time_order_within_max_points(sessions: sessionmaker[Session]) -> None:
     r = records(500, 12_345)
-    r["tension_meas_n"][4302] = 9.0  # a one-sample spike up ...
-    r["tension_meas_n"][4320] = -3.0  # ... and one down in the same bucket, after it
+    r["tension_meas_n"][4302] = 6.25  # a one-sample spike up ... (4096 ADC LSBs: stored exactly)
+    r["tension_meas_n"][4320] = -1.5625  # ... and one down in the same bucket, after it
     BlockWriter(sessions).write(make_blocks(1, r, origin_tick=500))
     with sessions() as s:
         w = history.window(s, 1, from_s=0.0, to_s=None, max_points=1000, raw=False,
@@ -77,7 +115,7 @@ def test_minmax_keeps_every_spike_in_time_order_within_max_points(sessions: sess
     assert w.samples == 12_345 and w.points <= 1000 and w.bucket_samples == 25
     y, ticks = w.columns["tension_meas_n"], w.columns["tick"]
     i = int(np.argmax(y))
-    assert y[i] == 9.0 and y[i + 1] == -3.0 and i % 2 == 0, "max first: it came first"
+    assert y[i] == 6.25 and y[i + 1] == -1.5625 and i % 2 == 0, "max first: it came first"
     assert ticks[i] == 500 + 4300 and ticks[i + 1] == ticks[i] + 24, "bucket's first and last tick"
     assert ticks[-1] == 500 + 12_344 and w.columns["t_s"][-1] == pytest.approx(12.344)
 

@@ -112,11 +112,11 @@ def test_a_database_error_raises_an_alarm_and_the_samples_are_written_later(
     real_write = rec.writer.write
     failures = [2]
 
-    def flaky(blocks: Any) -> None:
+    def flaky(blocks: Any, chunks: Any = ()) -> Any:
         if failures[0]:
             failures[0] -= 1
             raise OperationalError("INSERT INTO telemetry_blocks", {}, Exception("database is locked"))
-        real_write(blocks)
+        return real_write(blocks, chunks)
 
     monkeypatch.setattr(rec.writer, "write", flaky)
     rec.start()
@@ -143,10 +143,10 @@ def test_an_overrun_is_counted_and_raises_recorder_lag(sessions: sessionmaker[Se
     real_write = rec.writer.write
     in_write, release = threading.Event(), threading.Event()
 
-    def stalled(blocks: Any) -> None:  # a database that stalls the recorder's thread
+    def stalled(blocks: Any, chunks: Any = ()) -> Any:  # a database that stalls the recorder's thread
         in_write.set()
         release.wait(10.0)
-        real_write(blocks)
+        return real_write(blocks, chunks)
 
     monkeypatch.setattr(rec.writer, "write", stalled)
     rec.start()
