@@ -1,0 +1,189 @@
+"""The summary tiers on a real SQLite file: they agree with the raw blocks, a one-sample spike shows at
+every tier, and a window read from the tiers equals the same rule applied to every raw sample."""
+
+from __future__ import annotations
+
+import math
+import os
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.db.migrate import upgrade_head
+from backend.db.models import Run, TelemetryTier
+from backend.db.session import make_engine, make_sessionmaker
+from backend.services import history
+from backend.services.historian import query, tiers
+from backend.services.historian.blocks import make_blocks
+from backend.services.historian.builder import StreamTiers
+from backend.services.historian.columns import QUANTA
+from backend.services.historian.store import HistorianWriter
+from backend.services.recorder import Recorder
+from control_core.runtime.shm import TelemetryRing, cleanup, segment_names
+from control_core.runtime.telemetry import LineState, empty_records
+from test_worker_recorder import source_for
+
+OFFSET_MS = 1_765_000_000_000  # a timeline offset on the 1-min grid, so the test's buckets are easy to name
+ADC = 100 / 65536  # the load cell's LSB [N]
+
+
+@pytest.fixture
+def sessions(tmp_path: Path) -> Iterator[sessionmaker[Session]]:
+    engine = make_engine(f"sqlite:///{tmp_path / 'tiers.db'}")
+    upgrade_head(engine)
+    factory = make_sessionmaker(engine)
+    with factory() as s:
+        s.add_all([Run(id=i, recipe_name="x", recipe_version=1, recipe_snapshot={}, state="completed") for i in (1, 2)])
+        s.commit()
+    yield factory
+    engine.dispose()
+
+
+def signals(first_tick: int, n: int, run_id: int, seed: int = 0) -> np.ndarray:
+    """Telemetry-like records: a noisy load cell on its ADC grid, a ramp, a NaN now and then."""
+    rng = np.random.default_rng(seed)
+    r = empty_records(n)
+    r["tick"] = np.arange(first_tick, first_tick + n)
+    r["t_s"] = r["tick"] * 1e-3
+    r["tension_meas_n"] = np.round(rng.normal(1.0, 0.05, n) / ADC) * ADC
+    r["tension_ref_n"] = np.minimum(1.0, np.arange(n) / 2000)
+    r["tension_true_n"] = 1.0 + 0.01 * np.sin(np.arange(n) / 50)
+    r["tension_true_n"][rng.integers(0, n, max(1, n // 3000))] = np.nan
+    r["omega_u_rad_s"] = 20.0 + rng.normal(0, 0.05, n)
+    r["compute_us"] = rng.gamma(3, 5, n).astype(np.float32)
+    r["state"] = int(LineState.RUNNING) if run_id else int(LineState.IDLE)
+    r["fault_bits"] = 0
+    r["run_id"] = run_id
+    return r
+
+
+def record(sessions: sessionmaker[Session], r: np.ndarray, run_id: int) -> None:
+    """What the recorder does with a run's records, one second at a time, without the ring."""
+    writer, stream = HistorianWriter(sessions), StreamTiers(run_id, OFFSET_MS)
+    origin = int(r["tick"][0])
+    for start in range(0, len(r), 1000):
+        part = r[start:start + 1000]
+        stream.add(part)
+        stored = writer.write(make_blocks(run_id, part, origin, offset_ms=OFFSET_MS), stream.pending())
+        stream.written({(w, f): b for (_, w, f), b in stored.items()})
+
+
+def stored_tier(session: Session, width: int, run_id: int) -> tiers.Buckets:
+    rows = session.execute(select(TelemetryTier).where((TelemetryTier.tier_ms == width)
+                                                       & (TelemetryTier.run_id == run_id))
+                           .order_by(TelemetryTier.first_ms)).scalars().all()
+    return tiers.concat([tiers.decode_chunk(t.data, t.first_ms, width, run_id, t.columns) for t in rows])
+
+
+def test_the_recorder_s_summaries_agree_exactly_with_its_raw_blocks(sessions: sessionmaker[Session]) -> None:
+    names = segment_names(f"r2rtier{os.getpid()}{uuid.uuid4().hex[:6]}")
+    ring = TelemetryRing.create(names.ring, 4096)
+    rec = Recorder(sessions, source_for(ring))
+    rec.start()
+    try:
+        for first, n, rid in ((0, 1500, 0), (1500, 3300, 1), (4800, 1200, 0)):  # idle, a run, idle again
+            r = signals(first, n, rid, seed=first)
+            for k in range(0, n, 500):
+                for x in r[k:k + 500]:
+                    ring.write(x)
+                assert rec.flush(5.0)
+        assert rec.flush(5.0)
+    finally:
+        rec.stop()
+        ring.close()
+        cleanup(names.all())
+    with sessions() as s:
+        raw = history.load(s, 1, 0, 10**9, ("tick", *tiers.NAMES), origin_tick=1500)
+        offset = history.tick_offset(s, 1)
+        assert offset is not None and len(raw["tick"]) == 3300
+        t_ms = raw["tick"] + offset
+        for width in tiers.TIERS_MS:
+            b = stored_tier(s, width, 1)
+            keys = t_ms // width
+            assert np.array_equal(b.start, np.unique(keys) * width), f"{width} ms: one bucket per occupied cell"
+            for j, key in enumerate(np.unique(keys)):
+                sel = keys == key
+                assert b.count[j] == sel.sum() and b.lo[j] == t_ms[sel][0] and b.hi[j] == t_ms[sel][-1]
+                for c, name in enumerate(tiers.NAMES):
+                    x = raw[name][sel].astype(np.float64)
+                    nan = np.isnan(x).any()
+                    assert (np.isnan(b.vmin[j, c]) and nan) or b.vmin[j, c] == x.min(), (width, name)
+                    assert (np.isnan(b.vmax[j, c]) and nan) or b.vmax[j, c] == x.max(), (width, name)
+                    assert b.first[j, c] == x[0] or (np.isnan(x[0]) and np.isnan(b.first[j, c])), (width, name)
+                    assert b.last[j, c] == x[-1] or (np.isnan(x[-1]) and np.isnan(b.last[j, c])), (width, name)
+                    if not nan:
+                        quantum = QUANTA.get(name) or 1e-3
+                        assert abs(b.mean[j, c] - x.mean()) <= quantum / 2 + 1e-9 * abs(x.mean()), (width, name)
+        idle = stored_tier(s, 100, 0)
+    assert idle.count.sum() == 1500 + 1200, "the idle line is kept as 100 ms summaries too"
+    assert set(np.unique(idle.vmax[:, tiers.NAMES.index("state")])) == {float(LineState.IDLE)}
+
+
+def test_a_one_sample_spike_is_visible_at_every_tier_and_every_resolution(sessions: sessionmaker[Session]) -> None:
+    r = signals(0, 75_000, 1)
+    r["tension_meas_n"][43_210] = 4096 * ADC  # one sample at 6.25 N
+    r["tension_meas_n"][43_990] = -1024 * ADC  # and a dip after it, in the same second
+    record(sessions, r, 1)
+    with sessions() as s:
+        for width in tiers.TIERS_MS:
+            b = stored_tier(s, width, 1)
+            c = tiers.NAMES.index("tension_meas_n")
+            j = int(np.argmax(b.vmax[:, c]))
+            assert b.vmax[j, c] == 6.25 and b.start[j] <= OFFSET_MS + 43_210 < b.start[j] + width, width
+            assert b.vmin[:, c].min() == -1.5625
+        seen = set()
+        for max_points in (4, 40, 400, 4000, 40_000):
+            w = history.window(s, 1, from_s=0.0, to_s=None, max_points=max_points, raw=False,
+                               columns=history.parse_columns("tension_meas_n"))
+            y, ticks = w.columns["tension_meas_n"], w.columns["tick"]
+            seen.add(w.tier)
+            i = int(np.argmax(y))
+            assert y[i] == 6.25 and w.points <= max_points and w.samples == 75_000, (max_points, w.tier)
+            assert ticks[i] <= 43_210 <= ticks[i + 1] if i % 2 == 0 else ticks[i - 1] <= 43_210 <= ticks[i]
+            assert y.min() == -1.5625 and np.flatnonzero(y == -1.5625)[0] > i, "the dip comes after the spike"
+    assert seen == {"raw", "100ms", "1s", "1min"}, "every level was read"
+
+
+def brute_force(ticks: np.ndarray, y: np.ndarray, offset: int, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """The downsampling rule on every raw sample: per grid bucket, min and max in time order."""
+    keys = (ticks + offset) // s
+    out_t, out_y = [], []
+    for key in np.unique(keys):
+        sel = np.flatnonzero(keys == key)
+        v = y[sel]
+        a, b = int(np.argmin(v)), int(np.argmax(v))
+        out_t += [ticks[sel[0]], ticks[sel[-1]]]
+        out_y += [v[min(a, b)], v[max(a, b)]]
+    return np.array(out_t), np.array(out_y)
+
+
+@pytest.mark.parametrize(("from_s", "to_s", "max_points"), [
+    (0.0, None, 300), (1.2345, 67.891, 200), (0.0017, 61.0, 5), (12.3456, 12.9, 50), (3.3, 70.01, 2000),
+    (59.95, 61.05, 100), (0.5, 74.999, 12)])
+def test_a_window_from_the_tiers_equals_the_rule_applied_to_every_raw_sample(
+        sessions: sessionmaker[Session], from_s: float, to_s: float | None, max_points: int) -> None:
+    r = signals(123, 75_000, 1, seed=3)
+    record(sessions, r, 1)
+    with sessions() as s:
+        w = history.window(s, 1, from_s=from_s, to_s=to_s, max_points=max_points, raw=False,
+                           columns=history.parse_columns("tension_meas_n,omega_u_rad_s,state"))
+        lo = 123 + math.ceil(from_s * 1000 - 1e-6)
+        hi = 123 + 75_000 if to_s is None else 123 + math.floor(to_s * 1000 + 1e-6) + 1
+        raw = history.load(s, 1, lo, hi, ("tick", "tension_meas_n", "omega_u_rad_s", "state"), 123)
+    assert w.samples == hi - lo and w.points <= max_points
+    for name in ("tension_meas_n", "omega_u_rad_s", "state"):
+        t, y = brute_force(raw["tick"], raw[name], OFFSET_MS, w.bucket_samples)
+        assert np.array_equal(w.columns["tick"], t), name
+        assert np.array_equal(w.columns[name], y), (name, w.tier)
+
+
+def test_plan_picks_the_coarsest_tier_that_keeps_the_resolution() -> None:
+    assert query.plan(600_000, 2000) == (1, 700), "10 min at 2000 points: 100 ms tier, 0.7 s buckets"
+    assert query.plan(8 * 3_600_000, 2000) == (2, 29_000), "8 h: the 1 s tier"
+    assert query.plan(7 * 86_400_000, 2000) == (3, 660_000), "a week: the 1 min tier"
+    assert query.plan(30_000, 2000) == (0, 31), "30 s: raw samples, ⌈30000 / 999⌉-tick buckets"
