@@ -75,7 +75,7 @@ def startup(ctx: AppContext) -> None:
         if seeded:
             log.info("seeded built-in recipes: %s", ", ".join(seeded))
         admin = bootstrap.bootstrap_admin(session, settings, ctx.passwords)
-        aborted = bootstrap.recover_runs(session)
+        aborted = bootstrap.recover_runs(session, settings.line_id)
     if admin is not None and admin.generated_password is not None:
         print(f"\nR2R Supervisor: created user '{admin.username}' with password: {admin.generated_password}\n"
               f"  (shown once; also in {admin.password_file}, mode 0600. Set R2R_ADMIN_PASSWORD to choose "
@@ -174,8 +174,8 @@ def create_app(settings: Settings, *, line: LineService | None = None,
     supervisor = recorder = None
     if line is None:
         supervisor = Supervisor(WorkerConfig(plant=settings.plant, log_path=settings.data_dir / "worker.log"))
-        recorder = Recorder(sessions, supervisor)
-        line = WorkerLineService(sessions, supervisor, recorder, plant=settings.plant)
+        recorder = Recorder(sessions, supervisor, line_id=settings.line_id)
+        line = WorkerLineService(sessions, supervisor, recorder, plant=settings.plant, line_id=settings.line_id)
     if recorder is not None:
         register_recorder_gauges(registry, recorder)
     ctx = AppContext(settings=settings, engine=engine, sessions=sessions,

@@ -48,6 +48,24 @@ class Settings(BaseSettings):
     login_rate_limit: int = Field(5, ge=1, le=1000, description="failed logins allowed per window")
     login_rate_window_s: float = Field(60.0, gt=0, le=86400)
 
+    line_id: str = Field("line-1", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$",
+                         description="this line's id: runs and telemetry carry it, so lines can share a database")
+    retention_raw_days: float = Field(30.0, ge=0, le=36500, description="raw 1 kHz blocks kept this long [days]; "
+                                      "0 = no age limit")
+    retention_100ms_days: float = Field(90.0, ge=0, le=36500, description="100 ms tier kept this long [days]")
+    retention_1s_days: float = Field(365.0, ge=0, le=36500, description="1 s tier kept this long [days]")
+    retention_1min_days: float = Field(0.0, ge=0, le=36500, description="1 min tier kept this long [days]; "
+                                       "0 = forever")
+    retention_raw_mb: float = Field(0.0, ge=0, le=1e8, description="raw blocks: oldest deleted above this "
+                                    "size [MB]; 0 = no size limit")
+    retention_100ms_mb: float = Field(0.0, ge=0, le=1e8, description="100 ms tier size limit [MB]; 0 = none")
+    retention_1s_mb: float = Field(0.0, ge=0, le=1e8, description="1 s tier size limit [MB]; 0 = none")
+    retention_1min_mb: float = Field(0.0, ge=0, le=1e8, description="1 min tier size limit [MB]; 0 = none")
+    retention_interval_s: float = Field(600.0, ge=1, le=86400, description="how often retention runs [s]")
+    disk_budget_mb: float = Field(50_000.0, ge=1, le=1e8, description="the database's disk budget [MB]")
+    disk_alarm_pct: float = Field(90.0, gt=0, le=100, description="alarm disk_budget when the database "
+                                  "reaches this share of the budget [%]")
+
     ws_allowed_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="extra Origins allowed on the WebSocket (comma-separated)")
 

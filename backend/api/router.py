@@ -13,6 +13,7 @@ from backend.api import (
     audit,
     auth,
     health,
+    history,
     jobs,
     line,
     metrics,
@@ -23,7 +24,7 @@ from backend.api import (
     users,
 )
 
-MODULES = (health, auth, users, api_keys, recipes, line, runs, alarms, audit, models, jobs, metrics, stream)
+MODULES = (health, auth, users, api_keys, recipes, line, runs, history, alarms, audit, models, jobs, metrics, stream)
 
 
 def include_routers(app: FastAPI) -> None:

@@ -18,6 +18,7 @@ class RunSummary(Public):
     ended_at: dt.datetime | None
     started_by: str | None
     trip_cause: str | None
+    line_id: str = "line-1"
 
 
 class RunPublic(RunSummary):

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from sqlalchemy.orm import Session
 
+from backend.db.models import DEFAULT_LINE_ID
 from backend.roles import Role
 from backend.services import alarms, recipes, runs, users
 from backend.services.passwords import Passwords
@@ -42,9 +43,9 @@ def bootstrap_admin(session: Session, settings: Settings, passwords: Passwords) 
     return AdminBootstrap(ADMIN_USERNAME, password, path)
 
 
-def recover_runs(session: Session) -> list[int]:
-    """Mark runs left ``running`` as ``aborted`` and raise one alarm per run; returns their ids."""
-    stale = runs.abort_stale_runs(session)
+def recover_runs(session: Session, line_id: str = DEFAULT_LINE_ID) -> list[int]:
+    """Mark this line's runs left ``running`` as ``aborted`` and raise one alarm per run; returns their ids."""
+    stale = runs.abort_stale_runs(session, line_id)
     for run in stale:
         alarms.raise_alarm(
             session, "run_aborted_on_restart",

@@ -31,7 +31,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.db.base import utcnow
-from backend.db.models import Alarm, RecipeVersion, Run
+from backend.db.models import DEFAULT_LINE_ID, Alarm, RecipeVersion, Run
 from backend.services import alarms, history, runs
 from backend.services.alarms import Priority
 from backend.services.line import (
@@ -92,8 +92,9 @@ class WorkerLineService:
     """``LineService`` on a :class:`Supervisor` and a :class:`Recorder` (see the module docstring)."""
 
     def __init__(self, sessions: sessionmaker[Session], supervisor: Supervisor, recorder: Recorder, *,
-                 plant: Literal["sim", "quanser"]) -> None:
+                 plant: Literal["sim", "quanser"], line_id: str = DEFAULT_LINE_ID) -> None:
         self.sessions = sessions
+        self.line_id = line_id
         self.supervisor = supervisor
         self.recorder = recorder
         self.plant = plant
@@ -170,7 +171,8 @@ class WorkerLineService:
             with self.sessions() as session:
                 version = session.get(RecipeVersion, recipe.version_id)
                 was_used = bool(version.used) if version is not None else False
-                run = runs.create_run(session, recipe, started_by=started_by, plant=self.plant)
+                run = runs.create_run(session, recipe, started_by=started_by, plant=self.plant,
+                                      line_id=self.line_id)
                 run_id = run.id
             payload = {"recipe": recipe.recipe.model_dump(mode="json"), "run_id": run_id, "version": recipe.version}
             try:

@@ -6,15 +6,19 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from backend.db.base import utcnow
-from backend.db.models import RecipeVersion, Run
+from backend.db.models import DEFAULT_LINE_ID, RecipeVersion, Run
 from backend.errors import NotFoundError
 from backend.services.line import ResolvedRecipe
 
 ABORTED_ON_RESTART = "service_restart"
 
 
-def list_runs(session: Session, *, state: str | None, limit: int, offset: int) -> tuple[list[Run], int]:
+def list_runs(session: Session, *, state: str | None, limit: int, offset: int,
+              line_id: str | None = None) -> tuple[list[Run], int]:
+    """Runs newest first (of one line, when ``line_id`` is given: lines may share a database)."""
     q = select(Run)
+    if line_id is not None:
+        q = q.where(Run.line_id == line_id)
     if state is not None:
         q = q.where(Run.state == state)
     total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
@@ -29,7 +33,8 @@ def get_run(session: Session, run_id: int) -> Run:
     return run
 
 
-def create_run(session: Session, recipe: ResolvedRecipe, *, started_by: str, plant: str) -> Run:
+def create_run(session: Session, recipe: ResolvedRecipe, *, started_by: str, plant: str,
+               line_id: str = DEFAULT_LINE_ID) -> Run:
     """A new ``running`` run with a snapshot of its recipe version, which becomes immutable (``used``)
     in the same transaction. For the worker-backed line service, when the worker accepts a start."""
     version = session.get(RecipeVersion, recipe.version_id)
@@ -38,19 +43,21 @@ def create_run(session: Session, recipe: ResolvedRecipe, *, started_by: str, pla
     version.used = True
     run = Run(recipe_version_id=version.id, recipe_name=recipe.name, recipe_version=recipe.version,
               recipe_snapshot=recipe.recipe.model_dump(mode="json"), state="running", plant=plant,
-              started_by=started_by)
+              started_by=started_by, line_id=line_id)
     session.add(run)
     session.commit()
     return run
 
 
-def abort_stale_runs(session: Session) -> list[Run]:
-    """Mark every run still ``running`` as ``aborted``: at start-up no worker can be running one.
+def abort_stale_runs(session: Session, line_id: str = DEFAULT_LINE_ID) -> list[Run]:
+    """Mark every run of this line still ``running`` as ``aborted``: at start-up no worker can be
+    running one (another line's runs, in a shared database, are its own service's business).
 
     Called before the worker is started, so every such run was left behind by a process that died
     (crash, kill -9, power loss). The telemetry recorded up to then is kept.
     """
-    stale = list(session.scalars(select(Run).where(Run.state == "running").order_by(Run.id)))
+    stale = list(session.scalars(select(Run).where((Run.state == "running") & (Run.line_id == line_id))
+                                 .order_by(Run.id)))
     now = utcnow()
     for run in stale:
         run.state = "aborted"

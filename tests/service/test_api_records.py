@@ -12,6 +12,7 @@ from service_helpers import cheap_passwords, ctx_of
 
 from backend.app import create_app
 from backend.context import AppContext
+from backend.db.migrate import head_revision
 from backend.db.models import Run
 from backend.roles import Role
 from backend.services import alarms
@@ -134,7 +135,7 @@ async def test_health_without_auth(client: httpx.AsyncClient) -> None:
     assert body["worker"] == {"alive": False, "pid": None, "tick": None, "lateness_us_p99": None,
                               "detail": "control worker not running", "compute_us_p99": None,
                               "deadline_misses": None, "generation": None, "realtime": None}
-    assert body["db"] == {"ok": True, "url_kind": "sqlite", "revision": "0001", "head": "0001", "detail": None}
+    assert body["db"] == {"ok": True, "url_kind": "sqlite", "revision": head_revision(), "head": head_revision(), "detail": None}
 
 
 async def test_metrics_text_format(client: httpx.AsyncClient, headers: Headers) -> None:

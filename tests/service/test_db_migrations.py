@@ -21,7 +21,7 @@ from backend.db.session import make_engine, make_sessionmaker
 
 REPO = Path(__file__).resolve().parents[2]
 TABLES = {"users", "api_keys", "recipes", "recipe_versions", "runs", "telemetry_blocks", "alarms", "audit",
-          "models", "jobs", "alembic_version"}
+          "models", "jobs", "telemetry_tiers", "alembic_version"}
 
 
 @pytest.fixture
@@ -35,9 +35,9 @@ def test_upgrade_on_empty_file_creates_every_table_and_is_idempotent(engine: Eng
     assert current_revision(engine) is None
     upgrade_head(engine)
     assert set(inspect(engine).get_table_names()) == TABLES
-    assert current_revision(engine) == head_revision() == "0001"
+    assert current_revision(engine) == head_revision() == "0003"
     upgrade_head(engine)  # second start: nothing to do, nothing fails
-    assert current_revision(engine) == "0001"
+    assert current_revision(engine) == head_revision()
 
 
 def test_models_and_migrations_agree(engine: Engine) -> None:
@@ -115,6 +115,6 @@ def test_alembic_command_line_uses_alembic_ini(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     engine = make_engine(env["R2R_DB_URL"])
     try:
-        assert current_revision(engine) == "0001"
+        assert current_revision(engine) == head_revision()
     finally:
         engine.dispose()
