@@ -38,6 +38,7 @@ from backend.middleware.audit import AuditMiddleware
 from backend.middleware.metrics import MetricsMiddleware
 from backend.services import bootstrap
 from backend.services.auth import Authenticator
+from backend.services.historian.retention import RetentionTask
 from backend.services.line import LineService
 from backend.services.line_values import LineValuesReader
 from backend.services.line_worker import WorkerLineService
@@ -132,14 +133,19 @@ def _stat_reader(recorder: Recorder, field: str) -> Callable[[], float]:
 
 
 def start_worker(ctx: AppContext) -> None:
-    """Spawn the control worker and start the recorder (blocking; run in a thread, after ``startup``)."""
+    """Spawn the control worker and start the recorder and the retention task (blocking; run in a
+    thread, after ``startup``)."""
     if ctx.supervisor is not None and ctx.recorder is not None:
         ctx.supervisor.start()
         ctx.recorder.start()
+    if ctx.retention is not None:
+        ctx.retention.start()
 
 
 def stop_worker(ctx: AppContext) -> None:
     """Worker down (SIGTERM, then SIGKILL), recorder drained, an active run ended ``aborted``."""
+    if ctx.retention is not None:
+        ctx.retention.stop()
     if ctx.supervisor is not None:
         ctx.supervisor.shutdown()
     if ctx.recorder is not None:
@@ -183,6 +189,10 @@ def create_app(settings: Settings, *, line: LineService | None = None,
                      login_limiter=SlidingWindowLimiter(settings.login_rate_limit, settings.login_rate_window_s),
                      line=line, registry=registry,
                      http_metrics=HttpMetrics(registry), supervisor=supervisor, recorder=recorder)
+    rec = recorder
+    ctx.retention = RetentionTask(engine, sessions, settings,
+                                  on_alarm=lambda: rec.on_alarm if rec is not None else None,
+                                  on_clear=lambda: rec.on_clear if rec is not None else None)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

@@ -9,6 +9,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from backend.services.auth import Authenticator
 from backend.services.events import EventBus
+from backend.services.historian.retention import RetentionTask
 from backend.services.line import LineService
 from backend.services.metrics import HttpMetrics, Registry
 from backend.services.passwords import Passwords
@@ -32,6 +33,8 @@ class AppContext:
     supervisor: Supervisor | None = None
     """The control-worker supervisor (None when the app runs without a worker, e.g. an injected line)."""
     recorder: Recorder | None = None
+    retention: RetentionTask | None = None
+    """Retention, disk budget and database sizes (``backend.services.historian.retention``)."""
     events: EventBus = field(default_factory=EventBus)
     """Line, alarm, run, job and model events for every push transport (``backend.services.events``)."""
     _auth: Authenticator | None = field(default=None, repr=False)

@@ -13,7 +13,7 @@ from backend.api import API_PREFIX
 from backend.db.migrate import current_revision
 from backend.db.session import url_kind
 from backend.deps import PUBLIC, Ctx
-from backend.schemas.health import DbStatus, Health, OpcUaStatus, RecorderStatus
+from backend.schemas.health import DatabaseStatus, DbStatus, Health, OpcUaStatus, RecorderStatus
 from backend.schemas.line import WorkerStatus
 
 router = APIRouter(prefix=API_PREFIX, tags=["health"])
@@ -49,8 +49,14 @@ def health(ctx: Ctx, request: Request, response: Response) -> Health:
     db = _db(ctx)
     worker = WorkerStatus.model_validate(ctx.line.worker_health())
     recorder = RecorderStatus.model_validate(ctx.recorder.stats()) if ctx.recorder is not None else None
+    database = None
+    if ctx.retention is not None and db.ok:
+        try:
+            database = DatabaseStatus.model_validate(ctx.retention.stats())
+        except SQLAlchemyError as exc:
+            log.warning("health: database sizes unavailable: %s", exc)
     state = "error" if not db.ok else ("ok" if worker.alive else "degraded")
     if state == "error":
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
     return Health(status=state, worker=worker, db=db, version=__version__, recorder=recorder,
-                  opcua=_opcua(request, ctx))
+                  opcua=_opcua(request, ctx), database=database)

@@ -48,6 +48,27 @@ class OpcUaStatus(Public):
     detail: str | None = None
 
 
+class TierSizeStatus(Public):
+    rows: int
+    bytes: int
+    oldest_ms: int | None = Field(description="oldest stored time [ms since the Unix epoch]")
+    newest_ms: int | None
+
+
+class DatabaseStatus(Public):
+    """The database's size per tier and against its disk budget (``historian.retention``)."""
+
+    url_kind: str
+    total_bytes: int | None = Field(description="the whole database on disk (SQLite: file + WAL)")
+    budget_bytes: int
+    used_pct: float | None
+    alarm_pct: float
+    tiers: dict[str, TierSizeStatus] = Field(description="raw, 100ms, 1s, 1min: this line's rows")
+    retention_removed: dict[str, int] = Field(description="rows deleted by retention since start, per tier")
+    measured_at_ms: int | None
+    last_error: str | None = None
+
+
 class Health(Public):
     status: Literal["ok", "degraded", "error"]
     worker: WorkerStatus
@@ -55,3 +76,4 @@ class Health(Public):
     version: str
     recorder: RecorderStatus | None = None
     opcua: OpcUaStatus | None = None
+    database: DatabaseStatus | None = None

@@ -106,10 +106,11 @@ def _tier_extent(session: Session, run_id: int) -> Extent | None:
                                 .where((TelemetryTier.line_id == line) & (TelemetryTier.tier_ms == width)
                                        & (TelemetryTier.run_id == run_id)).order_by(order).limit(1)).first()
                 for order in (TelemetryTier.first_ms, TelemetryTier.first_ms.desc())]
-        if rows[0] is None or rows[1] is None:
+        first, last = rows
+        if first is None or last is None:
             continue
-        a, b = (tiers.decode_chunk(r.data, int(r.first_ms), width, run_id, r.columns, ()) for r in rows)
-        offset = int(rows[0].tick_offset_ms)
+        a, b = (tiers.decode_chunk(r.data, int(r.first_ms), width, run_id, r.columns, ()) for r in (first, last))
+        offset = int(first.tick_offset_ms)
         return Extent(int(a.lo[0]) - offset, int(b.hi[-1]) - offset + 1)
     return None
 

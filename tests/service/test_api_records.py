@@ -135,7 +135,8 @@ async def test_health_without_auth(client: httpx.AsyncClient) -> None:
     assert body["worker"] == {"alive": False, "pid": None, "tick": None, "lateness_us_p99": None,
                               "detail": "control worker not running", "compute_us_p99": None,
                               "deadline_misses": None, "generation": None, "realtime": None}
-    assert body["db"] == {"ok": True, "url_kind": "sqlite", "revision": head_revision(), "head": head_revision(), "detail": None}
+    head = head_revision()
+    assert body["db"] == {"ok": True, "url_kind": "sqlite", "revision": head, "head": head, "detail": None}
 
 
 async def test_metrics_text_format(client: httpx.AsyncClient, headers: Headers) -> None:

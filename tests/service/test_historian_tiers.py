@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
+from test_worker_recorder import source_for
 
 from backend.db.migrate import upgrade_head
 from backend.db.models import Run, TelemetryTier
@@ -26,7 +27,6 @@ from backend.services.historian.store import HistorianWriter
 from backend.services.recorder import Recorder
 from control_core.runtime.shm import TelemetryRing, cleanup, segment_names
 from control_core.runtime.telemetry import LineState, empty_records
-from test_worker_recorder import source_for
 
 OFFSET_MS = 1_765_000_000_000  # a timeline offset on the 1-min grid, so the test's buckets are easy to name
 ADC = 100 / 65536  # the load cell's LSB [N]

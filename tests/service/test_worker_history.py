@@ -15,11 +15,11 @@ from backend.db.migrate import upgrade_head
 from backend.db.models import Run
 from backend.db.session import make_engine, make_sessionmaker
 from backend.services import history
-from backend.services.line_worker import trip_kind
 from backend.services.historian import legacy
 from backend.services.historian.blocks import COLUMNS_JSON, decode_block, encode_block
 from backend.services.historian.codec import CODEC
 from backend.services.historian.columns import COLUMNS, error_bound
+from backend.services.line_worker import trip_kind
 from backend.services.recorder import BlockWriter, make_blocks
 from control_core.runtime.telemetry import TELEMETRY_DTYPE, LineState, empty_records
 

@@ -139,9 +139,11 @@ def concat(parts: Sequence[Buckets]) -> Buckets:
         raise ValueError("concat needs at least one non-empty Buckets")
     if len(parts) == 1:
         return parts[0]
-    return Buckets(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                     ("start", "count", "lo", "hi", "vmin", "vmax", "first", "last", "mean", "min_first", "stream")),
-                   parts[0].names)
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(p, name) for p in parts])
+
+    return Buckets(cat("start"), cat("count"), cat("lo"), cat("hi"), cat("vmin"), cat("vmax"), cat("first"),
+                   cat("last"), cat("mean"), cat("min_first"), cat("stream"), parts[0].names)
 
 
 def sort(b: Buckets) -> Buckets:
