@@ -23,7 +23,6 @@ from typing import TYPE_CHECKING, Any
 import anyio.to_thread
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
-from sqlalchemy.engine import make_url
 
 from backend import __version__
 from backend.api import API_PREFIX
@@ -32,11 +31,11 @@ from backend.api.router import api_routes, include_routers
 from backend.api.stream import start_stream_hub
 from backend.context import AppContext
 from backend.db.migrate import head_revision, upgrade_head
-from backend.db.session import make_engine, make_sessionmaker, url_kind
+from backend.db.session import make_engine, make_sessionmaker
 from backend.deps import declared_access
 from backend.middleware.audit import AuditMiddleware
 from backend.middleware.metrics import MetricsMiddleware
-from backend.services import bootstrap
+from backend.services import bootstrap, datadir
 from backend.services.auth import Authenticator
 from backend.services.historian.retention import RetentionTask
 from backend.services.line import LineService
@@ -57,17 +56,12 @@ log = logging.getLogger(__name__)
 FRONTEND_DIR = Path(__file__).resolve().parents[1] / "frontend"
 
 
-def _prepare_data_dir(settings: Settings) -> None:
-    settings.data_dir.mkdir(parents=True, exist_ok=True)
-    url = make_url(settings.database_url)
-    if url_kind(settings.database_url) == "sqlite" and url.database not in (None, "", ":memory:"):
-        Path(url.database).expanduser().parent.mkdir(parents=True, exist_ok=True)
-
-
 def startup(ctx: AppContext) -> None:
     """Everything the service does once before it answers requests (blocking; run in a thread)."""
     settings = ctx.settings
-    _prepare_data_dir(settings)
+    if ctx.data_lock is not None:  # DataDirBusyError: another service (or a restore) has this data dir
+        ctx.data_lock.acquire()
+    datadir.prepare(settings.data_dir, settings.database_url)  # 0700 dir, 0600 database files
     ctx.auth = Authenticator(settings, TokenSigner(resolve_secret_key(settings)), ctx.passwords)
     upgrade_head(ctx.engine)
     ctx.db_head = head_revision()
@@ -189,6 +183,7 @@ def create_app(settings: Settings, *, line: LineService | None = None,
                      login_limiter=SlidingWindowLimiter(settings.login_rate_limit, settings.login_rate_window_s),
                      line=line, registry=registry,
                      http_metrics=HttpMetrics(registry), supervisor=supervisor, recorder=recorder)
+    ctx.data_lock = datadir.DataDirLock(settings.data_dir)
     rec = recorder
     ctx.retention = RetentionTask(engine, sessions, settings,
                                   on_alarm=lambda: rec.on_alarm if rec is not None else None,
@@ -216,6 +211,8 @@ def create_app(settings: Settings, *, line: LineService | None = None,
             if worker_started:
                 await anyio.to_thread.run_sync(stop_worker, ctx)
             engine.dispose()
+            if ctx.data_lock is not None:
+                ctx.data_lock.release()
 
     app = R2RApp(title="R2R Supervisor", version=__version__, lifespan=lifespan,
                   openapi_url=f"{API_PREFIX}/openapi.json", docs_url="/docs", redoc_url=None,

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 from control_core.errors import R2RError
 
-COMMANDS = ("simulate", "recipe", "sysid", "train", "evaluate", "bench", "worker", "serve")
+COMMANDS = ("simulate", "recipe", "sysid", "train", "evaluate", "bench", "worker", "serve", "backup", "restore")
 
 
 def build_parser() -> argparse.ArgumentParser:

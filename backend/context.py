@@ -8,6 +8,7 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.services.auth import Authenticator
+from backend.services.datadir import DataDirLock
 from backend.services.events import EventBus
 from backend.services.historian.retention import RetentionTask
 from backend.services.line import LineService
@@ -33,6 +34,8 @@ class AppContext:
     supervisor: Supervisor | None = None
     """The control-worker supervisor (None when the app runs without a worker, e.g. an injected line)."""
     recorder: Recorder | None = None
+    data_lock: DataDirLock | None = None
+    """The data dir's lock, held while the app runs (``backend.services.datadir``)."""
     retention: RetentionTask | None = None
     """Retention, disk budget and database sizes (``backend.services.historian.retention``)."""
     events: EventBus = field(default_factory=EventBus)

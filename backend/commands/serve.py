@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from typing import Any
 
 from pydantic import ValidationError
@@ -49,6 +50,11 @@ def run(args: argparse.Namespace) -> int:
         problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: "
                              f"{e['msg'].removeprefix('Value error, ')}" for e in exc.errors())
         raise ConfigError(problems) from exc
+    from backend.services.datadir import DataDirLock
+
+    os.umask(0o077)  # everything the service creates in its data dir is private (backend/services/datadir.py)
+    with DataDirLock(settings.data_dir):  # a clear refusal before uvicorn starts; the app holds it while serving
+        pass
     app = create_app(settings)
     host = settings.host
     shown = f"[{host}]" if ":" in host else ("127.0.0.1" if host in ("0.0.0.0", "") else host)

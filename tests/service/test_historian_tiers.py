@@ -187,3 +187,47 @@ def test_plan_picks_the_coarsest_tier_that_keeps_the_resolution() -> None:
     assert query.plan(8 * 3_600_000, 2000) == (2, 29_000), "8 h: the 1 s tier"
     assert query.plan(7 * 86_400_000, 2000) == (3, 660_000), "a week: the 1 min tier"
     assert query.plan(30_000, 2000) == (0, 31), "30 s: raw samples, ⌈30000 / 999⌉-tick buckets"
+
+
+@pytest.mark.anyio
+async def test_history_by_time_marks_runs_and_names_unknown_parameters(tmp_path: Path) -> None:
+    """``GET /history`` over an ASGI app (its own SQLite file): idle, a run, idle, on one time axis."""
+    from service_helpers import ADMIN_PASSWORD, asgi_client, bearer, cheap_passwords, ctx_of
+
+    from backend.app import create_app
+    from backend.services.line import NoWorkerLineService
+    from backend.services.users import list_users
+    from backend.settings import Settings
+
+    app = create_app(Settings(data_dir=tmp_path / "d", admin_password=ADMIN_PASSWORD), line=NoWorkerLineService(),
+                     passwords=cheap_passwords())
+    async with app.router.lifespan_context(app), asgi_client(app) as client:
+        ctx = ctx_of(app)
+        with ctx.sessions() as s:
+            s.add(Run(id=1, recipe_name="x", recipe_version=1, recipe_snapshot={}, state="completed"))
+            s.commit()
+            headers = bearer(ctx.auth.access_token(list_users(s)[0]))
+        writer = HistorianWriter(ctx.sessions)
+        for rid, first, n in ((0, 0, 20_000), (1, 20_000, 10_000), (0, 30_000, 20_000)):
+            stream = StreamTiers(rid, OFFSET_MS)
+            stream.add(signals(first, n, rid, seed=first))
+            writer.write([], stream.pending())
+        start = "2025-12-06T05:46:40Z"  # OFFSET_MS
+        r = await client.get("/api/v1/history", params={"from": start, "to": "2025-12-06T05:47:30Z",
+                                                        "columns": "state", "max_points": 100}, headers=headers)
+        assert r.status_code == 200, r.text
+        body = r.json()
+        assert body["samples"] == 50_000 and body["points"] <= 100 and body["tier"] == "1s"
+        assert [(m["run_id"], m["from_ms"] - OFFSET_MS, m["to_ms"] - OFFSET_MS) for m in body["runs"]] == \
+            [(1, 20_000, 29_999)]
+        cols = body["columns"]
+        assert cols["time_ms"][0] == OFFSET_MS and cols["time_ms"][-1] == OFFSET_MS + 49_999
+        assert {rid for t, rid in zip(cols["time_ms"], cols["run_id"], strict=True)
+                if OFFSET_MS + 21_000 <= t < OFFSET_MS + 29_000} == {1}
+        bad = await client.get("/api/v1/history", params={"from": start, "frm": "x", "limit": 3}, headers=headers)
+        assert bad.status_code == 422
+        assert sorted(d["field"] for d in bad.json()["detail"]) == ["frm", "limit"]
+        back = await client.get("/api/v1/history", params={"from": start, "to": "2025-12-06T05:46:00Z"},
+                                headers=headers)
+        assert back.status_code == 422 and back.json()["detail"][0]["field"] == "to"
+        assert (await client.get("/api/v1/history")).status_code == 401

@@ -10,7 +10,8 @@ blocks), ``100ms``, ``1s`` and ``1min`` (the summary tiers), rows of this line
   until the tier fits.
 
 Nothing else is deleted: runs, alarms, audit and the other tiers stay. The :class:`RetentionTask`
-runs this on a thread of its own every ``R2R_RETENTION_INTERVAL_S``, deleting in small batches
+runs this on a thread of its own every ``R2R_RETENTION_INTERVAL_S`` (and measures the sizes every
+:data:`MEASURE_EVERY_S`), deleting in small batches
 (:data:`BATCH_ROWS` rows per transaction) so the recorder's writes never wait long. Each pass also
 measures the database: above ``R2R_DISK_ALARM_PCT`` of ``R2R_DISK_BUDGET_MB`` it raises the alarm
 ``disk_budget`` (through the recorder's ``on_alarm`` hook; cleared through ``on_clear`` once below).
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -38,6 +40,9 @@ from backend.settings import Settings
 log = logging.getLogger(__name__)
 
 BATCH_ROWS: Final = 500
+MEASURE_EVERY_S: Final = 30.0
+"""The database sizes (and the disk budget) are measured this often; the policy runs every
+``R2R_RETENTION_INTERVAL_S``."""
 TIER_KEYS: Final = ("raw", "100ms", "1s", "1min")
 _WIDTH: Final = {"100ms": 100, "1s": 1000, "1min": 60_000}
 DAY_MS: Final = 86_400_000
@@ -207,21 +212,26 @@ class RetentionTask:
             self._thread = None
 
     def _run(self) -> None:
+        last_enforced = -math.inf
         while not self._stop.is_set():
+            due = time.monotonic() - last_enforced >= self.settings.retention_interval_s
             try:
-                self.run_once()
+                self.run_once(enforce_policy=due)
             except Exception:  # a bad pass must not end the task
                 log.exception("retention pass failed")
-            self._stop.wait(self.settings.retention_interval_s)
+            if due:
+                last_enforced = time.monotonic()
+            self._stop.wait(min(self.settings.retention_interval_s, MEASURE_EVERY_S))
 
-    def run_once(self, now_ms: int | None = None) -> DatabaseStats:
+    def run_once(self, now_ms: int | None = None, *, enforce_policy: bool = True) -> DatabaseStats:
         """One pass: enforce the policy, measure, raise or clear ``disk_budget``."""
         now = round(time.time() * 1000) if now_ms is None else now_ms
-        error = None
+        error, removed = None, {}
         try:
-            removed = enforce(self.sessions, self.settings.line_id, self.rules, now)
+            if enforce_policy:
+                removed = enforce(self.sessions, self.settings.line_id, self.rules, now)
         except SQLAlchemyError as exc:
-            error, removed = f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}", {}
+            error = f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
             log.warning("retention: %s", error)
         for k, v in removed.items():
             self._removed_total[k] += v

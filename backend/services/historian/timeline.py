@@ -56,12 +56,14 @@ def history(session: Session, line_id: str, from_ms: int, to_ms: int, names: tup
 
 
 def _runs(session: Session, line_id: str, from_ms: int, to_ms: int, b: tiers.Buckets) -> list[dict[str, Any]]:
-    """The runs of the line that overlap the window, with where their recorded data lies in it."""
+    """The runs of the line with data in the window or started/ended within it, with where their
+    recorded data lies in it (``from_ms``/``to_ms``: first and last sample; None if none is stored)."""
     start = dt.datetime.fromtimestamp(from_ms / 1000, dt.UTC)
     end = dt.datetime.fromtimestamp(to_ms / 1000, dt.UTC)
-    rows = session.scalars(select(Run).where((Run.line_id == line_id) & (Run.started_at < end)
-                                             & or_(Run.ended_at.is_(None), Run.ended_at >= start))
-                           .order_by(Run.started_at)).all()
+    recorded = [int(r) for r in np.unique(b.stream) if r != 0]
+    rows = session.scalars(select(Run).where((Run.line_id == line_id) & (
+        Run.id.in_(recorded) | ((Run.started_at < end) & or_(Run.ended_at.is_(None), Run.ended_at >= start))))
+                           .order_by(Run.id)).all()
     out = []
     for run in rows:
         sel = b.stream == run.id
