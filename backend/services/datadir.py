@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import threading
 from pathlib import Path
 from typing import Final
 
@@ -72,8 +73,14 @@ def prepare(data_dir: Path, database_url: str) -> None:
             (data_dir / name).chmod(FILE_MODE)
 
 
+_HELD: dict[Path, tuple[int, int]] = {}
+"""Locks this process holds: path → (fd, holders). Two apps in one process (tests do that) share it."""
+_HELD_GUARD = threading.Lock()
+
+
 class DataDirLock:
-    """The exclusive lock of a data dir (module docstring); ``what`` names the holder in the pid file."""
+    """The exclusive lock of a data dir (module docstring); ``what`` names the holder in the pid file.
+    Between processes it is exclusive; within one process it is shared (counted)."""
 
     def __init__(self, data_dir: Path, what: str = "r2r serve") -> None:
         self.path = data_dir / LOCK_FILE
@@ -82,7 +89,20 @@ class DataDirLock:
 
     def acquire(self) -> None:
         """Take the lock or raise :class:`DataDirBusyError` naming who holds it."""
+        if self._fd is not None:
+            return
         private_dir(self.path.parent)
+        key = self.path.resolve()
+        with _HELD_GUARD:
+            held = _HELD.get(key)
+            if held is not None:
+                _HELD[key] = (held[0], held[1] + 1)
+                self._fd = held[0]
+                return
+            self._fd = self._lock()
+            _HELD[key] = (self._fd, 1)
+
+    def _lock(self) -> int:
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, FILE_MODE)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -93,14 +113,21 @@ class DataDirLock:
                                    f"(lock {self.path})") from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{self.what} (pid {os.getpid()})\n".encode(), 0)
-        self._fd = fd
+        return fd
 
     def release(self) -> None:
-        if self._fd is not None:
-            os.ftruncate(self._fd, 0)
-            fcntl.flock(self._fd, fcntl.LOCK_UN)
-            os.close(self._fd)
-            self._fd = None
+        if self._fd is None:
+            return
+        key = self.path.resolve()
+        with _HELD_GUARD:
+            fd, holders = _HELD.pop(key, (self._fd, 1))
+            if holders > 1:
+                _HELD[key] = (fd, holders - 1)
+            else:
+                os.ftruncate(fd, 0)
+                fcntl.flock(fd, fcntl.LOCK_UN)
+                os.close(fd)
+        self._fd = None
 
     @property
     def held(self) -> bool:

@@ -3,7 +3,9 @@
 * ``runs.line_id`` (existing runs: ``line-1``) so several lines share one database;
 * ``telemetry_blocks.t0_ms`` — the block's first tick on the timeline (ms since the Unix epoch;
   NULL for blocks recorded before this revision, which keep their codec and stay readable);
-* ``telemetry_tiers`` — the 100 ms / 1 s / 1 min summaries (``backend.services.historian.tiers``).
+* ``telemetry_tiers`` — the 100 ms / 1 s / 1 min summaries (``backend.services.historian.tiers``);
+* on PostgreSQL, the audit log's append-only triggers that revision 0001 creates on SQLite (a trigger
+  function raising ``integrity_constraint_violation``, so both databases refuse UPDATE and DELETE).
 
 Revision ID: 0003
 Revises: 0001
@@ -21,6 +23,13 @@ revision: str = "0003"
 down_revision: str | None = "0001"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
+
+PG_AUDIT_FUNCTION = """
+CREATE FUNCTION r2r_audit_append_only() RETURNS trigger LANGUAGE plpgsql AS $$
+BEGIN
+    RAISE EXCEPTION 'the audit log is append-only' USING ERRCODE = 'integrity_constraint_violation';
+END $$
+"""
 
 
 def upgrade() -> None:
@@ -51,9 +60,18 @@ def upgrade() -> None:
     op.create_index("ix_telemetry_tiers_line_id_tier_ms_first_ms", "telemetry_tiers",
                     ["line_id", "tier_ms", "first_ms"], unique=False)
     op.create_index("ix_telemetry_tiers_run_id", "telemetry_tiers", ["run_id"], unique=False)
+    if op.get_bind().dialect.name == "postgresql":
+        op.execute(PG_AUDIT_FUNCTION)
+        for name, when in (("audit_no_update", "UPDATE"), ("audit_no_delete", "DELETE")):
+            op.execute(f"CREATE TRIGGER {name} BEFORE {when} ON audit FOR EACH ROW "
+                       "EXECUTE FUNCTION r2r_audit_append_only()")
 
 
 def downgrade() -> None:
+    if op.get_bind().dialect.name == "postgresql":
+        for name in ("audit_no_update", "audit_no_delete"):
+            op.execute(f"DROP TRIGGER IF EXISTS {name} ON audit")
+        op.execute("DROP FUNCTION IF EXISTS r2r_audit_append_only()")
     op.drop_index("ix_telemetry_tiers_run_id", table_name="telemetry_tiers")
     op.drop_index("ix_telemetry_tiers_line_id_tier_ms_first_ms", table_name="telemetry_tiers")
     op.drop_table("telemetry_tiers")

@@ -3,6 +3,10 @@
 The app runs its real lifespan (migrations, seeding, admin bootstrap). Passwords use argon2's
 cheapest parameters so a test is not dominated by 0.3 s hashes; everything else is the production
 code path.
+
+With ``R2R_TEST_DB=postgres`` (``make test-postgres``) every database of these tests — the ASGI
+apps', the recorder's, each real ``r2r serve``'s — is a fresh database on a real PostgreSQL server
+that this conftest starts once for the session (``tests/pg_server.py``) and removes at the end.
 """
 
 from __future__ import annotations
@@ -12,7 +16,9 @@ from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
 import httpx
+import pg_server
 import pytest
+import worker_helpers
 from fastapi import FastAPI
 from service_helpers import ADMIN_PASSWORD, USER_PASSWORD, asgi_client, bearer, cheap_passwords, ctx_of
 
@@ -39,13 +45,36 @@ def anyio_backend() -> str:
     return "asyncio"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def postgres() -> Iterator[pg_server.PostgresServer | None]:
+    """The session's PostgreSQL server when ``R2R_TEST_DB=postgres``, else None (SQLite files)."""
+    if not pg_server.wanted():
+        yield None
+        return
+    server = pg_server.PostgresServer()
+    worker_helpers.DB_URL_FACTORY = server.new_database
+    try:
+        yield server
+    finally:
+        worker_helpers.DB_URL_FACTORY = None
+        server.stop()
+
+
+@pytest.fixture
+def db_url(tmp_path: Path, postgres: pg_server.PostgresServer | None) -> str:
+    """A fresh database for one test: a SQLite file, or a new PostgreSQL database."""
+    return postgres.new_database() if postgres is not None else f"sqlite:///{tmp_path / 'test.db'}"
+
+
 @pytest.fixture
 def data_dir(tmp_path: Path) -> Path:
     return tmp_path / "data"
 
 
 @pytest.fixture
-def settings(data_dir: Path) -> Settings:
+def settings(data_dir: Path, postgres: pg_server.PostgresServer | None) -> Settings:
+    if postgres is not None:
+        return Settings(data_dir=data_dir, admin_password=ADMIN_PASSWORD, db_url=postgres.new_database())
     return Settings(data_dir=data_dir, admin_password=ADMIN_PASSWORD)
 
 

@@ -14,6 +14,7 @@ from backend.app import create_app
 from backend.context import AppContext
 from backend.db.migrate import head_revision
 from backend.db.models import Run
+from backend.db.session import url_kind
 from backend.roles import Role
 from backend.services import alarms
 from backend.services.line import NoWorkerLineService
@@ -127,7 +128,7 @@ async def test_models_and_jobs_are_empty_lists(client: httpx.AsyncClient, header
         assert r.status_code == 200 and r.json() == []
 
 
-async def test_health_without_auth(client: httpx.AsyncClient) -> None:
+async def test_health_without_auth(client: httpx.AsyncClient, settings: Settings) -> None:
     r = await client.get("/api/v1/health")
     assert r.status_code == 200
     body = r.json()
@@ -136,7 +137,8 @@ async def test_health_without_auth(client: httpx.AsyncClient) -> None:
                               "detail": "control worker not running", "compute_us_p99": None,
                               "deadline_misses": None, "generation": None, "realtime": None}
     head = head_revision()
-    assert body["db"] == {"ok": True, "url_kind": "sqlite", "revision": head, "head": head, "detail": None}
+    assert body["db"] == {"ok": True, "url_kind": url_kind(settings.database_url), "revision": head, "head": head,
+                          "detail": None}
 
 
 async def test_metrics_text_format(client: httpx.AsyncClient, headers: Headers) -> None:

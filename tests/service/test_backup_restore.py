@@ -11,12 +11,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pg_server
 import pytest
 from worker_helpers import REPO, Server, r2r_command, short_recipe, wait_for
 
 from backend.services.datadir import DataDirBusyError, DataDirLock
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.timeout(240),
+              pytest.mark.skipif(pg_server.wanted(), reason="SQLite's backup API; PostgreSQL sites use pg_dump")]
 TABLES = {"runs": "id", "telemetry_blocks": "id", "telemetry_tiers": "id", "audit": "id", "users": "id",
           "recipe_versions": "id"}
 

@@ -8,6 +8,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
+import pg_server
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
@@ -25,8 +26,8 @@ TABLES = {"users", "api_keys", "recipes", "recipe_versions", "runs", "telemetry_
 
 
 @pytest.fixture
-def engine(tmp_path: Path) -> Iterator[Engine]:
-    engine = make_engine(f"sqlite:///{tmp_path / 'r2r.db'}")
+def engine(db_url: str) -> Iterator[Engine]:
+    engine = make_engine(db_url)
     yield engine
     engine.dispose()
 
@@ -57,6 +58,7 @@ def test_constraints_are_named(engine: Engine) -> None:
         "uq_recipe_versions_recipe_id_version"}
 
 
+@pytest.mark.skipif(pg_server.wanted(), reason="SQLite's pragmas")
 def test_sqlite_pragmas(engine: Engine) -> None:
     with engine.connect() as conn:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
@@ -66,9 +68,9 @@ def test_sqlite_pragmas(engine: Engine) -> None:
 
 def test_foreign_keys_enforced(engine: Engine) -> None:
     upgrade_head(engine)
-    with engine.begin() as conn, pytest.raises(IntegrityError, match="FOREIGN KEY"):
+    with engine.begin() as conn, pytest.raises(IntegrityError, match=r"(?i)foreign key"):
         conn.execute(text("INSERT INTO recipe_versions (recipe_id, version, body, created_at, created_by, used)"
-                          " VALUES (999, 1, '{}', '2026-01-01', 'x', 0)"))
+                          " VALUES (999, 1, '{}', '2026-01-01', 'x', FALSE)"))
 
 
 def test_audit_is_append_only_in_the_database_and_the_orm(engine: Engine) -> None:
@@ -108,8 +110,8 @@ def test_used_recipe_version_is_immutable(engine: Engine) -> None:
             s.commit()
 
 
-def test_alembic_command_line_uses_alembic_ini(tmp_path: Path) -> None:
-    env = {**os.environ, "R2R_DB_URL": f"sqlite:///{tmp_path / 'cli.db'}"}
+def test_alembic_command_line_uses_alembic_ini(db_url: str) -> None:
+    env = {**os.environ, "R2R_DB_URL": db_url}
     proc = subprocess.run([sys.executable, "-m", "alembic", "-c", str(REPO / "alembic.ini"), "upgrade", "head"],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr

@@ -27,8 +27,8 @@ NOW_MS = 1_800_000_000_000
 
 
 @pytest.fixture
-def db(tmp_path: Path) -> Iterator[tuple[Any, sessionmaker[Session]]]:
-    engine = make_engine(f"sqlite:///{tmp_path / 'ret.db'}")
+def db(db_url: str) -> Iterator[tuple[Any, sessionmaker[Session]]]:
+    engine = make_engine(db_url)
     upgrade_head(engine)
     factory = make_sessionmaker(engine)
     with factory() as s:

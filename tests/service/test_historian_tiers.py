@@ -33,8 +33,8 @@ ADC = 100 / 65536  # the load cell's LSB [N]
 
 
 @pytest.fixture
-def sessions(tmp_path: Path) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(f"sqlite:///{tmp_path / 'tiers.db'}")
+def sessions(db_url: str) -> Iterator[sessionmaker[Session]]:
+    engine = make_engine(db_url)
     upgrade_head(engine)
     factory = make_sessionmaker(engine)
     with factory() as s:
@@ -190,7 +190,7 @@ def test_plan_picks_the_coarsest_tier_that_keeps_the_resolution() -> None:
 
 
 @pytest.mark.anyio
-async def test_history_by_time_marks_runs_and_names_unknown_parameters(tmp_path: Path) -> None:
+async def test_history_by_time_marks_runs_and_names_unknown_parameters(tmp_path: Path, db_url: str) -> None:
     """``GET /history`` over an ASGI app (its own SQLite file): idle, a run, idle, on one time axis."""
     from service_helpers import ADMIN_PASSWORD, asgi_client, bearer, cheap_passwords, ctx_of
 
@@ -199,7 +199,8 @@ async def test_history_by_time_marks_runs_and_names_unknown_parameters(tmp_path:
     from backend.services.users import list_users
     from backend.settings import Settings
 
-    app = create_app(Settings(data_dir=tmp_path / "d", admin_password=ADMIN_PASSWORD), line=NoWorkerLineService(),
+    app = create_app(Settings(data_dir=tmp_path / "d", admin_password=ADMIN_PASSWORD, db_url=db_url),
+                     line=NoWorkerLineService(),
                      passwords=cheap_passwords())
     async with app.router.lifespan_context(app), asgi_client(app) as client:
         ctx = ctx_of(app)

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import shutil
 import signal
-import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from sqlalchemy import text
 from worker_helpers import Server
+
+from backend.db.session import make_engine, url_kind
 
 
 @pytest.fixture
@@ -23,7 +25,7 @@ def test_serve_over_http_and_restart_aborts_a_run_left_running(data_dir: Path) -
     server = Server(data_dir)
     try:
         health = server.wait_ready()  # healthy with a live worker, then logged in as admin
-        assert health["worker"]["alive"] is True and health["db"]["url_kind"] == "sqlite"
+        assert health["worker"]["alive"] is True and health["db"]["url_kind"] == url_kind(server.db_url)
         assert f"on http://127.0.0.1:{server.port}/" in server.output()
         assert server.client.get("/api/v1/recipes").status_code == 401
         assert {x["name"] for x in server.get("/api/v1/recipes").json()} == {"paper-fig8", "paper-fig9"}
@@ -37,10 +39,11 @@ def test_serve_over_http_and_restart_aborts_a_run_left_running(data_dir: Path) -
         assert server.stop() in (0, -signal.SIGTERM), server.output()
 
     # a run the previous process left behind (as a crash mid-run would)
-    with sqlite3.connect(server.db) as conn:
-        conn.execute("INSERT INTO runs (recipe_name, recipe_version, recipe_snapshot, state, plant, started_at) "
-                     "VALUES ('paper-fig9', 1, '{}', 'running', 'sim', '2026-01-01 00:00:00')")
-    conn.close()
+    engine = make_engine(server.db_url)
+    with engine.begin() as conn:
+        conn.execute(text("INSERT INTO runs (recipe_name, recipe_version, recipe_snapshot, state, plant, started_at) "
+                          "VALUES ('paper-fig9', 1, '{}', 'running', 'sim', '2026-01-01 00:00:00')"))
+    engine.dispose()
     again = Server(data_dir)
     try:
         again.wait_ready()

@@ -44,8 +44,8 @@ class FakeSource:
 
 
 @pytest.fixture
-def sessions(tmp_path: Path) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(f"sqlite:///{tmp_path / 'rec.db'}")
+def sessions(db_url: str) -> Iterator[sessionmaker[Session]]:
+    engine = make_engine(db_url)
     upgrade_head(engine)
     factory = make_sessionmaker(engine)
     with factory() as s:

@@ -18,6 +18,9 @@ import httpx
 REPO = Path(__file__).resolve().parents[2]
 ADMIN_PW = "worker-admin-password"
 T = TypeVar("T")
+DB_URL_FACTORY: Callable[[], str] | None = None
+"""Set by conftest when the tests run on PostgreSQL: a fresh database URL for each new data dir."""
+_DB_URLS: dict[Path, str] = {}
 
 
 def r2r_command() -> list[str]:
@@ -48,18 +51,23 @@ class Server:
     """``r2r serve`` on a free port in its own session; ``stop()`` is SIGTERM, ``crash()`` SIGKILL.
 
     Its OPC UA server listens on any free port too (``R2R_OPCUA_PORT=0``; health says which); ``env``
-    adds or overrides ``R2R_*`` settings."""
+    adds or overrides ``R2R_*`` settings; ``db_url`` is the database (default: the data dir's SQLite
+    file, or — on PostgreSQL test runs — one database per data dir)."""
 
-    def __init__(self, data_dir: Path, env: dict[str, str] | None = None) -> None:
+    def __init__(self, data_dir: Path, env: dict[str, str] | None = None, db_url: str | None = None) -> None:
         self.data_dir, self.port = data_dir, free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.db = data_dir / "r2r.db"
+        if db_url is None and DB_URL_FACTORY is not None:  # one database per data dir, as a site would have
+            db_url = _DB_URLS.get(data_dir) or _DB_URLS.setdefault(data_dir, DB_URL_FACTORY())
+        db_url = db_url or f"sqlite:///{self.db}"
+        self.db_url = db_url
         environ = {k: v for k, v in os.environ.items() if not k.startswith("R2R_")}
         environ.update(R2R_DATA_DIR=str(data_dir), R2R_ADMIN_PASSWORD=ADMIN_PW, R2R_OPCUA_PORT="0", **(env or {}))
         data_dir.mkdir(parents=True, exist_ok=True)
         self.log = (data_dir.parent / f"serve-{self.port}.log").open("w")
         self.proc = subprocess.Popen([*r2r_command(), "serve", "--plant", "sim", "--port", str(self.port),
-                                      "--db", f"sqlite:///{self.db}"], cwd=REPO, env=environ, stdout=self.log,
+                                      "--db", db_url], cwd=REPO, env=environ, stdout=self.log,
                                      stderr=subprocess.STDOUT, start_new_session=True)
         self.client = httpx.Client(base_url=self.base, timeout=15.0)
         self.headers: dict[str, str] = {}
