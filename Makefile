@@ -5,7 +5,7 @@ BIN     = $(VENV)/bin
 R2R_PORT ?= 8000
 STAMP   = $(VENV)/.installed
 
-.PHONY: run test test-slow lint typecheck install clean bench models
+.PHONY: run test test-slow test-postgres compose-check lint typecheck install clean bench models
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,8 +25,25 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-test: $(STAMP) lint typecheck
+# `make test` also runs the database tests on a real PostgreSQL when its server binaries are installed
+# (Debian's postgresql package; tests/pg_server.py starts a throw-away cluster), else says it skipped them.
+test: $(STAMP) lint typecheck compose-check
 	$(BIN)/pytest -m "not slow"
+	@if ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || command -v pg_ctl >/dev/null; then \
+		$(MAKE) --no-print-directory test-postgres; \
+	else echo "make test: PostgreSQL is not installed: skipped test-postgres (apt-get install postgresql)"; fi
+
+# The service and database tests against a real PostgreSQL server (R2R_TEST_DB=postgres).
+test-postgres: $(STAMP)
+	R2R_TEST_DB=postgres $(BIN)/pytest -m "not slow" tests/service
+
+# docker-compose.yml must be valid for Debian's docker-compose (installed here if missing, no engine needed).
+COMPOSE_ENV = R2R_SECRET_KEY=compose-config-check POSTGRES_PASSWORD=compose-config-check
+compose-check:
+	@command -v docker-compose >/dev/null || { apt-get install -y --no-install-recommends docker-compose >/dev/null \
+		|| { apt-get update -qq && apt-get install -y --no-install-recommends docker-compose >/dev/null; }; }
+	$(COMPOSE_ENV) docker-compose -f docker-compose.yml config -q
+	$(COMPOSE_ENV) docker-compose -f docker-compose.yml --profile postgres config -q
 
 test-slow: $(STAMP)
 	$(BIN)/pytest -m slow

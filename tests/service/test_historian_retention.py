@@ -121,8 +121,10 @@ def test_the_disk_budget_alarm_is_raised_and_cleared_through_the_recorder_hooks(
     cleared: list[str] = []
     from backend.services.historian.retention import database_bytes
 
-    used_pct = 100 * (database_bytes(engine) or 0) / 1e6  # of a 1 MB budget
-    settings = Settings(data_dir=tmp_path, disk_budget_mb=1.0, disk_alarm_pct=0.9 * used_pct)
+    total = database_bytes(engine) or 0
+    budget_mb = max(1.0, 1.05 * total / 1e6)
+    used_pct = 100 * total / 1e6 / budget_mb
+    settings = Settings(data_dir=tmp_path, disk_budget_mb=budget_mb, disk_alarm_pct=0.9 * used_pct)
     task = RetentionTask(engine, sessions, settings, on_alarm=lambda: lambda *a: raised.append(a),
                          on_clear=lambda: cleared.append)
     stats = task.run_once(NOW_MS)
@@ -130,7 +132,7 @@ def test_the_disk_budget_alarm_is_raised_and_cleared_through_the_recorder_hooks(
     assert [a[0] for a in raised] == ["disk_budget"] and "disk budget" in raised[0][1]
     task.run_once(NOW_MS)
     assert len(raised) == 1, "one alarm while over the budget"
-    task.settings = Settings(data_dir=tmp_path, disk_budget_mb=1.0, disk_alarm_pct=2 * used_pct)
+    task.settings = Settings(data_dir=tmp_path, disk_budget_mb=budget_mb, disk_alarm_pct=min(100.0, 2 * used_pct))
     task.run_once(NOW_MS)
     assert cleared == ["disk_budget"]
     assert stats.tiers["raw"].rows == 3 and stats.tiers["100ms"].rows >= 1 and stats.tiers["1min"].bytes > 0
