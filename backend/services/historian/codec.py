@@ -37,7 +37,7 @@ ZSTD_LEVEL: Final = 9
 EXC_LIMIT: Final = float(2**50)
 DT_S: Final = P.CONTROL_DT_S
 
-INT, QUANT, TICK_TIME, RAW = 0, 1, 2, 3
+INT, QUANT, TICK_TIME, RAW, QMAT = 0, 1, 2, 3, 4
 _HEADER: Final = np.dtype([("kind", "u1"), ("order", "u1"), ("width", "u1"), ("pad", "u1"),
                            ("n_exc", "<u4"), ("length", "<u4")])
 _UINT: Final = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
@@ -157,15 +157,33 @@ def quantise(x: np.ndarray, spec: ColumnSpec) -> np.ndarray:
     return np.where(keep, x, stored)
 
 
+def _in_matrix(x: np.ndarray, spec: ColumnSpec, ticks: np.ndarray | None) -> bool:
+    """float64 quantised columns go into the block's one matrix (``t_s`` only if not derived)."""
+    if spec.quantum is None or np.dtype(spec.dtype) != np.float64:
+        return False
+    return not (spec.name == "t_s" and ticks is not None)
+
+
 def encode_table(arrays: Sequence[np.ndarray], specs: Sequence[ColumnSpec], ticks: np.ndarray | None = None) -> bytes:
-    """Equal-length ``arrays`` (one per spec) → one compressed blob (module docstring)."""
-    heads, payloads = [], []
+    """Equal-length ``arrays`` (one per spec) → one compressed blob (module docstring). The float64
+    quantised columns are encoded together as one matrix (kind ``QMAT``, ``encode_matrix``) after the
+    other columns' payloads: the same steps, vectorised over the columns."""
+    heads, payloads, mat_cols, quanta = [], [], [], []
     for x, spec in zip(arrays, specs, strict=True):
+        if _in_matrix(x, spec, ticks):
+            h = np.zeros((), dtype=_HEADER)
+            h["kind"] = QMAT
+            heads.append(h)
+            mat_cols.append(np.asarray(x, dtype=np.float64))
+            quanta.append(spec.quantum)
+            continue
         h, p = encode_array(x, spec, ticks)
         heads.append(h)
         payloads.append(p)
     header = np.array(heads, dtype=_HEADER).tobytes()
     body = np.array([len(header)], dtype="<u4").tobytes() + header + b"".join(payloads)
+    if mat_cols:
+        body += encode_matrix(np.stack(mat_cols, axis=1), np.array(quanta))
     return _zstd()[0].compress(body)
 
 
@@ -180,6 +198,11 @@ def decode_table(blob: bytes, n: int, specs: Sequence[ColumnSpec],
     want = None if wanted is None else set(wanted)
     offsets = np.concatenate(([4 + h_len], 4 + h_len + np.cumsum(heads["length"].astype(np.int64))))
     names = [s.name for s in specs]
+    in_mat = [i for i, h in enumerate(heads) if int(h["kind"]) == QMAT]
+    matrix = None
+    if in_mat and (want is None or any(specs[i].name in want for i in in_mat)):
+        quanta = np.array([specs[i].quantum or 1.0 for i in in_mat])
+        matrix, _ = decode_matrix(body, int(offsets[-1]), quanta)
     ticks = None
     if "tick" in names and (want is None or "t_s" in want or "tick" in want):
         i = names.index("tick")
@@ -190,6 +213,10 @@ def decode_table(blob: bytes, n: int, specs: Sequence[ColumnSpec],
             continue
         if spec.name == "tick" and ticks is not None:
             out["tick"] = ticks
+            continue
+        if int(heads[i]["kind"]) == QMAT:
+            if matrix is not None:
+                out[spec.name] = matrix[:, in_mat.index(i)].copy()
             continue
         out[spec.name] = decode_array(body[offsets[i]:offsets[i + 1]], heads[i], n, spec, ticks)
     return out
