@@ -252,26 +252,40 @@ def encode_matrix(x: np.ndarray, quanta: np.ndarray) -> bytes:
     return head + body + where.astype("<u4").tobytes() + x.ravel()[where].astype("<f8").tobytes()
 
 
-def decode_matrix(data: bytes, offset: int, quanta: np.ndarray) -> tuple[np.ndarray, int]:
-    """Inverse of :func:`encode_matrix` reading at ``offset``; returns (matrix, next offset)."""
+def decode_matrix(data: bytes, offset: int, quanta: np.ndarray,
+                  cols: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    """Inverse of :func:`encode_matrix` reading at ``offset``; returns (matrix, next offset). With
+    ``cols`` (indices) only those columns are decoded (the bytes are stored column by column)."""
     m, c, width, n_exc = (int(v) for v in np.frombuffer(data, dtype="<u4", count=4, offset=offset))
     offset += 16
     orders = np.frombuffer(data, dtype=np.uint8, count=c, offset=offset)
     offset += c
     raw = np.frombuffer(data, dtype=np.uint8, count=m * c * width, offset=offset).reshape(c, width, m)
     offset += m * c * width
-    z = raw.transpose(2, 0, 1).copy().view(_UINT[width]).reshape(m, c).astype(np.uint64)
+    sel = np.arange(c) if cols is None else np.asarray(cols, dtype=np.int64)
+    z = raw[sel].transpose(2, 0, 1).copy().view(_UINT[width]).reshape(m, len(sel)).astype(np.uint64)
     q = ((z >> np.uint64(1)).astype(np.int64)) ^ -((z & np.uint64(1)).astype(np.int64))
+    orders = orders[sel]
     for level in (1, 2):
-        cols = orders >= level
-        if cols.any():
-            q[:, cols] = np.cumsum(q[:, cols], axis=0, dtype=np.int64)
-    x = q.astype(np.float64) * quanta
+        deep = orders >= level
+        if deep.all():
+            q = np.cumsum(q, axis=0, dtype=np.int64)
+        elif deep.any():
+            q[:, deep] = np.cumsum(q[:, deep], axis=0, dtype=np.int64)
+    x = q.astype(np.float64) * quanta[sel]
     if n_exc:
-        where = np.frombuffer(data, dtype="<u4", count=n_exc, offset=offset)
+        where = np.frombuffer(data, dtype="<u4", count=n_exc, offset=offset).astype(np.int64)
         offset += 4 * n_exc
-        x.ravel()[where] = np.frombuffer(data, dtype="<f8", count=n_exc, offset=offset)
+        values = np.frombuffer(data, dtype="<f8", count=n_exc, offset=offset)
         offset += 8 * n_exc
+        if cols is None:
+            x.ravel()[where] = values
+        else:
+            rows, col = np.divmod(where, c)
+            slot = np.full(c, -1)
+            slot[sel] = np.arange(len(sel))
+            keep = slot[col] >= 0
+            x[rows[keep], slot[col[keep]]] = values[keep]
     return x, offset
 
 

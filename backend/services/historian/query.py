@@ -78,7 +78,7 @@ def tier_fetch(session: Session, line_id: str, names: tuple[str, ...], run_id: i
         layouts: dict[str, tuple[str, ...]] = {}
         for first, rid, cols, data in session.execute(q.order_by(TelemetryTier.first_ms)):
             stored = layouts.setdefault(",".join(cols), tuple(cols))
-            b = tiers.decode_chunk(data, int(first), width, int(rid), stored, names)
+            b = tiers.decode_chunk(data, int(first), width, int(rid), stored, names, stats="minmax")
             parts.append(b.select((b.start >= lo) & (b.start < hi)))
         parts = [p for p in parts if len(p)]
         if not parts:

@@ -167,26 +167,34 @@ def encode_chunk(b: Buckets, chunk_start_ms: int, width_ms: int) -> bytes:
 
 
 def decode_chunk(blob: bytes, chunk_start_ms: int, width_ms: int, stream: int, stored: Sequence[str],
-                 names: tuple[str, ...] = NAMES) -> Buckets:
+                 names: tuple[str, ...] = NAMES, stats: str = "all") -> Buckets:
     """Inverse of :func:`encode_chunk` for a chunk of the ``stored`` columns, keeping ``names`` (a
-    column the chunk does not hold — added to the record later — comes back as NaN)."""
+    column the chunk does not hold — added to the record later — comes back as NaN). ``stats="minmax"``
+    decodes only what the downsampling rule needs (first, last and mean are then NaN)."""
     layout = tuple(stored)
     quanta, f32 = _layout(layout)
-    mat, _ = codec.decode_matrix(codec.decompress(blob), 0, quanta)
+    c = len(layout)
+    sel = np.array([layout.index(n) if n in layout else -1 for n in names], dtype=np.int64)
+    parts = (0, 1, 5) if stats == "minmax" else (0, 1, 2, 3, 4, 5)
+    wanted = [np.arange(4)] + [4 + k * c + sel[sel >= 0] for k in parts]
+    mat, _ = codec.decode_matrix(codec.decompress(blob), 0, quanta, np.concatenate(wanted))
     i = mat[:, :4].astype(np.int64)
     start = chunk_start_ms + i[:, 0] * width_ms
-    c = len(layout)
-    # a float32 column's values as the block decodes them: float32(q · quantum)
-    values = mat[:, 4:4 + 4 * c]
-    values[:, f32] = values[:, f32].astype(np.float32).astype(np.float64)
-    mat = np.hstack((mat, np.full((len(mat), 1), np.nan)))
-    sel = np.array([layout.index(n) if n in layout else -1 for n in names], dtype=np.int64)
+    m, have = len(start), int((sel >= 0).sum())
+    f32_sel = f32[sel[sel >= 0]]
 
     def part(k: int) -> np.ndarray:
-        return mat[:, np.where(sel >= 0, 4 + k * c + sel, -1)]
+        out = np.full((m, len(names)), np.nan)
+        if k in parts:
+            j = 4 + parts.index(k) * have
+            block = mat[:, j:j + have]
+            if k < 4 and f32_sel.any():  # a float32 column's values as the block decodes them: float32(q · quantum)
+                block[:, f32_sel] = block[:, f32_sel].astype(np.float32).astype(np.float64)
+            out[:, sel >= 0] = block
+        return out
 
     return Buckets(start, i[:, 1], start + i[:, 2], start + i[:, 3], part(0), part(1), part(2), part(3), part(4),
-                   part(5).astype(bool), np.full(len(start), stream, np.int64), names)
+                   part(5).astype(bool), np.full(m, stream, np.int64), names)
 
 
 def chunk_start(t_ms: int | np.ndarray, width_ms: int) -> int | np.ndarray:
