@@ -225,7 +225,7 @@ def under_load(srv: Serve, data_dir: Path, duration_s: float) -> dict[str, Any]:
     recorder's lag (health, every 0.2 s) quiet vs loaded."""
     import threading
 
-    assert srv.http.post("/api/v1/recipes", json=recipe(duration_s)).status_code == 201
+    assert srv.http.post("/api/v1/recipes", json=recipe(duration_s)).status_code in (201, 409)  # 409: reused
     run_id = srv.http.post("/api/v1/line/start", json={"recipe": "bench-recorder"}).json()["run_id"]
     samples: list[tuple[float, dict[str, Any]]] = []
     stop = threading.Event()
@@ -295,16 +295,24 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="recorded run length [s]")
     ap.add_argument("--repeats", type=int, default=30, help="timed window queries per variant")
     ap.add_argument("--hours", type=float, default=8.0, help="length of the query data set [h]")
+    ap.add_argument("--dataset", type=Path, default=None, metavar="DIR",
+                    help="keep the query data set in DIR (a data dir) and reuse it when it is there")
+    ap.add_argument("--skip-growth", action="store_true", help="with --dataset: only the queries and the load")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-recorder-") as tmp:
         work = Path(tmp)
-        print(f"recording a {a.duration:.0f} s run ...", file=sys.stderr)
-        grow, db = growth(work, a.duration)
-        print(f"building {a.hours} h of telemetry ...", file=sys.stderr)
-        data_dir = work / "query"
-        data_dir.mkdir()
-        dataset = build_dataset(source_records(db), data_dir / "r2r.db", a.hours)
+        grow: dict[str, Any] = {}
+        if not a.skip_growth:
+            print(f"recording a {a.duration:.0f} s run ...", file=sys.stderr)
+            grow, db = growth(work, a.duration)
+        data_dir = a.dataset or work / "query"
+        if (data_dir / "r2r.db").exists():
+            dataset = {"reused": str(data_dir), "db_bytes": db_bytes(data_dir / "r2r.db")}
+        else:
+            print(f"building {a.hours} h of telemetry ...", file=sys.stderr)
+            data_dir.mkdir(parents=True, exist_ok=True)
+            dataset = build_dataset(source_records(db), data_dir / "r2r.db", a.hours)
         srv = Serve(data_dir, data_dir / "r2r.db")
         try:
             print("timing window queries ...", file=sys.stderr)
@@ -319,9 +327,10 @@ def main() -> int:
     else:
         m = result["machine"]
         print(f"{m['date']} · {m['nproc']} × {m['cpu']} · Python {m['python']} · load {m['loadavg_1m']}")
-        print(f"growth: {grow['mb_per_hour_db']} MB/h of database ({grow['bytes_per_sample']} B/sample, "
-              f"{grow['records']} samples, {grow['blocks']} blocks; payload {grow['mb_per_hour_payload']} MB/h; "
-              f"skipped {grow['skipped_records']})")
+        if grow:
+            print(f"growth: {grow['mb_per_hour_db']} MB/h of database ({grow['bytes_per_sample']} B/sample, "
+                  f"{grow['records']} samples, {grow['blocks']} blocks; payload {grow['mb_per_hour_payload']} MB/h; "
+                  f"skipped {grow['skipped_records']})")
         for label, v in q.items():
             print(f"{label}: p50 {v['p50_ms']} ms, p95 {v['p95_ms']} ms ({v['points']} points from {v['samples']} "
                   f"samples, tier {v['tier']}, {v['bytes']} bytes)")

@@ -156,45 +156,56 @@ def sort(b: Buckets) -> Buckets:
 
 
 def encode_chunk(b: Buckets, chunk_start_ms: int, width_ms: int) -> bytes:
-    """A chunk's buckets (all :data:`NAMES`) → one zstd frame holding one matrix (``codec.encode_matrix``)
-    of ``4 + 6·C`` columns: bucket position, count, first and last sample offset (exact); min, max,
-    first, last (on each column's quantum: exact, they are stored values); mean (on the quantum: error
-    ≤ quantum/2); ``min_first`` (0/1)."""
+    """A chunk's buckets → two zstd frames of one matrix each (``codec.encode_matrix``): first the
+    bucket position, count, first and last sample offset (exact), min and max (on each column's
+    quantum: exact, they are stored values) and ``min_first`` (0/1) — all a window query reads —
+    then first, last (exact) and mean (on the quantum: error ≤ quantum/2). Layout: ``uint32`` length of
+    the first frame, the first frame, the second."""
+    quanta, _ = _layout(b.names)
+    c = len(b.names)
     pos = (b.start - chunk_start_ms) // width_ms
     ints = np.stack((pos, b.count, b.lo - b.start, b.hi - b.start), axis=1).astype(np.float64)
-    mat = np.hstack((ints, b.vmin, b.vmax, b.first, b.last, b.mean, b.min_first.astype(np.float64)))
-    return codec.compress(codec.encode_matrix(mat, _layout(b.names)[0]))
+    head = codec.compress(codec.encode_matrix(np.hstack((ints, b.vmin, b.vmax, b.min_first.astype(np.float64))),
+                                              np.concatenate((quanta[:4 + 2 * c], quanta[4 + 5 * c:]))))
+    tail = codec.compress(codec.encode_matrix(np.hstack((b.first, b.last, b.mean)), quanta[4 + 2 * c:4 + 5 * c]))
+    return np.array([len(head)], dtype="<u4").tobytes() + head + tail
 
 
 def decode_chunk(blob: bytes, chunk_start_ms: int, width_ms: int, stream: int, stored: Sequence[str],
                  names: tuple[str, ...] = NAMES, stats: str = "all") -> Buckets:
     """Inverse of :func:`encode_chunk` for a chunk of the ``stored`` columns, keeping ``names`` (a
     column the chunk does not hold — added to the record later — comes back as NaN). ``stats="minmax"``
-    decodes only what the downsampling rule needs (first, last and mean are then NaN)."""
+    reads only the first frame (first, last and mean are then NaN)."""
     layout = tuple(stored)
     quanta, f32 = _layout(layout)
     c = len(layout)
     sel = np.array([layout.index(n) if n in layout else -1 for n in names], dtype=np.int64)
-    parts = (0, 1, 5) if stats == "minmax" else (0, 1, 2, 3, 4, 5)
-    wanted = [np.arange(4)] + [4 + k * c + sel[sel >= 0] for k in parts]
-    mat, _ = codec.decode_matrix(codec.decompress(blob), 0, quanta, np.concatenate(wanted))
-    i = mat[:, :4].astype(np.int64)
+    have = sel[sel >= 0]
+    n_head = int(np.frombuffer(blob, dtype="<u4", count=1)[0])
+    head, _ = codec.decode_matrix(codec.decompress(blob[4:4 + n_head]), 0,
+                                  np.concatenate((quanta[:4 + 2 * c], quanta[4 + 5 * c:])),
+                                  np.concatenate((np.arange(4), 4 + have, 4 + c + have, 4 + 2 * c + have)))
+    i = head[:, :4].astype(np.int64)
     start = chunk_start_ms + i[:, 0] * width_ms
-    m, have = len(start), int((sel >= 0).sum())
-    f32_sel = f32[sel[sel >= 0]]
+    m, k = len(start), len(have)
+    f32_have = f32[have]
+    tail = None
+    if stats != "minmax":
+        tail, _ = codec.decode_matrix(codec.decompress(blob[4 + n_head:]), 0, quanta[4 + 2 * c:4 + 5 * c],
+                                      np.concatenate((have, c + have, 2 * c + have)))
 
-    def part(k: int) -> np.ndarray:
+    def part(src: np.ndarray | None, j: int, exact: bool) -> np.ndarray:
         out = np.full((m, len(names)), np.nan)
-        if k in parts:
-            j = 4 + parts.index(k) * have
-            block = mat[:, j:j + have]
-            if k < 4 and f32_sel.any():  # a float32 column's values as the block decodes them: float32(q · quantum)
-                block[:, f32_sel] = block[:, f32_sel].astype(np.float32).astype(np.float64)
+        if src is not None:
+            block = src[:, j:j + k]
+            if exact and f32_have.any():  # a float32 column's values as the block decodes them: float32(q·quantum)
+                block[:, f32_have] = block[:, f32_have].astype(np.float32).astype(np.float64)
             out[:, sel >= 0] = block
         return out
 
-    return Buckets(start, i[:, 1], start + i[:, 2], start + i[:, 3], part(0), part(1), part(2), part(3), part(4),
-                   part(5).astype(bool), np.full(m, stream, np.int64), names)
+    return Buckets(start, i[:, 1], start + i[:, 2], start + i[:, 3], part(head, 4, True), part(head, 4 + k, True),
+                   part(tail, 0, True), part(tail, k, True), part(tail, 2 * k, False),
+                   part(head, 4 + 2 * k, False).astype(bool), np.full(m, stream, np.int64), names)
 
 
 def chunk_start(t_ms: int | np.ndarray, width_ms: int) -> int | np.ndarray:
