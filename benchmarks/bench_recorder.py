@@ -300,6 +300,8 @@ def main() -> int:
     ap.add_argument("--skip-growth", action="store_true", help="with --dataset: only the queries and the load")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args()
+    if a.skip_growth and not (a.dataset and (a.dataset / "r2r.db").exists()):
+        ap.error("--skip-growth needs an existing --dataset (the data set is built from the growth run)")
     with tempfile.TemporaryDirectory(prefix="bench-recorder-") as tmp:
         work = Path(tmp)
         grow: dict[str, Any] = {}
