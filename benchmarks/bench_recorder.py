@@ -208,7 +208,7 @@ def timed(srv: Serve, params: dict[str, Any], repeats: int, path: str = "/api/v1
             "samples": int(r.headers.get("X-Samples", 0)), "tier": r.headers.get("X-Tier"), "bytes": len(r.content)}
 
 
-QUERIES = {
+QUERIES: dict[str, dict[str, Any]] = {
     "10min_all_columns": {"from_s": 0, "to_s": 600, "max_points": 2000},
     "10min_two_columns": {"from_s": 0, "to_s": 600, "max_points": 2000, "columns": "tension_meas_n,tension_ref_n"},
     "8h_all_columns": {"from_s": 0, "to_s": 28_800, "max_points": 2000},
