@@ -40,6 +40,8 @@ from backend.settings import Settings
 log = logging.getLogger(__name__)
 
 BATCH_ROWS: Final = 500
+FIRST_PASS_DELAY_S: Final = 5.0
+"""The first pass waits this long after the service started."""
 MEASURE_EVERY_S: Final = 30.0
 """The database sizes (and the disk budget) are measured this often; the policy runs every
 ``R2R_RETENTION_INTERVAL_S``."""
@@ -213,6 +215,7 @@ class RetentionTask:
 
     def _run(self) -> None:
         last_enforced = -math.inf
+        self._stop.wait(FIRST_PASS_DELAY_S)  # the service's start-up first (health measures on demand)
         while not self._stop.is_set():
             due = time.monotonic() - last_enforced >= self.settings.retention_interval_s
             try:
