@@ -8,7 +8,9 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.services.auth import Authenticator
+from backend.services.datadir import DataDirLock
 from backend.services.events import EventBus
+from backend.services.historian.retention import RetentionTask
 from backend.services.jobs.runner import JobRunner
 from backend.services.line import LineService
 from backend.services.metrics import HttpMetrics, Registry
@@ -34,6 +36,10 @@ class AppContext:
     supervisor: Supervisor | None = None
     """The control-worker supervisor (None when the app runs without a worker, e.g. an injected line)."""
     recorder: Recorder | None = None
+    data_lock: DataDirLock | None = None
+    """The data dir's lock, held while the app runs (``backend.services.datadir``)."""
+    retention: RetentionTask | None = None
+    """Retention, disk budget and database sizes (``backend.services.historian.retention``)."""
     events: EventBus = field(default_factory=EventBus)
     """Line, alarm, run, job and model events for every push transport (``backend.services.events``)."""
     twin: Twin | None = None

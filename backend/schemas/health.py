@@ -59,12 +59,35 @@ class TwinHealth(Public):
     clients: int = Field(0, description="browsers viewing the twin")
     updates: int = Field(0, description="scene updates applied since start")
     detail: str | None = Field(None, description="why it is not running, or its last error")
+
+
 class JobsStatus(Public):
     """The engineering-job runner: job processes running, jobs waiting, processes allowed at once."""
 
     running: int
     queued: int
     workers: int
+
+
+class TierSizeStatus(Public):
+    rows: int
+    bytes: int
+    oldest_ms: int | None = Field(description="oldest stored time [ms since the Unix epoch]")
+    newest_ms: int | None
+
+
+class DatabaseStatus(Public):
+    """The database's size per tier and against its disk budget (``historian.retention``)."""
+
+    url_kind: str
+    total_bytes: int | None = Field(description="the whole database on disk (SQLite: file + WAL)")
+    budget_bytes: int
+    used_pct: float | None
+    alarm_pct: float
+    tiers: dict[str, TierSizeStatus] = Field(description="raw, 100ms, 1s, 1min: this line's rows")
+    retention_removed: dict[str, int] = Field(description="rows deleted by retention since start, per tier")
+    measured_at_ms: int | None
+    last_error: str | None = None
 
 
 class Health(Public):
@@ -76,3 +99,4 @@ class Health(Public):
     opcua: OpcUaStatus | None = None
     twin: TwinHealth | None = None
     jobs: JobsStatus | None = None
+    database: DatabaseStatus | None = None

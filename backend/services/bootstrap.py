@@ -11,7 +11,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.db.base import utcnow
-from backend.db.models import Job, Model
+from backend.db.models import DEFAULT_LINE_ID, Job, Model
 from backend.roles import Role
 from backend.services import alarms, models, recipes, runs, users
 from backend.services.model_files import remove_job_files
@@ -48,9 +48,9 @@ def bootstrap_admin(session: Session, settings: Settings, passwords: Passwords) 
     return AdminBootstrap(ADMIN_USERNAME, password, path)
 
 
-def recover_runs(session: Session) -> list[int]:
-    """Mark runs left ``running`` as ``aborted`` and raise one alarm per run; returns their ids."""
-    stale = runs.abort_stale_runs(session)
+def recover_runs(session: Session, line_id: str = DEFAULT_LINE_ID) -> list[int]:
+    """Mark this line's runs left ``running`` as ``aborted`` and raise one alarm per run; returns their ids."""
+    stale = runs.abort_stale_runs(session, line_id)
     for run in stale:
         alarms.raise_alarm(
             session, "run_aborted_on_restart",

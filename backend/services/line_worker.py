@@ -39,7 +39,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.db.base import utcnow
-from backend.db.models import Alarm, RecipeVersion, Run
+from backend.db.models import DEFAULT_LINE_ID, Alarm, RecipeVersion, Run
 from backend.services import alarms, history, runs
 from backend.services.alarms import Priority
 from backend.services.line import (
@@ -102,10 +102,11 @@ class WorkerLineService:
     """``LineService`` on a :class:`Supervisor` and a :class:`Recorder` (see the module docstring)."""
 
     def __init__(self, sessions: sessionmaker[Session], supervisor: Supervisor, recorder: Recorder, *,
-                 plant: Literal["sim", "quanser"],
+                 plant: Literal["sim", "quanser"], line_id: str = DEFAULT_LINE_ID,
                  model_for: Callable[[Recipe | None], ModelChoice | None] | None = None,
                  nominal_for: Callable[[], dict[str, Any] | None] | None = None) -> None:
         self.sessions = sessions
+        self.line_id = line_id
         self.supervisor = supervisor
         self.recorder = recorder
         self.plant = plant
@@ -194,7 +195,7 @@ class WorkerLineService:
                 version = session.get(RecipeVersion, recipe.version_id)
                 was_used = bool(version.used) if version is not None else False
                 run = runs.create_run(session, recipe, started_by=started_by, plant=self.plant,
-                                      model_id=model[0] if model is not None else None)
+                                      model_id=model[0] if model is not None else None, line_id=self.line_id)
                 run_id = run.id
             payload: dict[str, Any] = {"recipe": recipe.recipe.model_dump(mode="json"), "run_id": run_id,
                                        "version": recipe.version}

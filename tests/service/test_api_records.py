@@ -14,6 +14,7 @@ from backend.app import create_app
 from backend.context import AppContext
 from backend.db.migrate import head_revision
 from backend.db.models import Run
+from backend.db.session import url_kind
 from backend.roles import Role
 from backend.services import alarms
 from backend.services.line import NoWorkerLineService
@@ -130,7 +131,7 @@ async def test_shipped_models_are_registered_and_no_jobs_yet(client: httpx.Async
     assert r.status_code == 200 and r.json() == [] and r.headers["X-Total-Count"] == "0"
 
 
-async def test_health_without_auth(client: httpx.AsyncClient) -> None:
+async def test_health_without_auth(client: httpx.AsyncClient, settings: Settings) -> None:
     r = await client.get("/api/v1/health")
     assert r.status_code == 200
     body = r.json()
@@ -139,7 +140,8 @@ async def test_health_without_auth(client: httpx.AsyncClient) -> None:
                               "detail": "control worker not running", "compute_us_p99": None,
                               "deadline_misses": None, "generation": None, "realtime": None}
     head = head_revision()
-    assert body["db"] == {"ok": True, "url_kind": "sqlite", "revision": head, "head": head, "detail": None}
+    assert body["db"] == {"ok": True, "url_kind": url_kind(settings.database_url), "revision": head, "head": head,
+                          "detail": None}
     assert body["jobs"] == {"running": 0, "queued": 0, "workers": 1}
 
 
