@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test,plot,postgres]'
-	$(BIN)/python -m control_core.jit  # compile the numba tick kernels into their on-disk cache (~10 s, once)
+	$(BIN)/python -m control_core.runtime.compile  # compile the numba kernels into their on-disk cache (once)
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -102,9 +102,10 @@ def main(argv: list[str] | None = None) -> int:
     result["stacked_predict"] = _percentiles(_time(pred.predict, xs, args.repeat))
     for S in (1, 64, 1024):
         Xb = _sample_inputs(art, S, rng)
-        pred.predict_batch(Xb)
+        pred.predict_rows(Xb)
+
         def batch(_x: np.ndarray, Xb: np.ndarray = Xb) -> object:
-            return pred.predict_batch(Xb)
+            return pred.predict_rows(Xb)
 
         ns = _time(batch, xs, max(50, args.repeat // max(S // 8, 1)))
         result[f"batch_{S}_per_session_us"] = float(np.median(ns)) / 1e3 / S

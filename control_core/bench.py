@@ -1,13 +1,11 @@
 """``r2r bench``: what the 1 kHz loop costs, measured in one run so the numbers compare as ratios.
 
-* ``tick_us`` — the full worker tick as the worker runs it (sense → estimate → three GPR predictions
-  with variance + detector → control → safety gate → actuate on the simulator → ring write; the
-  numba-compiled kernels of ``*.compiled``) over ``ticks`` ticks; ``python_tick_us`` — the same tick
-  on the Python reference classes (``TickSettings(compiled=False)``), ``compiled_speedup`` the ratio.
-* ``monitor_us`` — the compiled stacked predictor alone (mean + variance of all three models) on the
-  feature vectors of that run; ``numpy_monitor_us`` — the numpy ``StackedPredictor`` on the same
-  vectors; ``sklearn_monitor_us`` — scikit-learn's ``predict(return_std=True)`` for the same three
-  models (conditioned on their training subsets: same cost class).
+* ``tick_us`` — the full worker tick as the worker runs it (``LineTick.step``: the fused kernel —
+  sense → set points → estimate → control → three GPR predictions with variance + detector → safety
+  gate → the simulated plant → the telemetry record — and the ring write) over ``ticks`` ticks.
+* ``monitor_us`` — the stacked predictor kernel alone (mean + variance of all three models) on the
+  feature vectors of that run; ``sklearn_monitor_us`` — scikit-learn's ``predict(return_std=True)``
+  for the same three models (conditioned on their training subsets: same cost class).
 * ``realtime_factor`` — simulated seconds per wall second of the headless tick loop.
 * ``lateness_us`` / ``deadline_misses`` — the worker's real-time loop (``runtime.realtime`` set-up,
   the rate keeper at 1 kHz, the full tick with the monitor) for ``realtime_s``, split into
@@ -29,13 +27,13 @@ from typing import Any
 import numpy as np
 
 from control_core.monitor.artifact import MonitorArtifact
-from control_core.monitor.compiled import predict_into, workspace_size
+from control_core.monitor.predictor import WORK_SIZE, predict_into
 from control_core.recipe import builtin_recipe
 from control_core.runtime.pacing import RateKeeper, TimingStats
+from control_core.runtime.plants import sim_plant_factory
 from control_core.runtime.realtime import Canary, coincident, cpu_steal_ms, realtime_section
 from control_core.runtime.shm import TelemetryRing
-from control_core.runtime.tick import LineTick, TickSettings
-from control_core.runtime.worker import sim_plant_factory
+from control_core.runtime.tick import LineTick
 
 
 def _pct(x: np.ndarray) -> dict[str, float]:
@@ -65,16 +63,17 @@ def bench(artifact: MonitorArtifact | None, *, ticks: int = 100_000, monitor_cal
         times = np.empty(ticks)
         _fig9_loop(tick)
         wall0 = time.perf_counter()
+        x = tick.S["mon"]["x"]
+        n_in = predictor.n_inputs if predictor is not None else 0
         for k in range(ticks):
             if k % 1000 == 0:
                 _fig9_loop(tick)
-                if predictor is not None and len(features) < monitor_calls:
-                    features.append(tick.monitor.x.copy())
+                x = tick.S["mon"]["x"]
             t0 = time.perf_counter_ns()
             tick.step()
             times[k] = time.perf_counter_ns() - t0
             if predictor is not None and k % 5 == 0 and len(features) < monitor_calls:
-                features.append(tick.monitor.x.copy())
+                features.append(x[0, :n_in].copy())
             if k % 10_000 == 0:
                 report(0.5 * k / ticks, "full tick")
         wall = time.perf_counter() - wall0
@@ -83,26 +82,19 @@ def bench(artifact: MonitorArtifact | None, *, ticks: int = 100_000, monitor_cal
     out["ticks"] = ticks
     out["tick_us"] = _pct(times / 1e3)
     out["realtime_factor"] = round(ticks * tick.cfg.dt_s / wall, 2)
-    report(0.5, "reference (Python) tick")
-    out["python_tick_us"] = _pct(_python_tick(predictor, max(ticks // 5, 1000)) / 1e3)
-    out["compiled_speedup"] = round(out["python_tick_us"]["p50"] / out["tick_us"]["p50"], 1)
     out["monitor"] = {"preset": artifact.features.preset if artifact else None,
                       "inducing_points": [int(m.folded.G.shape[0]) for m in artifact.models] if artifact else None}
     if predictor is not None and artifact is not None:
         X = np.array(features)
-        centre, G2, C, s, floor = predictor.compiled_arrays()
-        work, mean, var = np.zeros(workspace_size(predictor.n_inputs, G2, C)), np.zeros(3), np.zeros(3)
+        buf, lay = predictor.buffer(), predictor.layout[0]
+        work, mean, var = np.zeros(WORK_SIZE), np.zeros(3), np.zeros(3)
+        predict_into(buf, lay, X[0], work, mean, var)
         mt = np.empty(len(X))
-        nt = np.empty(len(X))
-        for i, x in enumerate(X):
+        for i, xi in enumerate(X):
             t0 = time.perf_counter_ns()
-            predict_into(x, centre, G2, C, s, floor, work, mean, var)
-            t1 = time.perf_counter_ns()
-            predictor.predict(x)
-            nt[i] = time.perf_counter_ns() - t1
-            mt[i] = t1 - t0
+            predict_into(buf, lay, xi, work, mean, var)
+            mt[i] = time.perf_counter_ns() - t0
         out["monitor_us"] = _pct(mt / 1e3)
-        out["numpy_monitor_us"] = _pct(nt / 1e3)
         report(0.6, "scikit-learn predict(return_std=True)")
         from control_core.monitor.train import sklearn_reference
 
@@ -114,27 +106,12 @@ def bench(artifact: MonitorArtifact | None, *, ticks: int = 100_000, monitor_cal
             st[i] = time.perf_counter_ns() - t0
         out["sklearn_monitor_us"] = _pct(st / 1e3)
         out["monitor_speedup_p50"] = round(out["sklearn_monitor_us"]["p50"] / out["monitor_us"]["p50"], 1)
-        out["numpy_monitor_speedup_p50"] = round(out["sklearn_monitor_us"]["p50"] / out["numpy_monitor_us"]["p50"], 1)
     report(0.7, "real-time pacing")
     out.update(pacing_run(realtime_s, predictor))
     if train:
         out.update(_train_timing(report))
     report(1.0, "done")
     return out
-
-
-def _python_tick(predictor: Any, ticks: int) -> np.ndarray:
-    """Per-tick time [ns] of the reference tick (Python classes, no compiled kernels)."""
-    tick = LineTick(sim_plant_factory, predictor=predictor, publish=lambda r: None,
-                    settings=TickSettings(compiled=False))
-    times = np.empty(ticks)
-    for k in range(ticks):
-        if k % 1000 == 0:
-            _fig9_loop(tick)
-        t0 = time.perf_counter_ns()
-        tick.step()
-        times[k] = time.perf_counter_ns() - t0
-    return times
 
 
 def pacing_run(seconds: float, predictor: Any, *, fifo: bool = True) -> dict[str, Any]:

@@ -9,10 +9,13 @@
   than its noise σ (0.05 N), an encoder by one count, or (drift) the bias exceeds σ. The detector's
   delay is reported beside it, so "as fast as physics allows" is a measured statement.
 
-Detectors (``--detector``): ``gpr`` (the monitor with the rules), ``threshold`` (what web lines use:
+Every session runs the production tick (``batch.BatchRun``: the worker's tick kernel, many sessions in
+parallel). Detectors (``--detector``): ``gpr`` (the monitor with the rules, in the tick, tripping the
+line as in the worker), ``threshold`` (what web lines use:
 a fixed tension-drop switch |T − T_ref| > 0.5 N and fixed speed-error switches 7 / 10 rad/s, the
 paper's quoted thresholds, for ``N`` samples) and ``pca`` (Hotelling T² and SPE on standardised
-measurements and references, limits at the healthy 99.99 % quantile; see ``monitor.baselines``).
+measurements and references, limits at the healthy 99.99 % quantile; see ``monitor.baselines``) —
+the baselines read the sessions' telemetry offline.
 """
 
 from __future__ import annotations
@@ -27,10 +30,8 @@ import numpy as np
 
 from control_core import params as P
 from control_core.batch import BatchRun, SessionPlan, random_profile
-from control_core.monitor.detector import DetectorSettings
-from control_core.monitor.online import OnlineMonitor, monitor_values
+from control_core.monitor.detector import Cause, DetectorSettings
 from control_core.monitor.predictor import StackedPredictor
-from control_core.ops import ArrayOps
 from control_core.plant.faults import FAULT_KINDS, FaultKind, FaultSpec
 from control_core.recipe import Limits, Monitor
 
@@ -38,25 +39,26 @@ HEALTHY_SESSION_S = 30.0
 TRIAL_S = 16.0
 FAULT_WINDOW_S = (4.0, 9.0)
 NOISE_SIGMA_N = 0.05
+BASELINE_COLUMNS = ("tension_meas_n", "omega_u_rad_s", "omega_r_rad_s", "tension_ref_n", "omega_u_ref_rad_s",
+                    "omega_r_ref_rad_s", "tau_u_n_m", "tau_r_n_m", "radius_u_m", "radius_r_m")
 
 
 @dataclass
-class MonitorFactory:
-    """Builds the batched monitor of a detector kind for ``n`` sessions."""
+class DetectorChoice:
+    """What watches the sessions: the product's monitor in the tick (``gpr``), or a baseline fed the
+    telemetry offline (``threshold``, ``pca``; the sessions then run with nothing tripping)."""
 
     kind: str
     predictor: StackedPredictor | None
     settings: DetectorSettings
     baseline: Any = None
 
-    def make(self, n: int) -> Any:
-        if self.kind == "gpr":
-            return OnlineMonitor(self.predictor, self.settings, ArrayOps, zero=np.zeros(n))
-        from control_core.monitor.baselines import PcaMonitor, ThresholdMonitor
+    def offline(self, n: int) -> Any:
+        from control_core.monitor.baselines import PcaDetector, ThresholdDetector
 
         if self.kind == "threshold":
-            return ThresholdMonitor(n, self.settings.consecutive)
-        return PcaMonitor(self.baseline, n, self.settings.consecutive)
+            return ThresholdDetector(n, self.settings.consecutive)
+        return PcaDetector(self.baseline, n, self.settings.consecutive)
 
 
 def default_settings(predictor: StackedPredictor | None, rules: bool = True) -> DetectorSettings:
@@ -66,44 +68,41 @@ def default_settings(predictor: StackedPredictor | None, rules: bool = True) -> 
                             gpr_enabled=predictor is not None, nominal=P.PlantParams(), rules=rules)
 
 
-def _run_batch(plans: list[SessionPlan], duration_s: float, mismatch: float, factory: MonitorFactory,
-               faults: list[tuple[FaultSpec, np.ndarray]] | None = None,
-               evidence: bool = False) -> dict[str, np.ndarray]:
-    run = BatchRun(plans, duration_s=duration_s, mismatch=mismatch)
-    for spec, mask in faults or []:
-        run.plant.schedule(spec, sessions=mask)
-    mon = factory.make(run.n)
-    n = run.n
-    trip_tick = np.full(n, -1)
-    tau_zero_ticks = np.full(n, -1)
-    inv_len = 1.0 / P.PlantParams().span_length_m
-    y_log = np.empty((run.n_ticks, n)) if evidence else None
-    cu_log = np.empty((run.n_ticks, n)) if evidence else None
-    cr_log = np.empty((run.n_ticks, n)) if evidence else None
+def _run_batch(plans: list[SessionPlan], duration_s: float, mismatch: float, choice: DetectorChoice,
+               faults: list[tuple[FaultSpec, int]] | None = None, evidence: bool = False) -> dict[str, Any]:
+    """The sessions through the production tick; each session's first trip, isolation and cause, and
+    (``evidence``) the load cell and the counts it measured at every tick, shape ``(ticks, sessions)``."""
+    in_loop = choice.kind == "gpr"
+    run = BatchRun(plans, duration_s=duration_s, mismatch=mismatch, predictor=choice.predictor if in_loop else None,
+                   detector=choice.settings if in_loop else None)
+    for spec, session in faults or []:
+        run.schedule(spec, [session])
+    n, n_ticks = run.n, run.n_ticks
+    offline = None if in_loop else choice.offline(n)
+    logs = {k: np.zeros((n_ticks + 1, n)) for k in ("y", "cu", "cr")} if evidence else {}
 
-    def on_tick(k: int, r: BatchRun, tau_u: np.ndarray, tau_r: np.ndarray) -> None:
-        st = r.plant.s
-        tripped = mon.observe(k, r.ctl, st.loadcell_n, st.counts_u, st.counts_r, r.tension_sp[k], r.speed_sp[k],
-                              tau_u, tau_r, inv_len) if isinstance(mon, OnlineMonitor) else mon.step(
-            k, monitor_values(r.ctl, st.loadcell_n, r.tension_sp[k], r.speed_sp[k], tau_u, tau_r))
-        gate = np.asarray(tripped) > 0.5
-        new = gate & (trip_tick < 0)
-        trip_tick[new] = k
-        tau_u[gate] = 0.0  # safety gate, same tick
-        tau_r[gate] = 0.0
-        tau_zero_ticks[new] = 0
-        r.enabled = np.where(gate, 0.0, 1.0)
-        if y_log is not None and cu_log is not None and cr_log is not None:
-            y_log[k], cu_log[k], cr_log[k] = st.loadcell_n, st.counts_u, st.counts_r
+    def chunk(k0: int, recs: np.ndarray, truths: np.ndarray) -> None:
+        if offline is not None:
+            offline.feed(k0, {c: recs[c] for c in BASELINE_COLUMNS})
+        if logs:
+            m = recs.shape[1]
+            logs["y"][k0: k0 + m] = recs["tension_meas_n"].T
+            # the plant's truth after tick k holds the counts measured at the start of tick k + 1
+            logs["cu"][k0 + 1: k0 + m + 1] = truths["counts_u"].T
+            logs["cr"][k0 + 1: k0 + m + 1] = truths["counts_r"].T
 
-    run.run(on_tick=on_tick)
-    det: Any = mon.detector if isinstance(mon, OnlineMonitor) else mon
-    kinds = [det.isolation(i) if trip_tick[i] >= 0 else "none" for i in range(n)]
-    causes = [_cause_name(det, i) if trip_tick[i] >= 0 else "none" for i in range(n)]
-    out: dict[str, Any] = {"trip_tick": trip_tick, "kind": np.array(kinds), "cause": np.array(causes),
-                           "tau_zero": tau_zero_ticks}
+    run.run(chunk, keep=offline is not None or evidence)
+    if offline is None:
+        trip_tick = run.trip_ticks()
+        kinds = run.isolations()
+        causes = [Cause(int(c)).name.lower() if trip_tick[i] >= 0 else "none" for i, c in enumerate(run.causes())]
+    else:
+        trip_tick = offline.trip_tick
+        kinds = [offline.isolation(i) if trip_tick[i] >= 0 else "none" for i in range(n)]
+        causes = [offline.cause(i) if trip_tick[i] >= 0 else "none" for i in range(n)]
+    out: dict[str, Any] = {"trip_tick": np.asarray(trip_tick), "kind": np.array(kinds), "cause": np.array(causes)}
     if evidence:
-        out.update(y=y_log, cu=cu_log, cr=cr_log)
+        out.update({k: v[:n_ticks] for k, v in logs.items()})
     return out
 
 
@@ -115,7 +114,7 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
     report = progress or (lambda f, m: None)
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    factory = MonitorFactory(detector, predictor, default_settings(predictor, rules), baseline)
+    choice = DetectorChoice(detector, predictor, default_settings(predictor, rules), baseline)
     # --- healthy -------------------------------------------------------------------------------
     n_healthy = max(1, math.ceil(healthy_hours * 3600.0 / HEALTHY_SESSION_S))
     session_s = healthy_hours * 3600.0 / n_healthy
@@ -125,7 +124,7 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
     while done < n_healthy:
         m = min(batch_sessions, n_healthy - done)
         plans = [random_profile(rng, session_s, int(rng.integers(0, 2**31 - 1))) for _ in range(m)]
-        res = _run_batch(plans, session_s, mismatch, factory)
+        res = _run_batch(plans, session_s, mismatch, choice)
         false_trips += int(np.sum(res["trip_tick"] >= 0))
         false_causes += [f"{c}@{t / 1000:.3f}s" for c, t in zip(res["cause"], res["trip_tick"], strict=True) if t >= 0]
         done += m
@@ -139,12 +138,8 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
             at = float(np.round(rng.uniform(*FAULT_WINDOW_S), 3))
             plans += [plan, plan]
             specs.append(FaultSpec(FaultKind(kind), at))
-        masks = []
-        for i, spec in enumerate(specs):
-            mask = np.zeros(2 * trials, dtype=bool)
-            mask[2 * i] = True
-            masks.append((spec, mask))
-        res = _run_batch(plans, TRIAL_S, mismatch, factory, masks, evidence=True)
+        res = _run_batch(plans, TRIAL_S, mismatch, choice, [(spec, 2 * i) for i, spec in enumerate(specs)],
+                         evidence=True)
         faults_out[kind] = _kind_summary(kind, [(2 * i, 2 * i + 1, spec) for i, spec in enumerate(specs)], res)
         report(0.5 + 0.5 * (j + 1) / len(kinds), f"fault trials: {kind}")
     wall = time.perf_counter() - t0
@@ -193,9 +188,7 @@ def fault_suite(*, predictor: StackedPredictor | None, trials: int = 2, healthy_
 
     ``evaluate`` steps one batch per fault kind; here every trial of every kind with its twin (which
     gives the evidence tick), plus ``healthy_sessions`` fault-free sessions, run side by side for
-    ``TRIAL_S`` — one Python tick loop instead of ``len(kinds) + 1``, and the loop is what a batch this
-    small costs (measured: 7 kinds × 1 trial + 2 healthy sessions, 16 sessions, 8.5 s; the per-kind
-    ``evaluate`` with 2 trials and 0.01 h healthy, 65 s, on the same loaded 2-core machine).
+    ``TRIAL_S`` — one batch of the production tick instead of ``len(kinds) + 1``.
 
     Same statistics per kind as ``evaluate``; ``false_trips`` counts trips of the healthy sessions
     (``healthy_s`` of operation in all). Deterministic in ``seed``: two monitors given the same
@@ -205,7 +198,7 @@ def fault_suite(*, predictor: StackedPredictor | None, trials: int = 2, healthy_
         raise ValueError(f"fault_suite: trials = {trials} must be ≥ 1 and healthy_sessions = {healthy_sessions} ≥ 0")
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    factory = MonitorFactory("gpr", predictor, default_settings(predictor))
+    choice = DetectorChoice("gpr", predictor, default_settings(predictor))
     plans: list[SessionPlan] = []
     per_kind: dict[str, list[Trial]] = {}
     faults: list[tuple[FaultSpec, int]] = []
@@ -219,12 +212,7 @@ def fault_suite(*, predictor: StackedPredictor | None, trials: int = 2, healthy_
             faults.append((spec, f))
     first_healthy = len(plans)
     plans += [random_profile(rng, TRIAL_S, int(rng.integers(0, 2**31 - 1))) for _ in range(healthy_sessions)]
-    masks = []
-    for spec, f in faults:
-        mask = np.zeros(len(plans), dtype=bool)
-        mask[f] = True
-        masks.append((spec, mask))
-    res = _run_batch(plans, TRIAL_S, mismatch, factory, masks, evidence=True)
+    res = _run_batch(plans, TRIAL_S, mismatch, choice, faults, evidence=True)
     healthy_trips = res["trip_tick"][first_healthy:]
     return {"seed": seed, "trials": trials, "mismatch": mismatch,
             "healthy_s": healthy_sessions * TRIAL_S, "false_trips": int(np.sum(healthy_trips >= 0)),
@@ -232,15 +220,6 @@ def fault_suite(*, predictor: StackedPredictor | None, trials: int = 2, healthy_
                                                                          strict=True) if t >= 0],
             "faults": {kind: _kind_summary(kind, per_kind[kind], res) for kind in kinds},
             "wall_s": round(time.perf_counter() - t0, 2)}
-
-
-def _cause_name(det: Any, i: int) -> str:
-    from control_core.monitor.detector import Cause
-
-    cause = getattr(det, "cause", None)
-    if cause is None:  # baselines report a channel
-        return f"channel_{int(det.channel[i])}"
-    return Cause(int(np.asarray(cause)[i])).name.lower()
 
 
 def _evidence_tick(res: dict[str, Any], f: int, twin: int, k_inj: int) -> int | None:

@@ -1,78 +1,84 @@
 """Headless closed-loop runs on the simulated plant, and their metrics (DESIGN.md §3.2).
 
-One run: the plant (true parameters drawn with ``mismatch``), the cascade designed from the
-*nominal* model, the recipe's set points, the safety gate, injected faults — stepped as fast as the
-CPU allows. Errors are measured on the simulator's **true** tension and speeds.
+A run is the production tick: a :class:`~control_core.runtime.tick.LineTick` on the simulated plant,
+started with the recipe (and, optionally, an identified nominal model) as the worker is, faults
+injected through the ``Plant`` interface, stepped unpaced as fast as the CPU allows
+(:meth:`LineTick.run`). The metrics come from what it published — the telemetry records — and the
+simulator's truth after each tick (``Plant.truth()``'s record): errors are measured on the **true**
+tension and speeds. At the end of the profile the line makes the same controlled stop as in the
+worker (a run longer than the profile shows it).
 
-Steady state: every segment after its settling window ``[t_i, t_i + ramp_s + 1 s)`` (see
-``control_core.recipe.SETTLE_S``). Metrics:
+Steady state: the ticks where the line is RUNNING, outside every segment's settling window
+``[t_i, t_i + ramp_s + 1 s)`` (``control_core.recipe.SETTLE_S``), before the first injected fault.
+Metrics:
 
 * ``tension.steady_state_max_abs_error_n`` = max |T − T_sp| over steady state,
 * ``tension.rms_error_n`` = RMS of T − T_sp over steady state,
 * ``tension.overshoot_pct`` = the largest excursion past a new tension set point after a step,
   in % of that step (steps ≥ 0.05 N),
-* ``velocity.*_max_abs_error_rad_s`` = max |ω − ω_ref| over steady state (``*_run`` keys: whole run).
+* ``velocity.*_max_abs_error_rad_s`` = max |ω − ω_ref| over steady state (``*_run`` keys: the whole
+  healthy run).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from control_core import params as P
-from control_core.control import compiled as CC
-from control_core.control.cascade import CascadeController
-from control_core.control.design import design_cascade
 from control_core.errors import ConfigError
-from control_core.monitor.compiled import CompiledMonitor
-from control_core.monitor.detector import CHANNEL, Cause, DetectorSettings
-from control_core.monitor.online import OnlineMonitor
+from control_core.monitor.detector import CHANNEL, Cause
 from control_core.monitor.predictor import StackedPredictor
-from control_core.ops import FloatOps
 from control_core.plant.faults import FaultSpec
-from control_core.plant.model import SimulatedPlant
-from control_core.recipe import Recipe
-from control_core.setpoints import SetpointGenerator
+from control_core.recipe import Recipe, profile_table
+from control_core.runtime.plants import sim_plant_factory
+from control_core.runtime.telemetry import LineState
+from control_core.runtime.tick import LineTick, TickSettings
+from control_core.setpoints import settling_mask
+from control_core.sysid.result import IdentificationResult
 
 TRACE_FIELDS = (
     "t_s", "tension_true_n", "tension_meas_n", "tension_est_n", "tension_ref_n", "omega_u_rad_s",
-    "omega_r_rad_s", "omega_u_est_rad_s", "omega_r_est_rad_s", "omega_u_ref_rad_s", "omega_r_ref_rad_s",
+    "omega_r_rad_s", "omega_u_meas_rad_s", "omega_r_meas_rad_s", "omega_u_ref_rad_s", "omega_r_ref_rad_s",
     "tau_u_n_m", "tau_r_n_m", "radius_u_m", "radius_r_m", "radius_u_true_m", "radius_r_true_m",
-    "line_speed_ref_m_s", "steady",
+    "line_speed_ref_m_s", "state", "steady",
 )
+"""Per-tick arrays of ``keep_trace``: ``omega_*_rad_s`` and ``radius_*_true_m`` are the simulator's
+truth, ``omega_*_meas_rad_s`` the measured speeds the telemetry carries, the rest as in telemetry."""
 
 
 @dataclass
 class SimulationResult:
     summary: dict[str, Any]
     trace: dict[str, np.ndarray] = field(default_factory=dict)
+    records: np.ndarray | None = None
+    """The telemetry records of the run (``TELEMETRY_DTYPE``), as the worker would have published them."""
 
 
 def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int = 0, mismatch: float = 0.0,
                    faults: Sequence[FaultSpec] = (), tension_filter: str | None = None,
-                   nominal: P.PlantParams | None = None, keep_trace: bool = False,
-                   predictor: StackedPredictor | None = None, compiled: bool = True) -> SimulationResult:
-    """Run one headless closed-loop session and measure it.
+                   nominal: IdentificationResult | Mapping[str, Any] | None = None, keep_trace: bool = False,
+                   predictor: StackedPredictor | None = None, rules: bool = True) -> SimulationResult:
+    """Run one headless closed-loop session through the production tick and measure it.
 
     Args:
         recipe: what to run; its yarn defines the nominal plant around which the true plant is drawn.
-        nominal: the controller's model when it is not the recipe's nominal one — e.g. an
-            identification result (``IdentificationResult.apply_to``); the true plant is unchanged.
-        duration_s: run length [s]; default the recipe's total duration (the last set points hold after).
-        seed: seeds the true-parameter draw and every noise source.
+        nominal: an identification result (or its JSON object) to design the controller from instead
+            of the recipe's nominal model — the START payload's ``"nominal"``; the true plant is unchanged.
+        duration_s: run length [s]; default the recipe's total duration (after it the line stops).
+        seed: seeds the true-parameter draw and every noise source (the START payload's ``seed``).
         mismatch: ±fraction for the true plant parameters around the nominal ones.
-        faults: faults to inject (``KIND@T``).
+        faults: faults to inject (``KIND@T``, T from the start).
         tension_filter: override of ``recipe.control.tension_filter`` ("raw" = ``--no-kalman``).
-        keep_trace: keep per-tick arrays (for plots and tests).
-        predictor: the GPR monitor's stacked predictor (``None``: the rule-based checks only).
-        compiled: run controller and monitor as the worker does, through the compiled kernels
-            (``control.compiled``); ``False``: the Python reference classes (same results, ≈ 2.5×
-            slower).
+        keep_trace: keep per-tick arrays (``TRACE_FIELDS``, for plots and tests).
+        predictor: the GPR monitor's stacked predictor (``None``: the rule-based checks only; so is
+            ``recipe.monitor.enabled = false``).
+        rules: the rule-based checks (``False``: analysis only — with no predictor nothing trips).
     """
     dt = P.CONTROL_DT_S
     dur = recipe.duration_s if duration_s is None else duration_s
@@ -81,97 +87,49 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
     for f in faults:
         if f.at_s > dur:
             raise ConfigError(f"fault {f.kind.value}@{f.at_s}: the time is after the end of the run ({dur} s)")
+    if tension_filter is not None:
+        recipe = recipe.model_copy(update={"control": recipe.control.model_copy(
+            update={"tension_filter": tension_filter})})
     n_ticks = round(dur / dt)
-    rolls = recipe.rolls
-    truth_nominal = _with_core(recipe.plant_params(), rolls.core_radius_m)
-    nom = _with_core(nominal, rolls.core_radius_m) if nominal is not None else truth_nominal
-    t0_n = recipe.profile[0].tension_n
-    plant = SimulatedPlant(truth_nominal, seed=seed, mismatch=mismatch, radius_u_m=rolls.unwinder_radius_m,
-                           radius_r_m=rolls.rewinder_radius_m, tension0_n=t0_n)
+    tick = LineTick(sim_plant_factory, predictor=predictor, publish=lambda record: None,
+                    settings=TickSettings(dt_s=dt, rules=rules))
+    payload: dict[str, Any] = {"recipe": recipe.model_dump(mode="json"), "run_id": 1, "seed": seed,
+                               "mismatch": mismatch}
+    if nominal is not None:
+        payload["nominal"] = nominal.to_json() if isinstance(nominal, IdentificationResult) else dict(nominal)
+    tick.start(payload)
     for f in faults:
-        plant.inject_fault(f)
-    design = design_cascade(nom, recipe.control, dt, tension_filter)
-    start = {"radius_u0_m": rolls.unwinder_radius_m, "radius_r0_m": rolls.rewinder_radius_m, "tension0_n": t0_n}
-    settings = detector_settings(recipe, predictor, nom)
-    monitored = recipe.monitor.enabled
-    # the worker's compiled kernels where the design has them (control.compiled), else the reference classes
-    ctl: CascadeController | CC.CompiledCascade
-    mon: OnlineMonitor | CompiledMonitor
-    if compiled and CC.supports(design):
-        ctl = CC.CompiledCascade(design, **start)
-        mon = CompiledMonitor(predictor, settings, dt)
-        kernel_args = ctl.kernel_args(mon)
-        cst, ccfg = ctl.st, ctl.cfg
-    else:
-        ctl = CascadeController(design, ops=FloatOps, **start)
-        mon = OnlineMonitor(predictor, settings, FloatOps, dt_s=dt)
-    sp = SetpointGenerator(recipe)
-    tr = {k: np.empty(n_ticks) for k in TRACE_FIELDS}
-    st = plant.state
-    sim = plant.sim
-    enabled = 1.0
-    trip_tick = -1
-    inv_len = 1.0 / nom.span_length_m
+        tick.plant.inject_fault(f)
     wall0 = time.perf_counter()
-    for k in range(n_ticks):
-        t = k * dt
-        sample_u, sample_r, y = st.counts_u, st.counts_r, st.loadcell_n
-        t_sp, v_sp, a_sp = sp.at(t, ctl.radius_r)
-        if isinstance(ctl, CC.CompiledCascade):
-            tau_u, tau_r, tripped = CC.control_and_monitor(k, monitored, cst, ccfg, sample_u, sample_r, y, t_sp, v_sp,
-                                                           a_sp, enabled, *kernel_args)
-        else:
-            tau_u, tau_r = ctl.step(sample_u, sample_r, y, t_sp, v_sp, a_sp, enabled)
-            tripped = monitored and isinstance(mon, OnlineMonitor) and mon.observe(
-                k, ctl, y, sample_u, sample_r, t_sp, v_sp, tau_u, tau_r, inv_len)
-        if tripped:
-            # safety gate: a latched trip zeroes both torque commands on the tick it is declared
-            if trip_tick < 0:
-                trip_tick = k
-            tau_u = tau_r = 0.0
-            enabled = 0.0
-        sim.step(tau_u, tau_r)
-        # record the state the commands produced, against the references they were computed for
-        tr["t_s"][k] = t
-        tr["tension_true_n"][k] = st.span_n if st.span_n > 0.0 else 0.0
-        tr["tension_meas_n"][k] = y
-        tr["tension_est_n"][k] = ctl.tension_est
-        tr["tension_ref_n"][k] = t_sp
-        tr["omega_u_rad_s"][k] = st.omega_u
-        tr["omega_r_rad_s"][k] = st.omega_r
-        tr["omega_u_est_rad_s"][k] = ctl.omega_u
-        tr["omega_r_est_rad_s"][k] = ctl.omega_r
-        tr["omega_u_ref_rad_s"][k] = ctl.omega_ref_u
-        tr["omega_r_ref_rad_s"][k] = ctl.omega_ref_r
-        tr["tau_u_n_m"][k] = tau_u
-        tr["tau_r_n_m"][k] = tau_r
-        tr["radius_u_m"][k] = ctl.radius_u
-        tr["radius_r_m"][k] = ctl.radius_r
-        tr["radius_u_true_m"][k] = st.radius_u
-        tr["radius_r_true_m"][k] = st.radius_r
-        tr["line_speed_ref_m_s"][k] = v_sp
+    recs, truths = tick.run(n_ticks)
     wall = time.perf_counter() - wall0
-    steady = ~sp.settling_mask(tr["t_s"])
-    tr["steady"] = steady.astype(float)
-    summary = _summary(recipe, tr, steady, dur, dt, n_ticks, seed, wall, faults)
-    if monitored:
-        _fill_trip(summary, mon, trip_tick, dt, faults, tr)
-    return SimulationResult(summary=summary, trace=tr if keep_trace else {})
-
-
-def _with_core(nom: P.PlantParams, core_m: float) -> P.PlantParams:
-    return replace(nom, core_radius_m=core_m)
-
-
-
-def _summary(recipe: Recipe, tr: dict[str, np.ndarray], steady: np.ndarray, dur: float, dt: float,
-             n_ticks: int, seed: int, wall: float, faults: Sequence[FaultSpec]) -> dict[str, Any]:
+    t = recs["t_s"] - recs["t_s"][0]
+    running = recs["state"] == LineState.RUNNING
+    steady = ~settling_mask(profile_table(recipe), t) & running
     first_fault = min((f.at_s for f in faults), default=math.inf)
-    healthy = tr["t_s"] < first_fault
+    summary = _summary(recipe, recs, truths, t, steady, running & (t < first_fault), dur, dt, n_ticks, seed, wall,
+                       faults)
+    _fill_trip(summary, tick, recs, t, dt, faults)
+    trace: dict[str, np.ndarray] = {}
+    if keep_trace:
+        trace = {"t_s": t, "tension_true_n": truths["tension_n"], "omega_u_rad_s": truths["omega_u_rad_s"],
+                 "omega_r_rad_s": truths["omega_r_rad_s"], "omega_u_meas_rad_s": recs["omega_u_rad_s"],
+                 "omega_r_meas_rad_s": recs["omega_r_rad_s"], "radius_u_true_m": truths["radius_u_m"],
+                 "radius_r_true_m": truths["radius_r_m"], "steady": steady.astype(float),
+                 "state": recs["state"].astype(float)}
+        for name in ("tension_meas_n", "tension_est_n", "tension_ref_n", "omega_u_ref_rad_s", "omega_r_ref_rad_s",
+                     "tau_u_n_m", "tau_r_n_m", "radius_u_m", "radius_r_m", "line_speed_ref_m_s"):
+            trace[name] = np.asarray(recs[name], dtype=float)
+    return SimulationResult(summary=summary, trace=trace, records=recs)
+
+
+def _summary(recipe: Recipe, recs: np.ndarray, truths: np.ndarray, t: np.ndarray, steady: np.ndarray,
+             healthy: np.ndarray, dur: float, dt: float, n_ticks: int, seed: int, wall: float,
+             faults: Sequence[FaultSpec]) -> dict[str, Any]:
     ss = steady & healthy
-    e_t = tr["tension_true_n"] - tr["tension_ref_n"]
-    e_u = tr["omega_u_rad_s"] - tr["omega_u_ref_rad_s"]
-    e_r = tr["omega_r_rad_s"] - tr["omega_r_ref_rad_s"]
+    e_t = truths["tension_n"] - recs["tension_ref_n"]
+    e_u = truths["omega_u_rad_s"] - recs["omega_u_ref_rad_s"]
+    e_r = truths["omega_r_rad_s"] - recs["omega_r_ref_rad_s"]
 
     def mx(x: np.ndarray, mask: np.ndarray) -> float:
         return float(np.max(np.abs(x[mask]))) if mask.any() else math.nan
@@ -181,7 +139,8 @@ def _summary(recipe: Recipe, tr: dict[str, np.ndarray], steady: np.ndarray, dur:
         "duration_s": dur, "dt_s": dt, "ticks": n_ticks, "seed": seed, "recipe": recipe.name,
         "wall_s": round(wall, 4), "realtime_factor": round(dur / wall, 2) if wall > 0 else math.inf,
         "tension": {"steady_state_max_abs_error_n": mx(e_t, ss), "rms_error_n": rms,
-                    "overshoot_pct": _overshoot_pct(tr, healthy)},
+                    "overshoot_pct": _overshoot_pct(np.asarray(recs["tension_ref_n"]), truths["tension_n"], t,
+                                                    healthy)},
         "velocity": {"unwinder_max_abs_error_rad_s": mx(e_u, ss), "rewinder_max_abs_error_rad_s": mx(e_r, ss),
                      "unwinder_max_abs_error_run_rad_s": mx(e_u, healthy),
                      "rewinder_max_abs_error_run_rad_s": mx(e_r, healthy)},
@@ -194,12 +153,10 @@ def _summary(recipe: Recipe, tr: dict[str, np.ndarray], steady: np.ndarray, dur:
     }
 
 
-def _overshoot_pct(tr: dict[str, np.ndarray], healthy: np.ndarray) -> float:
+def _overshoot_pct(ref: np.ndarray, t_true: np.ndarray, t: np.ndarray, healthy: np.ndarray) -> float:
     """Largest overshoot past a new tension set point, in % of the step (steps ≥ 0.05 N)."""
-    ref, t_true, t = tr["tension_ref_n"], tr["tension_true_n"], tr["t_s"]
     worst = 0.0
-    d_ref = np.diff(ref)
-    moving = np.abs(d_ref) > 1e-12
+    moving = np.abs(np.diff(ref)) > 1e-12
     if not moving.any():
         return 0.0
     # ramps: contiguous runs of a moving reference
@@ -210,37 +167,27 @@ def _overshoot_pct(tr: dict[str, np.ndarray], healthy: np.ndarray) -> float:
         end = s
         while end < len(moving) and moving[end]:
             end += 1
-        before, after = ref[s], ref[end]
-        step = after - before
+        step = ref[end] - ref[s]
         if abs(step) < 0.05:
             continue
         window = (t >= t[end]) & (t < t[end] + 2.0) & healthy
         if not window.any():
             continue
-        excess = (t_true[window] - after) * math.copysign(1.0, step)
+        excess = (t_true[window] - ref[end]) * math.copysign(1.0, step)
         worst = max(worst, float(np.max(excess)) / abs(step) * 100.0)
     return max(worst, 0.0)
 
 
-def detector_settings(recipe: Recipe, predictor: StackedPredictor | None,
-                      nominal: P.PlantParams | None = None) -> DetectorSettings:
-    """Detector settings from the recipe's monitor and limits (z from the confidence)."""
-    m, lim = recipe.monitor, recipe.limits
-    nom = nominal or _with_core(recipe.plant_params(), recipe.rolls.core_radius_m)
-    return DetectorSettings(z=m.z, consecutive=m.consecutive_samples, web_break_tension_n=lim.web_break_tension_n,
-                            web_break_ticks=max(1, round(lim.web_break_delay_s / P.CONTROL_DT_S)),
-                            gpr_enabled=predictor is not None, nominal=nom)
-
-
-def _fill_trip(summary: dict[str, Any], mon: OnlineMonitor | CompiledMonitor, trip_tick: int, dt: float,
-               faults: Sequence[FaultSpec], tr: dict[str, np.ndarray]) -> None:
-    det = mon.detector
-    if trip_tick < 0:
+def _fill_trip(summary: dict[str, Any], tick: LineTick, recs: np.ndarray, t: np.ndarray, dt: float,
+               faults: Sequence[FaultSpec]) -> None:
+    tripped = np.flatnonzero(recs["state"] == LineState.TRIPPED)
+    if not tripped.size:
         return
-    at_s = trip_tick * dt
-    cause = Cause(int(det.cause))
-    kind = det.isolation()
-    tau_zero = np.flatnonzero((tr["tau_u_n_m"][trip_tick:] == 0.0) & (tr["tau_r_n_m"][trip_tick:] == 0.0))
+    k = int(tripped[0])
+    at_s = float(t[k])
+    cause = Cause(tick.trip_code)
+    kind = tick.isolation()
+    tau_zero = np.flatnonzero((recs["tau_u_n_m"][k:] == 0.0) & (recs["tau_r_n_m"][k:] == 0.0))
     summary["trip"] = {"tripped": True, "at_s": round(at_s, 6), "channel": CHANNEL[cause], "cause": cause.name.lower(),
                        "fault_kind": kind, "torque_zero_after_ticks": int(tau_zero[0]) if tau_zero.size else None}
     first = min((f.at_s for f in faults), default=math.inf)

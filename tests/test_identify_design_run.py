@@ -17,8 +17,8 @@ def test_controller_from_identification_meets_the_tracking_bounds(seed: int, tmp
     from control_core.sysid.result import IdentificationResult
 
     recipe = builtin_recipe("paper-fig9")
-    model = IdentificationResult.load(path).apply_to(recipe.plant_params())
-    s = run_simulation(recipe, seed=seed, mismatch=0.2, nominal=model).summary
+    # the identified model goes in as the worker gets it: the START payload's "nominal"
+    s = run_simulation(recipe, seed=seed, mismatch=0.2, nominal=IdentificationResult.load(path)).summary
     assert s["tension"]["steady_state_max_abs_error_n"] <= 0.02
     assert s["velocity"]["unwinder_max_abs_error_rad_s"] <= 5.0
     assert s["velocity"]["rewinder_max_abs_error_rad_s"] <= 5.0

@@ -45,9 +45,6 @@ def run(args: argparse.Namespace) -> int:
         return 0
     t = res["tick_us"]
     print(f"full tick        p50 {t['p50']} µs  p99 {t['p99']} µs  max {t['max']} µs  over {res['ticks']} ticks")
-    py = res["python_tick_us"]
-    print(f"  Python classes p50 {py['p50']} µs  p99 {py['p99']} µs  (the compiled tick is {res['compiled_speedup']}x "
-          "faster)")
     if "monitor_us" in res:
         print(f"monitor (3 GPR)  p50 {res['monitor_us']['p50']} µs  p99 {res['monitor_us']['p99']} µs;  "
               f"scikit-learn p50 {res['sklearn_monitor_us']['p50']} µs  ({res['monitor_speedup_p50']}x)")

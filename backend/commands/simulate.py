@@ -31,25 +31,27 @@ def add_parser(sub: Any) -> None:
                    "(`r2r sysid --save FILE`)")
     p.add_argument("--monitor-model", default=None, metavar="NPZ",
                    help="trained monitor (`r2r train`); default $R2R_MODEL or the shipped model")
-    p.add_argument("--no-monitor", action="store_true", help="run without the fault monitor")
+    p.add_argument("--no-monitor", action="store_true", help="run without the GPR models (as recipe monitor.enabled = "
+                   "false: the rule-based checks stay on, as in the worker)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", default=None, metavar="PNG", help="draw Figure 8/9-style panels to PNG")
     p.set_defaults(func=run)
 
 
-def _nominal_from(path: str | None, recipe: Any) -> Any:
+def _nominal_from(path: str | None) -> Any:
+    """The identification result of ``--model FILE`` (the START payload's ``"nominal"``), or ``None``."""
     if path is None:
         return None
     from control_core.sysid.result import IdentificationResult
 
-    return IdentificationResult.load(path).apply_to(recipe.plant_params())
+    return IdentificationResult.load(path)
 
 
 def run(args: argparse.Namespace) -> int:
     recipe = load_recipe(args.recipe)
     faults = [parse_fault(f) for f in args.fault]
     filt = "raw" if args.no_kalman else args.filter
-    nominal = _nominal_from(args.model, recipe)
+    nominal = _nominal_from(args.model)
     if args.no_monitor:
         recipe = recipe.model_copy(update={"monitor": recipe.monitor.model_copy(update={"enabled": False})})
     artifact = None if args.no_monitor else resolve_model(args.monitor_model)

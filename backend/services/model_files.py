@@ -8,8 +8,9 @@ A file is **usable** when it exists, its bytes still hash to the registered ``sh
 (``control_core.monitor.artifact.load`` — format version, shapes, dtypes, finiteness, G consistent with
 Z) and its feature layout fits the running code (:func:`check_layout`): the three models in the order
 ``features.MODEL_NAMES`` with the targets ``features.TARGETS``, and every input a column the worker's
-compiled monitor fills (``control_core.monitor.compiled.VALUE_NAMES``, lagged or not). The worker
-re-checks on ``LOAD_MODEL``; checking here first means a bad file is refused before the line is asked.
+monitor fills (``control_core.monitor.online.VALUE_NAMES``, lagged or not) — and its size fits the
+tick's records (``StackedPredictor.check_fits_tick``). The worker re-checks on ``LOAD_MODEL``;
+checking here first means a bad file is refused before the line is asked.
 
 Job processes write only ``job-<id>.npz`` / ``job-<id>-holdout.npz`` here (never registered under those
 names); :func:`remove_job_files` removes what a failed or cancelled job left.
@@ -25,7 +26,7 @@ import shutil
 from pathlib import Path
 from typing import Final
 
-from control_core.errors import ArtifactError
+from control_core.errors import ArtifactError, ConfigError
 from control_core.monitor.artifact import MonitorArtifact, load
 from control_core.monitor.features import LAG_SUFFIX, MODEL_NAMES, TARGETS, base_column
 
@@ -50,7 +51,7 @@ def path_of(models_dir: Path, file_name: str) -> Path:
 
 def check_layout(art: MonitorArtifact) -> None:
     """ArtifactError unless the monitor's feature layout fits the running code (module docstring)."""
-    from control_core.monitor.compiled import VALUE_NAMES
+    from control_core.monitor.online import VALUE_NAMES
 
     names = tuple(m.name for m in art.models)
     targets = tuple(s.target for s in art.features.specs)
@@ -67,7 +68,10 @@ def load_checked(path: Path) -> MonitorArtifact:
     """Load ``path`` and check its layout; ArtifactError naming what is wrong."""
     art = load(path)
     check_layout(art)
-    art.predictor()  # the stacked predictor builds from it (what the worker does on LOAD_MODEL)
+    try:  # the stacked predictor builds from it and fits the tick (what the worker checks on LOAD_MODEL)
+        art.predictor().check_fits_tick()
+    except ConfigError as exc:
+        raise ArtifactError(f"feature layout: {exc}") from exc
     return art
 
 

@@ -3,212 +3,224 @@
 Equations and gains: ``control_core.control.design``. Per tick ``k`` (period ``T_s``)::
 
     θ_m      = counts·2π/10000                       encoder angle
-    θ̂, ω̂     ← α-β tracker(θ_m)                      velocity from counts
-    R̂_u, R̂_r = R₀ ∓ (c/2)·θ_m                        wound-length integral
-    T̂        ← Kalman(y, ω̂_u, ω̂_r; τ[k−1])            (or 1-state, low-pass, raw)
+    θ̂, ω̂     ← α-β tracker(θ_m; model acceleration)  velocity from counts (estimation.velocity)
+    R̂_u, R̂_r = R₀ ∓ (c/2)·θ_m                        wound-length integral (estimation.radius)
+    T̂        ← tension filter(y, …)                  kinematic | kalman3 | kalman1 | lowpass | raw
     T_f      ← ω_ff/(s+ω_ff)·T_ref                    reference filter (zoh)
     u        = u_ff + u_fb − d̂,   |u| ≤ u_max          rewinder speed correction [rad/s]
     θ_ref,u  += T_s·v/R̂_u,  θ_ref,r += T_s·(v/R̂_r + u)  (PAPER-NOTES: θ_ref[k] = θ_ref[k−1] + T_s·ω_ref + θ_c)
     τ_i      = J_n(R̂_i)·α_ref + B_n·ω_ref + τc·sgn ω_ref ∓ T_f·R̂_i + PID_i(θ_ref − θ_m)
 
-The same code runs on floats (one session) and arrays (a batch); see ``control_core.ops``.
-``enabled = 0`` (a latched trip or an idle line) freezes every integrator and the references, so a
-reset restarts from the measured state without a bump; the torque itself is zeroed by the safety gate.
+Beside it a second, plain α-β tracker (40 Hz, no torque input) gives the *measured* speeds the monitor
+and the telemetry use: the controller's model-aided estimate would let a drive that stops delivering
+torque drag the "measurement" along with its command.
+
+``en = 0`` (a latched trip or an idle line) freezes every integrator and the references, so a restart
+begins from the measured state without a bump; the torque itself is zeroed by the safety gate.
+
+State: ``CTL_STATE`` (named fields, nested filter and tracker records); settings: ``CTL_CONFIG``,
+filled from a :class:`~control_core.control.design.CascadeDesign` by :func:`init_controller`.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+
+import numpy as np
 
 from control_core import params as P
-from control_core.control.design import CascadeDesign, position_gains
+from control_core.control.design import CascadeDesign
+from control_core.errors import ConfigError
 from control_core.estimation.kalman import (
-    KalmanState,
-    KinematicState,
-    LowPass,
+    KALMAN3,
+    KALMAN3_TUNING,
+    KINEMATIC,
+    KINEMATIC_TUNING,
     RandomWalk1,
-    TensionModel,
+    init_kalman3,
+    init_kinematic,
+    kalman3_step,
     kinematic_step,
-    unrolled_step,
+    lowpass_beta,
+    random_walk_step,
 )
-from control_core.estimation.radius import RadiusModel
-from control_core.estimation.velocity import RAD_PER_COUNT, AlphaBeta
-from control_core.ops import Ops
+from control_core.estimation.radius import RATIO_MIN_SPEED_RAD_S, RATIO_TAU_S, radius, ratio_step
+from control_core.estimation.velocity import RAD_PER_COUNT, TRACKER, AlphaBeta, track
+from control_core.jit import Record, clip, field_names, kernel, pymax
 
 MEASURED_SPEED_BANDWIDTH_HZ = 40.0
 """Bandwidth of the torque-independent speed tracker whose output the monitor and telemetry use."""
 
+FILTERS = {"kinematic": 0, "kalman3": 1, "kalman1": 2, "lowpass": 3, "raw": 4}
+"""Tension filters and their codes in ``CTL_CONFIG.filter``."""
 
-class CascadeController:
-    """Stateful shell around the cascade tick (floats or arrays; see module docstring).
+_f8 = np.float64
+CTL_CONFIG = np.dtype(
+    [(n, _f8) for n in (
+        "dt", "j_core_u", "j_core_r", "b_u", "b_r", "coul_u", "coul_r", "material", "core_r4", "k_s", "inv_len",
+        "vel_alpha", "vel_beta_dt", "meas_alpha", "meas_beta_dt", "r_u0", "r_r0", "half_c", "core", "rw_q", "rw_r",
+        "lp_beta", "ff_pole", "dob_pole", "omega_dob", "omega_fb", "corr_lim", "corr_pole", "pos_wn", "pos_zeta",
+        "pos_rho", "torque_lim")]
+    + [("filter", np.int64), ("has_rate", np.int64), ("kk_tune", KINEMATIC_TUNING), ("kf_tune", KALMAN3_TUNING)],
+    align=True)
+"""Settings of one controller: the nominal model [SI], tracker and filter gains, the loop design."""
 
-    Args:
-        design: gains and bandwidths (``design_cascade``).
-        radius_u0_m, radius_r0_m: initial radii the operator entered (recipe ``rolls``).
-        tension0_n: the pre-tension at start (first set point).
-        ops: ``FloatOps`` or ``ArrayOps``; ``zero`` is ``0.0`` or ``np.zeros(n)``.
-    """
+CTL_STATE = np.dtype(
+    [("vel_u", TRACKER), ("vel_r", TRACKER), ("meas_u", TRACKER), ("meas_r", TRACKER), ("kk", KINEMATIC),
+     ("kf", KALMAN3)]
+    + [(n, _f8) for n in (
+        "radius_u", "radius_r", "tension_est", "p1", "th_prev_u", "th_prev_r", "ratio_residual", "t_filt", "int_fb",
+        "dob_t", "dob_u", "u", "u_lp", "theta_ref_u", "theta_ref_r", "int_u", "int_r", "tau_u", "tau_r",
+        "omega_ref_u", "omega_ref_r", "rate_est")],
+    align=True)
+"""State of one controller: trackers (``vel_*`` model-aided, ``meas_*`` the measured speeds), the
+filters, radii [m], tension estimate [N], loop integrators, references and the torques [N·m] before
+the safety gate; ``rate_est`` the filter's model-error state ``d̂`` [N/s] (NaN without one)."""
 
-    def __init__(self, design: CascadeDesign, *, radius_u0_m: Any, radius_r0_m: Any, tension0_n: Any,
-                 ops: Ops, zero: Any = 0.0) -> None:
-        n = design.nominal
-        self.d = design
-        self.ops = ops
-        self.radius = RadiusModel(radius_u0_m=radius_u0_m, radius_r0_m=radius_r0_m,
-                                  half_c_m=0.5 * n.wound_area_rate_m, core_m=n.core_radius_m)
-        self.vel = AlphaBeta.design(design.velocity_bandwidth_hz, design.dt_s)
-        # the monitor's speed measurement: a plain tracker that knows nothing of the commanded torque,
-        # so a drive that stops delivering torque cannot pull the "measurement" along with the command
-        self.vel_meas = AlphaBeta.design(MEASURED_SPEED_BANDWIDTH_HZ, design.dt_s)
-        self.kf = KalmanState(zero, tension0_n, design.kalman, design.kalman_rate_state)
-        self.kk = KinematicState(zero, tension0_n, design.kinematic)
-        self.rw1 = RandomWalk1()
-        self.lp = LowPass.design(design.lowpass_hz, design.dt_s)
-        self.material = 0.5 * math.pi * n.package_density_kg_m3 * n.winding_width_m
-        self.core_r4 = n.core_radius_m**4
-        z = zero + 0.0
-        self.theta_u = z + 0.0
-        self.theta_m_u = z + 0.0
-        self.theta_m_r = z + 0.0
-        self.omega_u_meas = z + 0.0
-        self.omega_r_meas = z + 0.0
-        self.th_prev_u = z + 0.0
-        self.th_prev_r = z + 0.0
-        self.theta_r = z + 0.0
-        self.omega_u = z + 0.0
-        self.omega_r = z + 0.0
-        self.radius_u = z + radius_u0_m
-        self.radius_r = z + radius_r0_m
-        self.tension_est = z + tension0_n
-        self.p1 = z + design.kalman.p0_tension_n2
-        self.t_filt = z + tension0_n
-        self.int_fb = z + 0.0
-        self.dob_t = z + tension0_n
-        self.dob_u = z + 0.0
-        self.u = z + 0.0
-        self.u_lp = z + 0.0
-        self.theta_ref_u = z + 0.0
-        self.theta_ref_r = z + 0.0
-        self.int_u = z + 0.0
-        self.int_r = z + 0.0
-        self.tau_u = z + 0.0
-        self.tau_r = z + 0.0
-        self.omega_ref_u = z + 0.0
-        self.omega_ref_r = z + 0.0
-        self.ratio_residual = z + 0.0
 
-    def rate_estimate(self) -> Any:
-        """The tension filter's model-error state ``d̂`` [N/s] (``None`` for filters without one)."""
-        if self.d.tension_filter == "kinematic":
-            return self.kk.x1
-        if self.d.tension_filter == "kalman3" and self.d.kalman_rate_state:
-            return self.kf.x3
-        return None
+def init_controller(cfg: Record, st: Record, d: CascadeDesign, *, radius_u0_m: float, radius_r0_m: float,
+                    tension0_n: float) -> None:
+    """Fill a ``CTL_CONFIG`` and a ``CTL_STATE`` record from a design and the run's start."""
+    if d.tension_filter not in FILTERS:
+        raise ConfigError(f"tension_filter = {d.tension_filter!r}: not one of {sorted(FILTERS)}")
+    n = d.nominal
+    vel = AlphaBeta.design(d.velocity_bandwidth_hz, d.dt_s)
+    meas = AlphaBeta.design(MEASURED_SPEED_BANDWIDTH_HZ, d.dt_s)
+    rw1 = RandomWalk1()
+    filt = FILTERS[d.tension_filter]
+    for name, value in (
+            ("dt", d.dt_s), ("j_core_u", n.j_core_u_kg_m2), ("j_core_r", n.j_core_r_kg_m2), ("b_u", n.b_u_n_m_s),
+            ("b_r", n.b_r_n_m_s), ("coul_u", n.coulomb_u_n_m), ("coul_r", n.coulomb_r_n_m),
+            ("material", 0.5 * math.pi * n.package_density_kg_m3 * n.winding_width_m), ("core_r4", n.core_radius_m**4),
+            ("k_s", n.span_stiffness_n_per_m), ("inv_len", 1.0 / n.span_length_m), ("vel_alpha", vel.alpha),
+            ("vel_beta_dt", vel.beta_over_dt), ("meas_alpha", meas.alpha), ("meas_beta_dt", meas.beta_over_dt),
+            ("r_u0", radius_u0_m), ("r_r0", radius_r0_m), ("half_c", 0.5 * n.wound_area_rate_m),
+            ("core", n.core_radius_m), ("rw_q", rw1.q_n2), ("rw_r", rw1.r_n2),
+            ("lp_beta", lowpass_beta(d.lowpass_hz, d.dt_s)), ("ff_pole", d.ff_pole), ("dob_pole", d.dob_pole),
+            ("omega_dob", d.omega_dob_rad_s), ("omega_fb", d.omega_fb_rad_s), ("corr_lim", d.correction_limit_rad_s),
+            ("corr_pole", d.correction_pole), ("pos_wn", d.pos_omega_n_rad_s), ("pos_zeta", d.pos_zeta),
+            ("pos_rho", d.pos_integral_ratio), ("torque_lim", P.TORQUE_LIMIT_N_M), ("filter", filt),
+            ("has_rate", int(filt == 0 or (filt == 1 and d.kalman_rate_state)))):
+        cfg[name] = value
+    for name in field_names(CTL_STATE):
+        if CTL_STATE.fields[name][0].names is None:  # type: ignore[index]
+            st[name] = 0.0
+    for name in ("vel_u", "vel_r", "meas_u", "meas_r"):
+        st[name]["theta"] = st[name]["omega"] = 0.0
+    init_kinematic(st["kk"], cfg["kk_tune"], tension0_n, d.kinematic)
+    init_kalman3(st["kf"], cfg["kf_tune"], tension0_n, d.kalman, d.kalman_rate_state)
+    st["radius_u"], st["radius_r"] = radius_u0_m, radius_r0_m
+    st["tension_est"] = st["t_filt"] = st["dob_t"] = tension0_n
+    st["p1"] = d.kalman.p0_tension_n2
+    st["rate_est"] = math.nan
 
-    def step(self, counts_u: Any, counts_r: Any, loadcell_n: Any, tension_sp_n: Any, speed_sp_m_s: Any,
-             accel_sp_m_s2: Any, enabled: Any) -> tuple[Any, Any]:
-        """One tick; returns the torque commands ``(τ_u, τ_r)`` [N·m] before the safety gate."""
-        d, ops, n = self.d, self.ops, self.d.nominal
-        dt = d.dt_s
-        # --- sense → estimate ---------------------------------------------------------------------
-        th_u = counts_u * RAD_PER_COUNT
-        th_r = counts_r * RAD_PER_COUNT
-        r_u, r_r = self.radius_u, self.radius_r  # radii of the last tick, for the model terms
-        ru2, rr2 = r_u * r_u, r_r * r_r
-        j_u = n.j_core_u_kg_m2 + self.material * (ru2 * ru2 - self.core_r4)
-        j_r = n.j_core_r_kg_m2 + self.material * (rr2 * rr2 - self.core_r4)
-        t_prev = self.tension_est
-        acc_u = (self.tau_u - n.b_u_n_m_s * self.omega_u + t_prev * r_u) / j_u
-        acc_r = (self.tau_r - n.b_r_n_m_s * self.omega_r - t_prev * r_r) / j_r
-        self.theta_u, self.omega_u = self.vel.step(self.theta_u, self.omega_u, th_u, acc_u)
-        self.theta_r, self.omega_r = self.vel.step(self.theta_r, self.omega_r, th_r, acc_r)
-        self.theta_m_u, self.omega_u_meas = self.vel_meas.step(self.theta_m_u, self.omega_u_meas, th_u)
-        self.theta_m_r, self.omega_r_meas = self.vel_meas.step(self.theta_m_r, self.omega_r_meas, th_r)
-        w_u, w_r = self.omega_u, self.omega_r
-        r_u, r_r = self.radius.radii(th_u, th_r, ops)
-        self.radius_u, self.radius_r = r_u, r_r
-        k_s = n.span_stiffness_n_per_m
-        inv_len = 1.0 / n.span_length_m
-        filt = d.tension_filter
-        if filt == "kalman3":
-            v_take = ops.maximum(r_r * w_r, 0.0) + ops.maximum(-r_u * w_u, 0.0)
-            sgn_u = ops.clip(w_u * 2.0, -1.0, 1.0)
-            sgn_r = ops.clip(w_r * 2.0, -1.0, 1.0)
-            model = TensionModel(a=v_take * inv_len, k_ru=k_s * r_u, k_rr=k_s * r_r, ru_ju=r_u / j_u,
-                                 rr_jr=r_r / j_r, bu_ju=n.b_u_n_m_s / j_u, br_jr=n.b_r_n_m_s / j_r,
-                                 accel_u=(self.tau_u - n.coulomb_u_n_m * sgn_u) / j_u,
-                                 accel_r=(self.tau_r - n.coulomb_r_n_m * sgn_r) / j_r)
-            unrolled_step(self.kf, model, loadcell_n, w_u, w_r, dt, d.kalman, d.kalman_rate_state)
-            t_hat = self.kf.x0
-        elif filt == "kinematic":
-            v_take = ops.maximum(r_r * w_r, 0.0) + ops.maximum(-r_u * w_u, 0.0)
-            stretch = k_s * (r_r * (th_r - self.th_prev_r) - r_u * (th_u - self.th_prev_u))
-            kinematic_step(self.kk, loadcell_n, stretch, v_take * inv_len, dt, d.kinematic)
-            t_hat = self.kk.x0
-        elif filt == "kalman1":
-            t_hat, self.p1 = self.rw1.step(self.tension_est, self.p1, loadcell_n)
-        elif filt == "lowpass":
-            t_hat = self.lp.step(self.tension_est, loadcell_n)
-        else:
-            t_hat = loadcell_n
-        self.tension_est = t_hat
-        self.th_prev_u, self.th_prev_r = th_u, th_r
-        strain = t_hat * inv_len / k_s
-        self.ratio_residual = self.radius.ratio_step(self.ratio_residual, r_u, w_u, r_r, w_r, strain, dt, ops)
-        # --- outer tension loop -----------------------------------------------------------------
-        en = enabled
-        t_ref = tension_sp_n
-        pf = d.ff_pole
-        t_f_dot = (1.0 - pf) / dt * (t_ref - self.t_filt)
-        self.t_filt = self.t_filt + en * (1.0 - pf) * (t_ref - self.t_filt)
-        t_f = self.t_filt
-        k_r = k_s * r_r
-        a_n = ops.fabs(speed_sp_m_s) * inv_len
-        u_ff = (t_f_dot + a_n * t_f) / k_r
-        err = t_f - t_hat
-        kp = d.omega_fb_rad_s / k_r
-        u_fb = kp * err + self.int_fb
-        # disturbance observer: d̂ = Q·[(s + a)/(k_s R_r)·T̂] − Q·u
-        pd = d.dob_pole
-        wd = d.omega_dob_rad_s
-        self.dob_t = self.dob_t + en * (1.0 - pd) * (t_hat - self.dob_t)
-        self.dob_u = self.dob_u + en * (1.0 - pd) * (self.u - self.dob_u)
-        d_hat = (wd * t_hat + (a_n - wd) * self.dob_t) / k_r - self.dob_u if wd > 0.0 else 0.0
-        u_raw = u_ff + u_fb - d_hat
-        lim = d.correction_limit_rad_s
-        u = ops.clip(u_raw, -lim, lim)
-        free = (ops.fabs(u_raw) < lim) * en
-        self.u = en * u
-        # the paper's low-pass ahead of the position loop: keeps hum and noise out of the torque
-        self.u_lp = self.u_lp + en * (1.0 - d.correction_pole) * (u - self.u_lp)
-        u = self.u_lp
-        # --- reference generator (radius compensation) -----------------------------------------
-        w_ref_u = speed_sp_m_s / r_u
-        w_ref_r = speed_sp_m_s / r_r + u
-        self.omega_ref_u, self.omega_ref_r = w_ref_u, w_ref_r
-        self.theta_ref_u = ops.where(en > 0.5, self.theta_ref_u + dt * w_ref_u, th_u)
-        self.theta_ref_r = ops.where(en > 0.5, self.theta_ref_r + dt * w_ref_r, th_r)
-        # --- inner position loops (inertia scheduled) -------------------------------------------
-        wn, zeta, rho = d.pos_omega_n_rad_s, d.pos_zeta, d.pos_integral_ratio
-        kp_u, ki_u, kd_u = position_gains(j_u, n.b_u_n_m_s, wn, zeta, rho)
-        kp_r, ki_r, kd_r = position_gains(j_r, n.b_r_n_m_s, wn, zeta, rho)
-        e_u = self.theta_ref_u - th_u
-        e_r = self.theta_ref_r - th_r
-        lim_t = P.TORQUE_LIMIT_N_M
-        ff_u = (j_u * accel_sp_m_s2 / r_u + n.b_u_n_m_s * w_ref_u
-                + n.coulomb_u_n_m * ops.clip(w_ref_u * 2.0, -1.0, 1.0) - t_f * r_u)
-        ff_r = (j_r * accel_sp_m_s2 / r_r + n.b_r_n_m_s * w_ref_r
-                + n.coulomb_r_n_m * ops.clip(w_ref_r * 2.0, -1.0, 1.0) + t_f * r_r)
-        raw_u = ff_u + kp_u * e_u + kd_u * (w_ref_u - w_u) + ki_u * self.int_u
-        raw_r = ff_r + kp_r * e_r + kd_r * (w_ref_r - w_r) + ki_r * self.int_r
-        tau_u = ops.clip(raw_u, -lim_t, lim_t)
-        tau_r = ops.clip(raw_r, -lim_t, lim_t)
-        # anti-windup: integrate only while unsaturated and enabled
-        sat_u = ops.fabs(raw_u) < lim_t
-        sat_r = ops.fabs(raw_r) < lim_t
-        self.int_u = self.int_u + en * sat_u * dt * e_u
-        self.int_r = self.int_r + en * sat_r * dt * e_r
-        self.int_fb = self.int_fb + free * sat_r * dt * kp * a_n * err
-        self.tau_u, self.tau_r = en * tau_u, en * tau_r
-        return self.tau_u, self.tau_r
+
+@kernel
+def cascade_step(c: Record, st: Record, counts_u: float, counts_r: float, loadcell_n: float,
+                 tension_sp_n: float, speed_sp_m_s: float, accel_sp_m_s2: float, en: float) -> None:
+    """One controller tick (module docstring); torques in ``st.tau_u``, ``st.tau_r`` [N·m]."""
+    dt = c.dt
+    b_u, b_r = c.b_u, c.b_r
+    # --- sense → estimate -------------------------------------------------------------------------
+    th_u = counts_u * RAD_PER_COUNT
+    th_r = counts_r * RAD_PER_COUNT
+    r_u, r_r = st.radius_u, st.radius_r  # radii of the last tick, for the model terms
+    ru2, rr2 = r_u * r_u, r_r * r_r
+    j_u = c.j_core_u + c.material * (ru2 * ru2 - c.core_r4)
+    j_r = c.j_core_r + c.material * (rr2 * rr2 - c.core_r4)
+    t_prev = st.tension_est
+    acc_u = (st.tau_u - b_u * st.vel_u.omega + t_prev * r_u) / j_u
+    acc_r = (st.tau_r - b_r * st.vel_r.omega - t_prev * r_r) / j_r
+    track(st.vel_u, th_u, acc_u, dt, c.vel_alpha, c.vel_beta_dt)
+    track(st.vel_r, th_r, acc_r, dt, c.vel_alpha, c.vel_beta_dt)
+    track(st.meas_u, th_u, 0.0, dt, c.meas_alpha, c.meas_beta_dt)
+    track(st.meas_r, th_r, 0.0, dt, c.meas_alpha, c.meas_beta_dt)
+    w_u, w_r = st.vel_u.omega, st.vel_r.omega
+    r_u = radius(c.r_u0, -(c.half_c * th_u), c.core)
+    r_r = radius(c.r_r0, c.half_c * th_r, c.core)
+    st.radius_u, st.radius_r = r_u, r_r
+    k_s, inv_len = c.k_s, c.inv_len
+    filt = c.filter
+    if filt == 0:
+        v_take = pymax(r_r * w_r, 0.0) + pymax(-r_u * w_u, 0.0)
+        stretch = k_s * (r_r * (th_r - st.th_prev_r) - r_u * (th_u - st.th_prev_u))
+        kinematic_step(st.kk, c.kk_tune, loadcell_n, stretch, v_take * inv_len, dt)
+        t_hat = st.kk.x0
+        st.rate_est = st.kk.x1
+    elif filt == 1:
+        v_take = pymax(r_r * w_r, 0.0) + pymax(-r_u * w_u, 0.0)
+        sgn_u = clip(w_u * 2.0, -1.0, 1.0)
+        sgn_r = clip(w_r * 2.0, -1.0, 1.0)
+        kalman3_step(st.kf, c.kf_tune, loadcell_n, w_u, w_r, dt, v_take * inv_len, k_s * r_u, k_s * r_r, r_u / j_u,
+                     r_r / j_r, b_u / j_u, b_r / j_r, (st.tau_u - c.coul_u * sgn_u) / j_u,
+                     (st.tau_r - c.coul_r * sgn_r) / j_r)
+        t_hat = st.kf.x0
+        if c.has_rate:
+            st.rate_est = st.kf.x3
+    elif filt == 2:
+        t_hat, st.p1 = random_walk_step(st.tension_est, st.p1, loadcell_n, c.rw_q, c.rw_r)
+    elif filt == 3:
+        t_hat = st.tension_est + c.lp_beta * (loadcell_n - st.tension_est)
+    else:
+        t_hat = loadcell_n
+    st.tension_est = t_hat
+    st.th_prev_u, st.th_prev_r = th_u, th_r
+    strain = t_hat * inv_len / k_s
+    st.ratio_residual = ratio_step(st.ratio_residual, r_u, w_u, r_r, w_r, strain, dt, RATIO_TAU_S,
+                                   RATIO_MIN_SPEED_RAD_S)
+    # --- outer tension loop -------------------------------------------------------------------------
+    t_ref = tension_sp_n
+    pf = c.ff_pole
+    t_f_dot = (1.0 - pf) / dt * (t_ref - st.t_filt)
+    st.t_filt = st.t_filt + en * (1.0 - pf) * (t_ref - st.t_filt)
+    t_f = st.t_filt
+    k_r = k_s * r_r
+    a_n = abs(speed_sp_m_s) * inv_len
+    u_ff = (t_f_dot + a_n * t_f) / k_r
+    err = t_f - t_hat
+    kp = c.omega_fb / k_r
+    u_fb = kp * err + st.int_fb
+    # disturbance observer: d̂ = Q·[(s + a)/(k_s R_r)·T̂] − Q·u
+    pd = c.dob_pole
+    wd = c.omega_dob
+    st.dob_t = st.dob_t + en * (1.0 - pd) * (t_hat - st.dob_t)
+    st.dob_u = st.dob_u + en * (1.0 - pd) * (st.u - st.dob_u)
+    d_hat = (wd * t_hat + (a_n - wd) * st.dob_t) / k_r - st.dob_u if wd > 0.0 else 0.0
+    u_raw = u_ff + u_fb - d_hat
+    lim = c.corr_lim
+    u = clip(u_raw, -lim, lim)
+    free = (1.0 if abs(u_raw) < lim else 0.0) * en
+    st.u = en * u
+    # the paper's low-pass ahead of the position loop: keeps hum and noise out of the torque
+    st.u_lp = st.u_lp + en * (1.0 - c.corr_pole) * (u - st.u_lp)
+    u = st.u_lp
+    # --- reference generator (radius compensation) -----------------------------------------------------
+    w_ref_u = speed_sp_m_s / r_u
+    w_ref_r = speed_sp_m_s / r_r + u
+    st.omega_ref_u, st.omega_ref_r = w_ref_u, w_ref_r
+    st.theta_ref_u = st.theta_ref_u + dt * w_ref_u if en > 0.5 else th_u
+    st.theta_ref_r = st.theta_ref_r + dt * w_ref_r if en > 0.5 else th_r
+    # --- inner position loops (design.position_gains, inertia scheduled) ------------------------------
+    wn, zeta, rho_i = c.pos_wn, c.pos_zeta, c.pos_rho
+    kd_u = j_u * (2.0 * zeta + rho_i) * wn - b_u
+    kp_u = j_u * (1.0 + 2.0 * zeta * rho_i) * wn * wn
+    ki_u = j_u * rho_i * wn * wn * wn
+    kd_r = j_r * (2.0 * zeta + rho_i) * wn - b_r
+    kp_r = j_r * (1.0 + 2.0 * zeta * rho_i) * wn * wn
+    ki_r = j_r * rho_i * wn * wn * wn
+    e_u = st.theta_ref_u - th_u
+    e_r = st.theta_ref_r - th_r
+    lim_t = c.torque_lim
+    ff_u = (j_u * accel_sp_m_s2 / r_u + b_u * w_ref_u + c.coul_u * clip(w_ref_u * 2.0, -1.0, 1.0) - t_f * r_u)
+    ff_r = (j_r * accel_sp_m_s2 / r_r + b_r * w_ref_r + c.coul_r * clip(w_ref_r * 2.0, -1.0, 1.0) + t_f * r_r)
+    raw_u = ff_u + kp_u * e_u + kd_u * (w_ref_u - w_u) + ki_u * st.int_u
+    raw_r = ff_r + kp_r * e_r + kd_r * (w_ref_r - w_r) + ki_r * st.int_r
+    tau_u = clip(raw_u, -lim_t, lim_t)
+    tau_r = clip(raw_r, -lim_t, lim_t)
+    # anti-windup: integrate only while unsaturated and enabled
+    sat_u = 1.0 if abs(raw_u) < lim_t else 0.0
+    sat_r = 1.0 if abs(raw_r) < lim_t else 0.0
+    st.int_u = st.int_u + en * sat_u * dt * e_u
+    st.int_r = st.int_r + en * sat_r * dt * e_r
+    st.int_fb = st.int_fb + free * sat_r * dt * kp * a_n * err
+    st.tau_u, st.tau_r = en * tau_u, en * tau_r

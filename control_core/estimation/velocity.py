@@ -1,29 +1,39 @@
 """Speed from encoder counts: an α-β (steady-state Kalman) tracking filter per axis.
 
-Per tick ``k`` with period ``T_s`` and measured angle ``θ_m = counts·2π/10000``::
+Per tick ``k`` with period ``T_s``, measured angle ``θ_m = counts·2π/10000`` and the model's
+acceleration ``a`` over the last tick (0 for a plain tracker)::
 
-    θ⁻ = θ̂ + T_s·ω̂                 predict
-    r  = θ_m − θ⁻                   innovation [rad]
-    θ̂  = θ⁻ + α·r,   ω̂ = ω̂ + (β/T_s)·r
+    θ⁻ = θ̂ + T_s·ω̂ + ½·T_s²·a,   ω⁻ = ω̂ + T_s·a        predict
+    r  = θ_m − θ⁻                                      innovation [rad]
+    θ̂  = θ⁻ + α·r,   ω̂ = ω⁻ + (β/T_s)·r                 correct
 
-With ``α = 2ζ·ω_b·T_s − (ω_b·T_s)²/2`` … we use the common critically-damped choice
-``α = 1 − e^{−2ω_bT_s}``, ``β = (1 − e^{−ω_bT_s})²``, giving a second-order tracker of bandwidth
-≈ ω_b that follows a constant acceleration with bounded lag and attenuates the 2π/10000 rad count
-quantisation (σ ≈ 1.8e-4 rad) to a few hundredths of a rad/s at ω_b = 2π·60 rad/s.
-Works on floats and arrays.
+with the critically damped choice ``α = 1 − e^{−2ω_bT_s}``, ``β = (1 − e^{−ω_bT_s})²`` (bandwidth ≈ ω_b):
+a second-order tracker that follows a constant acceleration with bounded lag and attenuates the
+2π/10000 rad count quantisation (σ ≈ 1.8e-4 rad). With the model acceleration the prediction
+follows the commanded motion and the correction only removes the model error, so a low bandwidth
+rejects quantisation without lagging the motion.
+
+State: a ``TRACKER`` record (``theta`` [rad], ``omega`` [rad/s]); :func:`track` is the kernel.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+
+import numpy as np
+
+from control_core.jit import Record, kernel
 
 RAD_PER_COUNT = 2.0 * math.pi / 10_000
+
+TRACKER = np.dtype([("theta", np.float64), ("omega", np.float64)], align=True)
 
 
 @dataclass(frozen=True)
 class AlphaBeta:
+    """Gains of a tracker of bandwidth ``bandwidth_hz`` at period ``dt_s``."""
+
     alpha: float
     beta_over_dt: float
     dt_s: float
@@ -35,15 +45,12 @@ class AlphaBeta:
         beta = (1.0 - math.exp(-wb_t)) ** 2
         return cls(alpha, beta / dt_s, dt_s)
 
-    def step(self, theta: Any, omega: Any, theta_meas: Any, accel: Any = 0.0) -> tuple[Any, Any]:
-        """One tracker update; returns ``(θ̂, ω̂)``.
 
-        ``accel`` [rad/s²] is the model's acceleration over the last tick (``(τ − B·ω̂ ± T̂·R)/J``):
-        with it the prediction follows the commanded motion and the correction only has to remove
-        the model error, so a low bandwidth rejects count quantisation without lagging the motion.
-        """
-        dt = self.dt_s
-        pred = theta + dt * omega + (0.5 * dt * dt) * accel
-        w_pred = omega + dt * accel
-        r = theta_meas - pred
-        return pred + self.alpha * r, w_pred + self.beta_over_dt * r
+@kernel
+def track(tr: Record, theta_meas: float, accel: float, dt: float, alpha: float, beta_over_dt: float) -> None:
+    """One tracker update of ``tr`` (module docstring); ``accel`` [rad/s²] is the model acceleration."""
+    pred = tr.theta + dt * tr.omega + (0.5 * dt * dt) * accel
+    w_pred = tr.omega + dt * accel
+    r = theta_meas - pred
+    tr.theta = pred + alpha * r
+    tr.omega = w_pred + beta_over_dt * r

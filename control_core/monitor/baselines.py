@@ -1,22 +1,28 @@
-"""The detectors a plant would otherwise use, on the same interface as ``OnlineMonitor``.
+"""The detectors a plant would otherwise use, run offline over recorded telemetry for comparison.
 
-* ``ThresholdMonitor`` — fixed switches: tension-drop/rise ``|T − T_ref| > 0.5 N`` and speed-error
+* ``ThresholdDetector`` — fixed switches: tension-drop/rise ``|T − T_ref| > 0.5 N`` and speed-error
   ``|ω_u − ω_u,ref| > 7 rad/s``, ``|ω_r − ω_r,ref| > 10 rad/s`` (the thresholds the paper's experiments
   quote), for ``N`` consecutive samples.
-* ``PcaMonitor`` — classic multivariate statistical process monitoring: standardise the measurements
+* ``PcaDetector`` — classic multivariate statistical process monitoring: standardise the measurements
   and references ``x`` (``PCA_COLUMNS``), project on the ``k`` principal components that explain
   ``PCA_VARIANCE`` of the healthy variance (scikit-learn's PCA at fit time, plain numpy at run time)::
 
       T² = Σ_j t_j²/λ_j,   SPE = ‖x − P·Pᵀ·x‖²
 
   with limits at the healthy ``PCA_QUANTILE`` quantile; a fault when either exceeds its limit for
-  ``N`` samples; isolation by the largest contribution to SPE (or T²).
+  ``N`` samples; isolation by the largest contribution to SPE.
+
+They are not part of the product's tick: ``r2r evaluate --detector threshold|pca`` runs the sessions
+with nothing tripping and feeds each chunk of telemetry columns (arrays ``(sessions, ticks)``) to
+:meth:`feed`, which finds each session's first trip. Only the first trip of a session counts, and
+before it the line runs exactly as it would have with the detector gating the torque, so this is the
+same measurement as running the detector in the loop.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -26,19 +32,33 @@ PCA_COLUMNS = ("tension_meas_n", "omega_u_rad_s", "omega_r_rad_s", "tension_ref_
 PCA_VARIANCE = 0.95
 PCA_QUANTILE = 0.9999
 
+Columns = Mapping[str, np.ndarray]
+"""Telemetry columns of a chunk, each ``(sessions, ticks)``."""
+
+
+def _run_lengths(over: np.ndarray, carry: np.ndarray) -> np.ndarray:
+    """Consecutive-``True`` counts along the last axis, continuing ``carry`` (the counts at the end of
+    the previous chunk): ``c[k] = (c[k−1] + 1)·over[k]``."""
+    idx = np.arange(over.shape[-1])
+    last_false = np.maximum.accumulate(np.where(over, -1, idx), axis=-1)
+    return np.where(last_false >= 0, idx - last_false, carry[..., None] + idx + 1)
+
 
 class _Latch:
-    def __init__(self, n: int) -> None:
-        self.tripped = np.zeros(n)
-        self.channel = np.zeros(n, dtype=int)  # 1 tension, 2 ω_u, 3 ω_r
-        self.sign = np.zeros(n)
+    """First trip per session: tick, channel (1 tension, 2 ω_u, 3 ω_r) and the sign of its residual."""
 
-    def latch(self, k: int, fired: np.ndarray, channel: np.ndarray, sign: np.ndarray) -> np.ndarray:
-        fresh = (self.tripped == 0) & fired & (k >= ARM_AFTER_TICKS)
-        self.channel[fresh] = channel[fresh]
-        self.sign[fresh] = sign[fresh]
-        self.tripped[fresh] = 1.0
-        return self.tripped
+    def __init__(self, n: int, consecutive: int) -> None:
+        self.trip_tick = np.full(n, -1)
+        self.channel = np.zeros(n, dtype=int)
+        self.sign = np.zeros(n)
+        self.consecutive = consecutive
+
+    def _latch(self, k0: int, fired: np.ndarray, channel: np.ndarray, sign: np.ndarray) -> None:
+        """``fired``, ``channel``, ``sign``: ``(sessions, ticks)`` of this chunk."""
+        fired = fired & (k0 + np.arange(fired.shape[1]) >= ARM_AFTER_TICKS)
+        for i in np.flatnonzero((self.trip_tick < 0) & fired.any(axis=1)):
+            k = int(np.argmax(fired[i]))
+            self.trip_tick[i], self.channel[i], self.sign[i] = k0 + k, channel[i, k], sign[i, k]
 
     def isolation(self, i: int) -> str:
         c = int(self.channel[i])
@@ -50,27 +70,26 @@ class _Latch:
             return "rewinder_power_loss"
         return "none"
 
+    def cause(self, i: int) -> str:
+        return f"channel_{int(self.channel[i])}"
 
-class ThresholdMonitor(_Latch):
+
+class ThresholdDetector(_Latch):
     LIMITS = (0.5, 7.0, 10.0)
 
     def __init__(self, n: int, consecutive: int) -> None:
-        super().__init__(n)
+        super().__init__(n, consecutive)
         self.count = np.zeros((3, n))
-        self.consecutive = consecutive
-        self.detector = self
 
-    def step(self, k: int, values: dict[str, Any], **_: Any) -> np.ndarray:
-        e = np.array([values["tension_meas_n"] - values["tension_ref_n"],
-                      values["omega_u_rad_s"] - values["omega_u_ref_rad_s"],
-                      values["omega_r_rad_s"] - values["omega_r_ref_rad_s"]])
-        over = np.abs(e) > np.array(self.LIMITS)[:, None]
-        self.count = (self.count + 1) * over
-        fired_ch = self.count >= self.consecutive
-        fired = np.asarray(fired_ch.any(axis=0))
+    def feed(self, k0: int, c: Columns) -> None:
+        e = np.stack([c["tension_meas_n"] - c["tension_ref_n"], c["omega_u_rad_s"] - c["omega_u_ref_rad_s"],
+                      c["omega_r_rad_s"] - c["omega_r_ref_rad_s"]])          # (3, n, m)
+        run = _run_lengths(np.abs(e) > np.array(self.LIMITS)[:, None, None], self.count)
+        self.count = run[..., -1].astype(float)
+        fired_ch = run >= self.consecutive
         channel = np.argmax(fired_ch, axis=0) + 1
-        sign = np.sign(e[channel - 1, np.arange(e.shape[1])])
-        return self.latch(k, fired, channel, sign)
+        sign = np.sign(np.take_along_axis(e, (channel - 1)[None], axis=0)[0])
+        self._latch(k0, np.asarray(fired_ch.any(axis=0)), channel, sign)
 
 
 @dataclass(frozen=True)
@@ -83,7 +102,7 @@ class PcaModel:
     spe_limit: float
 
 
-def fit_pca(ds: dict[str, np.ndarray]) -> PcaModel:
+def fit_pca(ds: Mapping[str, np.ndarray]) -> PcaModel:
     """PCA on the healthy dataset with empirical ``PCA_QUANTILE`` limits for T² and SPE."""
     from sklearn.decomposition import PCA
 
@@ -99,25 +118,21 @@ def fit_pca(ds: dict[str, np.ndarray]) -> PcaModel:
     return PcaModel(mean, scale, P_, lam, float(np.quantile(t2, PCA_QUANTILE)), float(np.quantile(spe, PCA_QUANTILE)))
 
 
-class PcaMonitor(_Latch):
+class PcaDetector(_Latch):
     def __init__(self, model: PcaModel, n: int, consecutive: int) -> None:
-        super().__init__(n)
+        super().__init__(n, consecutive)
         self.m = model
         self.count = np.zeros(n)
-        self.consecutive = consecutive
-        self.detector = self
 
-    def step(self, k: int, values: dict[str, Any], **_: Any) -> np.ndarray:
+    def feed(self, k0: int, c: Columns) -> None:
         m = self.m
-        X = np.column_stack([np.broadcast_to(values[c], self.count.shape) for c in PCA_COLUMNS])
-        Z = (X - m.mean) / m.scale
+        Z = (np.stack([c[name] for name in PCA_COLUMNS], axis=-1) - m.mean) / m.scale    # (n, ticks, d)
         T = Z @ m.components.T
-        t2 = np.sum(T**2 / m.eigenvalues, axis=1)
+        t2 = np.sum(T**2 / m.eigenvalues, axis=-1)
         R = Z - T @ m.components
-        spe = np.sum(R**2, axis=1)
-        over = (t2 > m.t2_limit) | (spe > m.spe_limit)
-        self.count = (self.count + 1) * over
-        contrib = np.abs(R[:, :3])
-        channel = np.argmax(contrib, axis=1) + 1
-        sign = np.sign(R[np.arange(len(channel)), channel - 1])
-        return self.latch(k, self.count >= self.consecutive, channel, sign)
+        spe = np.sum(R**2, axis=-1)
+        run = _run_lengths((t2 > m.t2_limit) | (spe > m.spe_limit), self.count)
+        self.count = run[:, -1].astype(float)
+        channel = np.argmax(np.abs(R[..., :3]), axis=-1) + 1
+        sign = np.sign(np.take_along_axis(R, (channel - 1)[..., None], axis=-1)[..., 0])
+        self._latch(k0, run >= self.consecutive, channel, sign)

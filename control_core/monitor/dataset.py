@@ -1,4 +1,10 @@
-"""Store a monitor dataset as one ``.npz`` with a content hash beside it.
+"""Monitor datasets: built from telemetry, stored as one ``.npz`` with a content hash beside it.
+
+**From telemetry.** The dataset's columns (``features.COLUMNS``) are telemetry fields of the same
+name and unit (``runtime.telemetry.TELEMETRY_DTYPE``), so a training set is built from recorded runs
+with :func:`dataset_from_telemetry` — one record array (or column mapping) per run, each run a
+session — and the simulator's healthy dataset (``batch.healthy_dataset``) is the same columns of the
+batch runs' records.
 
 ``dataset_hash(ds)`` is the sha256 over the columns in a fixed order — sorted by name — each
 contributing ``name``, ``dtype`` (``numpy.dtype.str``, e.g. ``'<f8'``), ``shape`` and its
@@ -12,12 +18,57 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from control_core.errors import ArtifactError
-from control_core.monitor.features import SESSION, Dataset
+from control_core.errors import ArtifactError, ConfigError
+from control_core.monitor.features import COLUMNS, SESSION, Dataset
+
+RUNNING_STATE = 2
+"""``LineState.RUNNING``: the ticks a monitor is trained on (the monitor runs only while the line runs)."""
+
+
+def dataset_from_columns(columns: Mapping[str, np.ndarray], session: np.ndarray) -> dict[str, np.ndarray]:
+    """A dataset from equal-length columns (at least ``features.COLUMNS``) and a session id per row."""
+    missing = [c for c in COLUMNS if c not in columns]
+    if missing:
+        raise ConfigError(f"telemetry lacks the dataset columns {missing}")
+    n = len(session)
+    bad = [c for c in COLUMNS if np.shape(columns[c]) != (n,)]
+    if bad:
+        raise ConfigError(f"columns {bad} do not have one value per row ({n} rows)")
+    ds = {c: np.ascontiguousarray(columns[c], dtype=np.float64) for c in COLUMNS}
+    ds[SESSION] = np.asarray(session, dtype=np.int64)
+    return ds
+
+
+def dataset_from_telemetry(runs: Sequence[np.ndarray | Mapping[str, Any]], *, running_only: bool = True
+                           ) -> dict[str, np.ndarray]:
+    """A training dataset from recorded runs: run ``i`` becomes session ``i``.
+
+    Each run is a telemetry record array (``TELEMETRY_DTYPE`` or any structured array with the
+    ``features.COLUMNS`` fields and ``state``) or a mapping of those column arrays, in tick order.
+    ``running_only`` keeps the ticks where ``state`` is RUNNING (where the monitor runs); a run with
+    no such tick contributes nothing. Raises ``ConfigError`` naming a missing column.
+    """
+    cols: dict[str, list[np.ndarray]] = {c: [] for c in COLUMNS}
+    sessions: list[np.ndarray] = []
+    for i, run in enumerate(runs):
+        names = run.dtype.names if isinstance(run, np.ndarray) else tuple(run)
+        missing = [c for c in (*COLUMNS, *(("state",) if running_only else ())) if c not in (names or ())]
+        if missing:
+            raise ConfigError(f"run {i}: telemetry lacks {missing}")
+        keep = np.asarray(run["state"]) == RUNNING_STATE if running_only else slice(None)
+        n = len(np.asarray(run[COLUMNS[0]])[keep])
+        for c in COLUMNS:
+            cols[c].append(np.asarray(run[c], dtype=np.float64)[keep])
+        sessions.append(np.full(n, i, dtype=np.int64))
+    if not sessions:
+        raise ConfigError("no runs given")
+    return dataset_from_columns({c: np.concatenate(v) for c, v in cols.items()}, np.concatenate(sessions))
 
 
 def dataset_hash(ds: Dataset) -> str:

@@ -1,6 +1,6 @@
 """Fault detector: GPR residual tests, the rule-based checks winders carry, isolation, latched trip.
 
-Per tick ``k`` (floats for one session, arrays for a batch; PAPER-NOTES "GPR fault monitor")::
+Per tick ``k`` (PAPER-NOTES "GPR fault monitor")::
 
     e_i  = y_i − μ_i(x)                                    residual on the raw measurement
     Th_i = max(z·σ_i(x), floor_i),  z = z_{1−α/2}          σ-based band with a floor
@@ -45,6 +45,9 @@ Isolation maps the cause — for a GPR channel, the signs of the three residuals
 DESIGN.md §3.1. The speed models of the ``paper`` preset take the measured tension as input, so a
 yarn break corrupts them too (PAPER-NOTES): a tension residual with the load cell near zero is a
 yarn break whatever the speed residuals say.
+
+State: a ``DET_STATE`` record (counters, learned drift ratio, the drive observer, the latch and the
+residuals at the trip); settings: ``DET_CONFIG`` (:func:`init_detector`). :func:`detect` is the kernel.
 """
 
 from __future__ import annotations
@@ -56,7 +59,7 @@ from typing import Any
 
 import numpy as np
 
-from control_core.ops import Ops
+from control_core.jit import Record, field_names, kernel, pymax
 
 
 class Cause(IntEnum):
@@ -144,274 +147,182 @@ def isolate(cause: int, e_t: float, e_u: float, e_r: float, y_n: float, web_brea
     return "none"
 
 
-class Detector:
-    """Residual tests + rules + first-out latch for one session (floats) or a batch (arrays)."""
+_f8 = np.float64
+DET_STATE = np.dtype(
+    [(n, _f8) for n in ("n_web", "n_enc_u", "n_enc_r", "n_frozen", "n_drift", "n_wrong_u", "n_wrong_r", "steady_s",
+                        "s_dx", "s_xx", "learn_s", "prev_counts_u", "prev_counts_r", "prev_y", "prev_ref_t",
+                        "prev_ref_v", "tripped", "cause", "trip_tick", "at_trip_y", "have_w")]
+    + [(n, _f8, (3,)) for n in ("n_gpr", "residual", "threshold", "at_trip_residual")]
+    + [(n, _f8, (2,)) for n in ("tq_r", "tq_p", "tq_n", "tq_b", "prev_w", "prev_tau")], align=True)
+"""Counters per rule (ticks), the drift rule's learned ratio (``s_dx``, ``s_xx``, ``learn_s``), the
+previous inputs, the first-out latch (``tripped``, ``cause``, ``trip_tick``), the GPR residuals and
+thresholds of the last tick and at the trip, and the torque-plausibility observer per axis."""
 
-    def __init__(self, settings: DetectorSettings, ops: Ops, zero: Any = 0.0, dt_s: float = 1e-3) -> None:
-        self.s = settings
-        self.ops = ops
-        self.batched = not isinstance(zero, float)
-        self.dt_s = dt_s
-        self._flags: list[Any] = [False] * len(Cause)
-        self._no_flags = [False] * len(Cause)
-        n = settings.nominal
-        #: per axis: (J_core, B, τc, sign of the yarn torque, cause) and the material term of J(R)
-        self._axes = () if n is None else (
-            (n.j_core_u_kg_m2, n.b_u_n_m_s, n.coulomb_u_n_m, 1.0, Cause.TORQUE_U),
-            (n.j_core_r_kg_m2, n.b_r_n_m_s, n.coulomb_r_n_m, -1.0, Cause.TORQUE_R))
-        self._material = 0.0 if n is None else 0.5 * np.pi * n.package_density_kg_m3 * n.winding_width_m
-        self._core4 = 0.0 if n is None else n.core_radius_m**4
-        z = zero + 0.0
-        self.n_gpr = [z + 0.0, z + 0.0, z + 0.0]
-        self.n_web = z + 0.0
-        self.n_enc_u = z + 0.0
-        self.n_enc_r = z + 0.0
-        self.n_frozen = z + 0.0
-        self.n_drift = z + 0.0
-        self.n_wrong_u = z + 0.0
-        self.n_wrong_r = z + 0.0
-        self.steady_s = z + 0.0
-        self.s_dx = z + 0.0
-        self.s_xx = z + 0.0
-        self.learn_s = z + 0.0
-        self.prev_counts_u = z + 0.0
-        self.prev_counts_r = z + 0.0
-        self.prev_y = z + np.nan
-        self.prev_ref_t = z + np.nan
-        self.prev_ref_v = z + np.nan
-        self.tripped = z + 0.0
-        self.cause = z + 0.0
-        self.trip_tick = z - 1.0
-        self.residual = [z + 0.0, z + 0.0, z + 0.0]
-        self.threshold = [z + np.inf, z + np.inf, z + np.inf]
-        self.at_trip_residual = [z + 0.0, z + 0.0, z + 0.0]
-        self.at_trip_y = z + 0.0
-        self.lam = float(np.exp(-dt_s / TORQUE_WINDOW_S))
-        self.tq_r = [z + 0.0, z + 0.0]
-        self.tq_p = [z + 0.0, z + 0.0]
-        self.tq_n = [z + 0.0, z + 0.0]
-        self.tq_b = [z + 0.0, z + 0.0]
-        self.kb = dt_s / TORQUE_BASELINE_S
-        self.prev_w: list[Any] = [None, None]
-        self.prev_tau = [z + 0.0, z + 0.0]
+DET_CONFIG = np.dtype(
+    [(n, _f8) for n in ("z", "consecutive", "web_n", "web_ticks", "gpr", "rules", "nominal", "dt", "lam", "kb",
+                        "material", "core4")]
+    + [("floors", _f8, (3,)), ("j_core", _f8, (2,)), ("b", _f8, (2,)), ("coulomb", _f8, (2,))], align=True)
+"""Settings: band ``z``, persistence ``N``, floors, web-break level and ticks, switches, ``dt``, the drive
+observer's window factor ``λ`` and baseline gain, and the nominal axes (unwinder, rewinder)."""
 
-    def step(self, k: int, *, y_n: Any, counts_u: Any, counts_r: Any, omega_u: Any, omega_r: Any,
-             omega_ref_u: Any, omega_ref_r: Any, tension_ref_n: Any, speed_ref_m_s: Any, transport_a: Any,
-             rate_est_n_s: Any, mean: Any = None, var: Any = None, meas: Any = None,
-             torque: tuple[Any, Any, Any, Any, Any] | None = None) -> Any:
-        """One tick of every test; returns the latched-trip flag (1.0 = tripped, floats or array).
 
-        ``mean``, ``var``, ``meas``: the three GPR predictions, variances and the measured targets
-        ``(T, ω_u, ω_r)`` — sequences of three floats/arrays, or ``None`` when no model is loaded.
-        ``rate_est_n_s``: the tension filter's model-error state ``d̂`` (or ``None``).
-        ``torque``: ``(τ_u, τ_r, R̂_u, R̂_r, T̂)`` of this tick (commands computed now, applied next) for
-        the torque-plausibility rule; ``None`` disables it.
-        """
-        if not self.batched:
-            return self._step_scalar(k, y_n, counts_u, counts_r, omega_u, omega_r, omega_ref_u, omega_ref_r,
-                                     tension_ref_n, speed_ref_m_s, transport_a, rate_est_n_s, mean, var, meas, torque)
-        ops, s = self.ops, self.s
-        armed = 1.0 if k * self.dt_s >= ARM_AFTER_S else 0.0
-        fire: list[Any] = self._flags
-        fire[:] = self._no_flags
-        # --- GPR residual tests ------------------------------------------------------------------
-        if mean is not None and s.gpr_enabled:
-            for i in range(3):
-                e = meas[i] - mean[i]
-                th = ops.maximum(s.z * ops.sqrt(var[i]), s.floors[i])
-                self.residual[i], self.threshold[i] = e, th
-                self.n_gpr[i] = (self.n_gpr[i] + 1.0) * (ops.fabs(e) > th)
-            fire[Cause.GPR_TENSION] = self.n_gpr[0] >= s.consecutive
-            fire[Cause.GPR_OMEGA_U] = self.n_gpr[1] >= s.consecutive
-            fire[Cause.GPR_OMEGA_R] = self.n_gpr[2] >= s.consecutive
-        if not s.rules:
-            return self._latch(k, fire, armed, y_n)
-        # --- web break ---------------------------------------------------------------------------
-        level = ops.maximum(s.web_break_tension_n, WEB_BREAK_FRACTION * tension_ref_n)
-        low = (y_n < level) * (tension_ref_n >= WEB_BREAK_MIN_REF_N)
-        self.n_web = (self.n_web + 1.0) * low
-        fire[Cause.WEB_BREAK] = self.n_web >= s.web_break_ticks
-        # --- encoders stopped while turning --------------------------------------------------------
-        still_u = counts_u == self.prev_counts_u
-        still_r = counts_r == self.prev_counts_r
-        turning_u = (self.n_enc_u > 0) + (ops.fabs(omega_u) > ENCODER_MIN_SPEED_RAD_S) > 0
-        turning_r = (self.n_enc_r > 0) + (ops.fabs(omega_r) > ENCODER_MIN_SPEED_RAD_S) > 0
-        self.n_enc_u = (self.n_enc_u + 1.0) * still_u * turning_u
-        self.n_enc_r = (self.n_enc_r + 1.0) * still_r * turning_r
-        self.prev_counts_u, self.prev_counts_r = counts_u, counts_r
-        fire[Cause.ENCODER_STOPPED_U] = self.n_enc_u >= ENCODER_STOP_TICKS
-        fire[Cause.ENCODER_STOPPED_R] = self.n_enc_r >= ENCODER_STOP_TICKS
-        # --- frozen load cell ----------------------------------------------------------------------
-        self.n_frozen = (self.n_frozen + 1.0) * (y_n == self.prev_y)
-        self.prev_y = y_n
-        fire[Cause.LOADCELL_FROZEN] = self.n_frozen >= FROZEN_TICKS - 1
-        # --- drift: load cell against the encoders' kinematics --------------------------------------
-        same = (tension_ref_n == self.prev_ref_t) * (speed_ref_m_s == self.prev_ref_v)
-        self.steady_s = (self.steady_s + self.dt_s) * same
-        self.prev_ref_t, self.prev_ref_v = tension_ref_n, speed_ref_m_s
-        if rate_est_n_s is not None:
-            x = transport_a * tension_ref_n  # the scale of the stiffness-mismatch term a·T [N/s]
-            learned = self.learn_s >= DRIFT_LEARN_S
-            rho = self.s_dx / ops.maximum(self.s_xx, 1e-9) * learned
-            frac = ops.where(learned, DRIFT_LEARNED_FRACTION, DRIFT_STIFFNESS_FRACTION)
-            dev = rate_est_n_s - rho * x
-            limit = DRIFT_BASE_N_S + frac * x
-            steady = self.steady_s >= DRIFT_STEADY_S
-            over = ops.fabs(dev) > limit
-            # while set points move the count is frozen, not reset: a drift persists across segments
-            self.n_drift = ops.where(steady, (self.n_drift + 1.0) * over, self.n_drift)
+def init_detector(cfg: Record, st: Record, s: DetectorSettings, dt_s: float) -> None:
+    """Fill a ``DET_CONFIG`` and a fresh ``DET_STATE`` record."""
+    cfg["z"], cfg["consecutive"], cfg["floors"] = s.z, s.consecutive, s.floors
+    cfg["web_n"], cfg["web_ticks"] = s.web_break_tension_n, s.web_break_ticks
+    cfg["gpr"], cfg["rules"] = float(s.gpr_enabled), float(s.rules)
+    cfg["dt"], cfg["lam"], cfg["kb"] = dt_s, float(np.exp(-dt_s / TORQUE_WINDOW_S)), dt_s / TORQUE_BASELINE_S
+    n = s.nominal
+    cfg["nominal"] = 0.0 if n is None else 1.0
+    if n is not None:
+        cfg["j_core"] = (n.j_core_u_kg_m2, n.j_core_r_kg_m2)
+        cfg["b"] = (n.b_u_n_m_s, n.b_r_n_m_s)
+        cfg["coulomb"] = (n.coulomb_u_n_m, n.coulomb_r_n_m)
+        cfg["material"] = 0.5 * np.pi * n.package_density_kg_m3 * n.winding_width_m
+        cfg["core4"] = n.core_radius_m**4
+    for name in field_names(DET_STATE):
+        st[name] = 0.0
+    st["prev_y"] = st["prev_ref_t"] = st["prev_ref_v"] = np.nan
+    st["trip_tick"] = -1.0
+    st["threshold"] = np.inf
+
+
+@kernel
+def reset(st: Record) -> None:
+    """Clear the latch (an explicit operator reset); the counters and the drive observer restart."""
+    st.tripped, st.cause, st.trip_tick = 0.0, 0.0, -1.0
+    for i in range(3):
+        st.n_gpr[i] = 0.0
+    st.n_web = st.n_enc_u = st.n_enc_r = st.n_frozen = st.n_drift = st.n_wrong_u = st.n_wrong_r = 0.0
+    for i in range(2):
+        st.tq_r[i] = st.tq_p[i] = st.tq_n[i] = st.tq_b[i] = 0.0
+    st.have_w = 0.0
+
+
+@kernel
+def _fire(first: int, code: int, fired: bool) -> int:
+    """First-out bookkeeping: the lowest cause code that fired this tick (0: none)."""
+    if fired and (first == 0 or code < first):
+        return code
+    return first
+
+
+@kernel
+def detect(k: int, st: Record, cfg: Record, y_n: float, counts_u: float, counts_r: float, omega_u: float,
+           omega_r: float, omega_ref_u: float, omega_ref_r: float, t_ref: float, v_ref: float, transport_a: float,
+           rate_est_n_s: float, has_rate: bool, tau_u: float, tau_r: float, r_u: float, r_r: float, t_hat: float,
+           have_gpr: bool, mean: np.ndarray, var: np.ndarray) -> float:
+    """One tick of every test (module docstring); returns the latched-trip flag (1.0 = tripped).
+
+    ``mean``/``var``: the three GPR predictions and variances (used when ``have_gpr``); ``rate_est_n_s``
+    the tension filter's model-error state ``d̂`` (used when ``has_rate``); ``(τ_u, τ_r, R̂_u, R̂_r, T̂)``
+    this tick's commands (computed now, applied next), radii and tension estimate for the torque rule.
+    """
+    first = 0
+    if have_gpr and cfg.gpr > 0.5:
+        for i in range(3):
+            meas = y_n if i == 0 else (omega_u if i == 1 else omega_r)
+            e = meas - mean[i]
+            th = cfg.z * math.sqrt(var[i])
+            if th < cfg.floors[i]:
+                th = cfg.floors[i]
+            st.residual[i] = e
+            st.threshold[i] = th
+            st.n_gpr[i] = st.n_gpr[i] + 1.0 if abs(e) > th else 0.0
+            first = _fire(first, Cause.GPR_TENSION + i, st.n_gpr[i] >= cfg.consecutive)
+    if cfg.rules > 0.5:
+        level = pymax(cfg.web_n, WEB_BREAK_FRACTION * t_ref)
+        st.n_web = st.n_web + 1.0 if (y_n < level and t_ref >= WEB_BREAK_MIN_REF_N) else 0.0
+        first = _fire(first, Cause.WEB_BREAK, st.n_web >= cfg.web_ticks)
+        if counts_u == st.prev_counts_u and (st.n_enc_u > 0 or abs(omega_u) > ENCODER_MIN_SPEED_RAD_S):
+            st.n_enc_u += 1.0
+        else:
+            st.n_enc_u = 0.0
+        if counts_r == st.prev_counts_r and (st.n_enc_r > 0 or abs(omega_r) > ENCODER_MIN_SPEED_RAD_S):
+            st.n_enc_r += 1.0
+        else:
+            st.n_enc_r = 0.0
+        st.prev_counts_u, st.prev_counts_r = counts_u, counts_r
+        first = _fire(first, Cause.ENCODER_STOPPED_U, st.n_enc_u >= ENCODER_STOP_TICKS)
+        first = _fire(first, Cause.ENCODER_STOPPED_R, st.n_enc_r >= ENCODER_STOP_TICKS)
+        st.n_frozen = st.n_frozen + 1.0 if y_n == st.prev_y else 0.0
+        st.prev_y = y_n
+        first = _fire(first, Cause.LOADCELL_FROZEN, st.n_frozen >= FROZEN_TICKS - 1)
+        same = t_ref == st.prev_ref_t and v_ref == st.prev_ref_v
+        st.steady_s = st.steady_s + cfg.dt if same else 0.0
+        st.prev_ref_t, st.prev_ref_v = t_ref, v_ref
+        if has_rate:
+            first = _fire(first, Cause.LOADCELL_DRIFT, _drift(st, cfg, rate_est_n_s, transport_a * t_ref))
+        w_min = WRONG_WAY_MIN_RAD_S
+        wrong_u = omega_u * omega_ref_u < 0 and abs(omega_u) > w_min and abs(omega_ref_u) > w_min
+        wrong_r = omega_r * omega_ref_r < 0 and abs(omega_r) > w_min and abs(omega_ref_r) > w_min
+        st.n_wrong_u = st.n_wrong_u + 1.0 if wrong_u else 0.0
+        st.n_wrong_r = st.n_wrong_r + 1.0 if wrong_r else 0.0
+        first = _fire(first, Cause.WRONG_WAY_U, st.n_wrong_u >= WRONG_WAY_TICKS)
+        first = _fire(first, Cause.WRONG_WAY_R, st.n_wrong_r >= WRONG_WAY_TICKS)
+        if cfg.nominal > 0.5:
+            first = _torque_rule(st, cfg, omega_u, omega_r, tau_u, tau_r, r_u, r_r, t_hat, first)
+    if st.tripped != 0.0 or first == 0 or k * cfg.dt < ARM_AFTER_S:
+        return st.tripped
+    st.cause, st.trip_tick, st.tripped = float(first), float(k), 1.0
+    for i in range(3):
+        st.at_trip_residual[i] = st.residual[i]
+    st.at_trip_y = y_n
+    return 1.0
+
+
+@kernel
+def _drift(st: Record, cfg: Record, d_hat: float, x: float) -> bool:
+    """The drift rule (module docstring); ``x = a·T_ref`` [N/s]. Returns whether it fires."""
+    learned = st.learn_s >= DRIFT_LEARN_S
+    rho = st.s_dx / pymax(st.s_xx, 1e-9) if learned else 0.0
+    limit = DRIFT_BASE_N_S + (DRIFT_LEARNED_FRACTION if learned else DRIFT_STIFFNESS_FRACTION) * x
+    if st.steady_s >= DRIFT_STEADY_S:
+        # while set points move the count is frozen, not reset: a drift persists across segments
+        st.n_drift = st.n_drift + 1.0 if abs(d_hat - rho * x) > limit else 0.0
+        if x > DRIFT_LEARN_MIN_N_S and st.n_drift == 0:
             # learn this run's mismatch ratio ρ = d̂/(a·T) (least squares through 0, 20 s memory) from
             # steady, in-band samples only, so a drift that has started is not learned away
-            learn = steady * (x > DRIFT_LEARN_MIN_N_S) * (self.n_drift == 0)
-            k_l = self.dt_s / DRIFT_LEARN_TAU_S * learn
-            self.s_dx = self.s_dx + k_l * (rate_est_n_s * x - self.s_dx)
-            self.s_xx = self.s_xx + k_l * (x * x - self.s_xx)
-            self.learn_s = self.learn_s + self.dt_s * learn
-            fire[Cause.LOADCELL_DRIFT] = self.n_drift >= DRIFT_TICKS
-        # --- wrong direction -----------------------------------------------------------------------
-        wrong_u = (omega_u * omega_ref_u < 0) * (ops.fabs(omega_u) > WRONG_WAY_MIN_RAD_S) * (
-            ops.fabs(omega_ref_u) > WRONG_WAY_MIN_RAD_S)
-        wrong_r = (omega_r * omega_ref_r < 0) * (ops.fabs(omega_r) > WRONG_WAY_MIN_RAD_S) * (
-            ops.fabs(omega_ref_r) > WRONG_WAY_MIN_RAD_S)
-        self.n_wrong_u = (self.n_wrong_u + 1.0) * wrong_u
-        self.n_wrong_r = (self.n_wrong_r + 1.0) * wrong_r
-        fire[Cause.WRONG_WAY_U] = self.n_wrong_u >= WRONG_WAY_TICKS
-        fire[Cause.WRONG_WAY_R] = self.n_wrong_r >= WRONG_WAY_TICKS
-        # --- torque plausibility ----------------------------------------------------------------------
-        if torque is not None and s.nominal is not None:
-            self._torque_rule(fire, omega_u, omega_r, torque)
-        return self._latch(k, fire, armed, y_n)
+            k_l = cfg.dt / DRIFT_LEARN_TAU_S
+            st.s_dx += k_l * (d_hat * x - st.s_dx)
+            st.s_xx += k_l * (x * x - st.s_xx)
+            st.learn_s += cfg.dt
+    return st.n_drift >= DRIFT_TICKS
 
-    def _step_scalar(self, k: int, y_n: float, counts_u: float, counts_r: float, omega_u: float, omega_r: float,
-                     omega_ref_u: float, omega_ref_r: float, tension_ref_n: float, speed_ref_m_s: float,
-                     transport_a: float, rate_est_n_s: float | None, mean: Any, var: Any, meas: Any,
-                     torque: tuple[Any, Any, Any, Any, Any] | None) -> float:
-        """``step`` for one session written with plain branches (the tick's form, ≈ 3× faster).
 
-        Same tests, thresholds and first-out order as the array path; ``tests/monitor`` runs both on
-        the same input streams and requires identical decisions.
-        """
-        s = self.s
-        fire = self._flags
-        fire[:] = self._no_flags
-        if mean is not None and s.gpr_enabled:
-            res, thr, cnt = self.residual, self.threshold, self.n_gpr
-            for i in range(3):
-                e = meas[i] - mean[i]
-                th = s.z * math.sqrt(var[i])
-                if th < s.floors[i]:
-                    th = s.floors[i]
-                res[i], thr[i] = e, th
-                cnt[i] = cnt[i] + 1.0 if abs(e) > th else 0.0
-                fire[Cause.GPR_TENSION + i] = cnt[i] >= s.consecutive
-        if s.rules:
-            level = max(s.web_break_tension_n, WEB_BREAK_FRACTION * tension_ref_n)
-            low = y_n < level and tension_ref_n >= WEB_BREAK_MIN_REF_N
-            self.n_web = self.n_web + 1.0 if low else 0.0
-            fire[Cause.WEB_BREAK] = self.n_web >= s.web_break_ticks
-            if counts_u == self.prev_counts_u and (self.n_enc_u > 0 or abs(omega_u) > ENCODER_MIN_SPEED_RAD_S):
-                self.n_enc_u += 1.0
-            else:
-                self.n_enc_u = 0.0
-            if counts_r == self.prev_counts_r and (self.n_enc_r > 0 or abs(omega_r) > ENCODER_MIN_SPEED_RAD_S):
-                self.n_enc_r += 1.0
-            else:
-                self.n_enc_r = 0.0
-            self.prev_counts_u, self.prev_counts_r = counts_u, counts_r
-            fire[Cause.ENCODER_STOPPED_U] = self.n_enc_u >= ENCODER_STOP_TICKS
-            fire[Cause.ENCODER_STOPPED_R] = self.n_enc_r >= ENCODER_STOP_TICKS
-            self.n_frozen = self.n_frozen + 1.0 if y_n == self.prev_y else 0.0
-            self.prev_y = y_n
-            fire[Cause.LOADCELL_FROZEN] = self.n_frozen >= FROZEN_TICKS - 1
-            same = tension_ref_n == self.prev_ref_t and speed_ref_m_s == self.prev_ref_v
-            self.steady_s = self.steady_s + self.dt_s if same else 0.0
-            self.prev_ref_t, self.prev_ref_v = tension_ref_n, speed_ref_m_s
-            if rate_est_n_s is not None:
-                self._drift_scalar(fire, rate_est_n_s, transport_a * tension_ref_n)
-            wrong_u = omega_u * omega_ref_u < 0 and abs(omega_u) > WRONG_WAY_MIN_RAD_S \
-                and abs(omega_ref_u) > WRONG_WAY_MIN_RAD_S
-            wrong_r = omega_r * omega_ref_r < 0 and abs(omega_r) > WRONG_WAY_MIN_RAD_S \
-                and abs(omega_ref_r) > WRONG_WAY_MIN_RAD_S
-            self.n_wrong_u = self.n_wrong_u + 1.0 if wrong_u else 0.0
-            self.n_wrong_r = self.n_wrong_r + 1.0 if wrong_r else 0.0
-            fire[Cause.WRONG_WAY_U] = self.n_wrong_u >= WRONG_WAY_TICKS
-            fire[Cause.WRONG_WAY_R] = self.n_wrong_r >= WRONG_WAY_TICKS
-            if torque is not None and s.nominal is not None:
-                self._torque_rule(fire, omega_u, omega_r, torque)
-        if self.tripped or not any(fire) or k * self.dt_s < ARM_AFTER_S:
-            return self.tripped
-        cause = fire.index(True)
-        self.cause, self.trip_tick, self.tripped = float(cause), float(k), 1.0
-        self.at_trip_residual = list(self.residual)
-        self.at_trip_y = y_n
-        return self.tripped
+@kernel
+def _torque_rule(st: Record, cfg: Record, omega_u: float, omega_r: float, tau_u: float, tau_r: float, r_u: float,
+                 r_r: float, t_hat: float, first: int) -> int:
+    """The torque-plausibility observer for both axes (module docstring); returns the first-out code."""
+    dt, lam, mat, core4 = cfg.dt, cfg.lam, cfg.material, cfg.core4
+    for i in range(2):
+        w = omega_u if i == 0 else omega_r
+        tau_now = tau_u if i == 0 else tau_r
+        radius = r_u if i == 0 else r_r
+        sign = 1.0 if i == 0 else -1.0
+        if st.have_w > 0.5:
+            w_prev = st.prev_w[i]
+            r2 = radius * radius
+            j = cfg.j_core[i] + mat * (r2 * r2 - core4)
+            x2 = w_prev * 2.0
+            sgn = -1.0 if x2 < -1.0 else (1.0 if x2 > 1.0 else x2)
+            a_pred = (st.prev_tau[i] - cfg.b[i] * w_prev - cfg.coulomb[i] * sgn + sign * t_hat * radius) / j
+            e = (w - w_prev) - dt * a_pred  # this tick's speed change the model did not predict
+            # slow baseline: a constant model error (friction or inertia mismatch) is not a fault
+            st.tq_b[i] = st.tq_b[i] + cfg.kb * (e - st.tq_b[i])
+            st.tq_r[i] = lam * st.tq_r[i] + (e - st.tq_b[i])
+            st.tq_p[i] = lam * st.tq_p[i] + dt * abs(a_pred)
+            over = abs(st.tq_r[i]) > TORQUE_RESIDUAL_RAD_S + TORQUE_RELATIVE * st.tq_p[i]
+            st.tq_n[i] = st.tq_n[i] + 1.0 if over else 0.0
+            first = _fire(first, Cause.TORQUE_U + i, st.tq_n[i] >= TORQUE_TICKS)
+        st.prev_w[i] = w
+        st.prev_tau[i] = tau_now
+    st.have_w = 1.0
+    return first
 
-    def _drift_scalar(self, fire: list[Any], d_hat: float, x: float) -> None:
-        learned = self.learn_s >= DRIFT_LEARN_S
-        rho = self.s_dx / max(self.s_xx, 1e-9) if learned else 0.0
-        limit = DRIFT_BASE_N_S + (DRIFT_LEARNED_FRACTION if learned else DRIFT_STIFFNESS_FRACTION) * x
-        steady = self.steady_s >= DRIFT_STEADY_S
-        if steady:
-            self.n_drift = self.n_drift + 1.0 if abs(d_hat - rho * x) > limit else 0.0
-            if x > DRIFT_LEARN_MIN_N_S and self.n_drift == 0:
-                k_l = self.dt_s / DRIFT_LEARN_TAU_S
-                self.s_dx += k_l * (d_hat * x - self.s_dx)
-                self.s_xx += k_l * (x * x - self.s_xx)
-                self.learn_s += self.dt_s
-        fire[Cause.LOADCELL_DRIFT] = self.n_drift >= DRIFT_TICKS
 
-    def _latch(self, k: int, fire: list[Any], armed: float, y_n: Any) -> Any:
-        """First-out latch (list index = cause = priority); returns the latched-trip flag."""
-        ops = self.ops
-        if not self.batched and not any(fire):
-            return self.tripped
-        new_cause: Any = 0.0 * self.cause
-        for cause in range(len(fire) - 1, 0, -1):  # lowest code written last wins
-            new_cause = ops.where(fire[cause], float(cause), new_cause)
-        fresh = (self.tripped == 0) * (new_cause > 0) * armed
-        self.cause = ops.where(fresh, new_cause, self.cause)
-        self.trip_tick = ops.where(fresh, float(k), self.trip_tick)
-        for i in range(3):
-            self.at_trip_residual[i] = ops.where(fresh, self.residual[i], self.at_trip_residual[i])
-        self.at_trip_y = ops.where(fresh, y_n, self.at_trip_y)
-        self.tripped = ops.maximum(self.tripped, fresh * 1.0)
-        return self.tripped
-
-    def _torque_rule(self, fire: list[Any], omega_u: Any, omega_r: Any, torque: tuple[Any, Any, Any, Any, Any]) -> None:
-        ops, dt, lam, mat, core4 = self.ops, self.dt_s, self.lam, self._material, self._core4
-        tau_u, tau_r, r_u, r_r, t_hat = torque
-        for i, (j_core, b, coul, sign, cause) in enumerate(self._axes):
-            w, tau_now, radius = (omega_u, tau_u, r_u) if i == 0 else (omega_r, tau_r, r_r)
-            w_prev = self.prev_w[i]
-            if w_prev is not None:
-                r2 = radius * radius
-                j = j_core + mat * (r2 * r2 - core4)
-                a_pred = (self.prev_tau[i] - b * w_prev - coul * ops.clip(w_prev * 2.0, -1.0, 1.0)
-                          + sign * t_hat * radius) / j
-                e = (w - w_prev) - dt * a_pred  # this tick's speed change the model did not predict
-                # slow baseline: a constant model error (friction or inertia mismatch) is not a fault
-                self.tq_b[i] = self.tq_b[i] + self.kb * (e - self.tq_b[i])
-                self.tq_r[i] = lam * self.tq_r[i] + (e - self.tq_b[i])
-                self.tq_p[i] = lam * self.tq_p[i] + dt * ops.fabs(a_pred)
-                over = ops.fabs(self.tq_r[i]) > TORQUE_RESIDUAL_RAD_S + TORQUE_RELATIVE * self.tq_p[i]
-                self.tq_n[i] = (self.tq_n[i] + 1.0) * over
-                fire[cause] = self.tq_n[i] >= TORQUE_TICKS
-            self.prev_w[i] = w
-            self.prev_tau[i] = tau_now
-
-    def reset(self) -> None:
-        """Clear the latch (an explicit operator reset); counters restart."""
-        z = 0.0 * self.tripped
-        self.tripped, self.cause, self.trip_tick = z, z, z - 1.0
-        self.n_gpr = [z, z, z]
-        self.n_web = self.n_enc_u = self.n_enc_r = self.n_frozen = self.n_drift = z
-        self.n_wrong_u = self.n_wrong_r = z
-        self.tq_r, self.tq_p, self.tq_n, self.tq_b = [z, z], [z, z], [z, z], [z, z]
-        self.prev_w = [None, None]
-
-    def isolation(self, i: int | None = None) -> str:
-        """Isolated fault kind of the latched trip (session ``i`` of a batch)."""
-        pick = (lambda x: x) if i is None else (lambda x: x[i])
-        return isolate(int(pick(self.cause)), float(pick(self.at_trip_residual[0])),
-                       float(pick(self.at_trip_residual[1])), float(pick(self.at_trip_residual[2])),
-                       float(pick(self.at_trip_y)), self.s.web_break_tension_n)
+def isolation_of(st: Any, web_break_tension_n: float) -> str:
+    """Isolated fault kind of the trip latched in a ``DET_STATE`` record."""
+    r = st["at_trip_residual"]
+    return isolate(int(st["cause"]), float(r[0]), float(r[1]), float(r[2]), float(st["at_trip_y"]),
+                   web_break_tension_n)

@@ -1,83 +1,81 @@
-"""The monitor as it runs in the tick: feature assembly → stacked GPR prediction → detector.
+"""The monitor as it runs in the tick: this tick's dataset row → lagged features → stacked GPR
+prediction → detector, one kernel over a ``MONITOR`` record.
 
 Row convention (``control_core.monitor.features``): at tick ``k`` the monitor sees the measurements
-of ``k`` (raw load cell, encoder speeds), the references and radii the controller computed in ``k``,
-and the torque commands of ``k`` and ``k−1`` (``*_lag1``). It runs after the controller and before
-the safety gate, so a trip declared at ``k`` zeroes the torque of ``k``.
+of ``k`` (raw load cell, the measured encoder speeds), the references and radii the controller
+computed in ``k``, and the torque commands of ``k`` and ``k−1`` (``*_lag1``). It runs after the
+controller and before the safety gate, so a trip declared at ``k`` zeroes the torque of ``k``.
+
+Layouts (the ``MONITOR`` record)::
+
+    vals  (12,)  this tick's row, VALUE_NAMES order                 [N, rad/s, m/s, N·m, m]
+    prev  (12,)  last tick's (the ``*_lag1`` inputs)
+    x     (n,)   the predictor's raw feature vector: x_j = (prev if lag_j else vals)[src_j]
+
+and the model itself is the flat buffer of :meth:`StackedPredictor.buffer` (``layout`` inside the
+record says where its parts are), passed to the kernel beside the record.
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from control_core.monitor.detector import Detector, DetectorSettings
-from control_core.monitor.features import LAG_SUFFIX, base_column
-from control_core.monitor.predictor import StackedPredictor
-from control_core.ops import ArrayOps, Ops
+from control_core.errors import ConfigError
+from control_core.jit import Record, kernel
+from control_core.monitor.detector import detect
+from control_core.monitor.features import COLUMNS, LAG_SUFFIX, base_column
+from control_core.monitor.predictor import MAX_INPUTS, MODEL_LAYOUT, WORK_SIZE, StackedPredictor, predict_into
+
+VALUE_NAMES: tuple[str, ...] = (*COLUMNS[1:], "tension_est_n")
+"""The ``vals`` vector: the dataset columns of a tick without ``t_s`` (``features.COLUMNS``), then the
+tension estimate (the torque rule's ``T̂``)."""
+N_VALUES = len(VALUE_NAMES)
+
+MONITOR = np.dtype(
+    [("layout", MODEL_LAYOUT), ("has_model", np.int64), ("have_prev", np.int64), ("n_in", np.int64)]
+    + [(n, np.float64, (N_VALUES,)) for n in ("vals", "prev")]
+    + [("x", np.float64, (MAX_INPUTS,)), ("src", np.int64, (MAX_INPUTS,)), ("lag", np.int64, (MAX_INPUTS,)),
+       ("mean", np.float64, (3,)), ("var", np.float64, (3,)), ("work", np.float64, (WORK_SIZE,))], align=True)
 
 
-def monitor_values(ctl: Any, y: Any, t_sp: Any, v_sp: Any, tau_u: Any, tau_r: Any) -> dict[str, Any]:
-    """The dataset row of this tick from the controller's state (``features.COLUMNS`` + ``tension_est_n``)."""
-    return {"tension_meas_n": y, "omega_u_rad_s": ctl.omega_u_meas, "omega_r_rad_s": ctl.omega_r_meas,
-            "tension_ref_n": t_sp, "line_speed_ref_m_s": v_sp, "omega_u_ref_rad_s": ctl.omega_ref_u,
-            "omega_r_ref_rad_s": ctl.omega_ref_r, "tau_u_n_m": tau_u, "tau_r_n_m": tau_r,
-            "radius_u_m": ctl.radius_u, "radius_r_m": ctl.radius_r, "tension_est_n": ctl.tension_est}
+def init_monitor(mon: Record, predictor: StackedPredictor | None) -> np.ndarray:
+    """Fill a ``MONITOR`` record for ``predictor`` (``None``: the rules alone) and return the model
+    buffer the kernel reads (a one-element dummy without a model)."""
+    for name in ("has_model", "have_prev", "n_in", "vals", "prev", "x", "src", "lag", "mean", "var"):
+        mon[name] = 0
+    if predictor is None:
+        return np.zeros(1)
+    predictor.check_fits_tick()
+    index = {nm: i for i, nm in enumerate(VALUE_NAMES)}
+    unknown = [nm for nm in predictor.input_names if base_column(nm) not in index]
+    if unknown:
+        raise ConfigError(f"the model reads inputs the tick does not have: {unknown}")
+    n = predictor.n_inputs
+    mon["layout"] = predictor.layout[0]
+    mon["has_model"], mon["n_in"] = 1, n
+    mon["src"][:n] = [index[base_column(nm)] for nm in predictor.input_names]
+    mon["lag"][:n] = [int(nm.endswith(LAG_SUFFIX)) for nm in predictor.input_names]
+    return predictor.buffer()
 
 
-class OnlineMonitor:
-    """GPR predictions (optional) + detector for one session (``ops=FloatOps``) or a batch."""
-
-    def __init__(self, predictor: StackedPredictor | None, settings: DetectorSettings, ops: Ops,
-                 zero: Any = 0.0, dt_s: float = 1e-3) -> None:
-        self.predictor = predictor
-        self.ops = ops
-        self.batched = ops is ArrayOps
-        self.detector = Detector(settings, ops, zero, dt_s)
-        self.names = predictor.input_names if predictor is not None else ()
-        self.bases = tuple(dict.fromkeys(base_column(n) for n in self.names))
-        self.prev: dict[str, Any] = {}
-        #: (column in x, source key, from the previous tick?) — resolved once, not per tick
-        self.plan = tuple((j, base_column(n), n.endswith(LAG_SUFFIX)) for j, n in enumerate(self.names))
-        n = len(self.names)
-        self.x = np.zeros((len(np.atleast_1d(zero)), n)) if self.batched else np.zeros(n)
-        self.mean: Any = None
-        self.var: Any = None
-
-    def observe(self, k: int, ctl: Any, y: Any, counts_u: Any, counts_r: Any, t_sp: Any, v_sp: Any,
-                tau_u: Any, tau_r: Any, inv_span_m: float) -> Any:
-        """``step`` on the controller's state of this tick; returns the latched-trip flag."""
-        return self.step(k, monitor_values(ctl, y, t_sp, v_sp, tau_u, tau_r), counts_u=counts_u, counts_r=counts_r,
-                         transport_a=abs(v_sp) * inv_span_m, rate_est_n_s=ctl.rate_estimate())
-
-    def step(self, k: int, values: dict[str, Any], *, counts_u: Any, counts_r: Any, transport_a: Any,
-             rate_est_n_s: Any) -> Any:
-        """Run one tick; ``values`` holds the current dataset columns (see module docstring)."""
-        mean: Any = None
-        var: Any = None
-        meas: Any = None
-        if self.predictor is not None:
-            if not self.prev:
-                self.prev = {b: values[b] for b in self.bases}
-            x, prev = self.x, self.prev
-            if self.batched:
-                for j, key, lagged in self.plan:
-                    x[:, j] = prev[key] if lagged else values[key]
-                m, s2 = self.predictor.predict_batch(x)
-                mean, var = (m[:, 0], m[:, 1], m[:, 2]), (s2[:, 0], s2[:, 1], s2[:, 2])
-            else:
-                x[:] = [prev[key] if lagged else values[key] for _, key, lagged in self.plan]
-                m, s2 = self.predictor.predict(x)
-                mean, var = m.tolist(), s2.tolist()
-            meas = (values["tension_meas_n"], values["omega_u_rad_s"], values["omega_r_rad_s"])
-            self.prev = values  # a fresh dict every tick: last tick's is this tick's lag
-        self.mean, self.var = mean, var
-        return self.detector.step(
-            k, y_n=values["tension_meas_n"], counts_u=counts_u, counts_r=counts_r,
-            omega_u=values["omega_u_rad_s"], omega_r=values["omega_r_rad_s"],
-            omega_ref_u=values["omega_u_ref_rad_s"], omega_ref_r=values["omega_r_ref_rad_s"],
-            tension_ref_n=values["tension_ref_n"], speed_ref_m_s=values["line_speed_ref_m_s"],
-            transport_a=transport_a, rate_est_n_s=rate_est_n_s, mean=mean, var=var, meas=meas,
-            torque=(values["tau_u_n_m"], values["tau_r_n_m"], values["radius_u_m"], values["radius_r_m"],
-                    values["tension_est_n"]) if "tension_est_n" in values else None)
+@kernel
+def monitor_step(k: int, mon: Record, det: Record, dcfg: Record, buf: np.ndarray, y_n: float, counts_u: float,
+                 counts_r: float, omega_u: float, omega_r: float, t_ref: float, v_ref: float, omega_ref_u: float,
+                 omega_ref_r: float, tau_u: float, tau_r: float, r_u: float, r_r: float, t_hat: float,
+                 transport_a: float, rate_est_n_s: float, has_rate: bool) -> float:
+    """One monitor tick on this tick's row (module docstring); returns the latched-trip flag."""
+    v = mon.vals
+    v[0], v[1], v[2], v[3], v[4], v[5] = y_n, omega_u, omega_r, t_ref, v_ref, omega_ref_u
+    v[6], v[7], v[8], v[9], v[10], v[11] = omega_ref_r, tau_u, tau_r, r_u, r_r, t_hat
+    has_model = mon.has_model > 0
+    if has_model:
+        if mon.have_prev == 0:
+            mon.prev[:] = v
+            mon.have_prev = 1
+        n = mon.n_in
+        for j in range(n):
+            mon.x[j] = mon.prev[mon.src[j]] if mon.lag[j] else v[mon.src[j]]
+        predict_into(buf, mon.layout, mon.x[:n], mon.work, mon.mean, mon.var)
+        mon.prev[:] = v
+    return detect(k, det, dcfg, y_n, counts_u, counts_r, omega_u, omega_r, omega_ref_u, omega_ref_r, t_ref, v_ref,
+                  transport_a, rate_est_n_s, has_rate, tau_u, tau_r, r_u, r_r, t_hat, has_model, mon.mean, mon.var)

@@ -1,6 +1,6 @@
 """Tick-time GPR predictor: mean and variance of all three monitor models in one call.
 
-Imports numpy only (no scikit-learn, no scipy; plus the project's error types).
+Imports numpy and numba only (no scikit-learn, no scipy; plus the project's error types).
 
 One model (:class:`FoldedGP`, raw units, inputs ``x (d,)`` centred ``x' = x − c``)::
 
@@ -27,16 +27,36 @@ three models' inputs (:attr:`StackedPredictor.input_names`); it is extended once
 
 with ``M' = max M_k + 1``: each model's rows are padded (``q = 0``) and one extra constant row
 (``q = 1``, weight ``b``) carries the mean offset, so the mean needs no separate add.
+
+The kernel :func:`predict_into` evaluates it (two BLAS ``gemv`` calls a model into a scratch vector,
+nothing allocated); the stacked constants live in one flat ``float64`` buffer
+(:meth:`StackedPredictor.buffer`, offsets in a ``MODEL_LAYOUT`` record), so the tick kernel takes the
+whole model as one array. :meth:`StackedPredictor.predict` (one input) and
+:meth:`StackedPredictor.predict_rows` (many, ``prange``) call the same kernel.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import prange
 
 from control_core.errors import ConfigError
+from control_core.jit import Record, batch_kernel, kernel, records
+
+MAX_INPUTS = 32
+"""Raw feature vector length the tick's records hold (the 11 columns and their lags fit)."""
+MAX_STACKED_ROWS = 402
+"""``M'`` the tick's scratch holds: models of up to 401 inducing points."""
+WORK_SIZE = 2 * MAX_INPUTS + 1 + 3 * MAX_STACKED_ROWS + MAX_STACKED_ROWS + 1
+"""Scratch of :func:`predict_into`: ``x_a (2n+1) | q (K·M') | r (M'+1)``."""
+
+MODEL_LAYOUT = np.dtype([(n, np.int64) for n in ("n_in", "n_models", "rows", "o_centre", "o_G2", "o_C", "o_s",
+                                                 "o_floor")], align=True)
+"""Where the stacked constants sit in the flat model buffer (``rows`` = ``M'``; offsets in elements)."""
 
 _PAD_EXPONENT = -1.0e4  # exp(−1e4) == 0.0 exactly: padded rows contribute nothing
 
@@ -61,18 +81,6 @@ class FoldedGP:
     s: float
     var_floor: float
 
-    def kernel_row(self, x: np.ndarray) -> np.ndarray:
-        """``q (…, M)`` for raw inputs ``x (…, d)`` — the reference per-model evaluation."""
-        xc = np.asarray(x, dtype=np.float64) - self.centre
-        return np.asarray(np.exp(xc @ self.G.T + (xc * xc) @ self.P[:, None] + self.h))
-
-    def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and variance for ``x (…, d)`` → ``(…,)`` each; allocates, not for the tick."""
-        q = self.kernel_row(x)
-        hq = q @ self.H.T
-        var = self.s - np.sum(hq * hq, axis=-1)
-        return self.b + q @ self.w, np.maximum(var, self.var_floor)
-
     def recentred(self, centre: np.ndarray) -> FoldedGP:
         """The same function expressed in ``x'' = x − centre``; with ``δ = centre − c``::
 
@@ -88,12 +96,9 @@ class FoldedGP:
 class StackedPredictor:
     """All three models' mean and variance from one raw feature vector (stacked form above).
 
-    ``predict(x)`` takes ``x (n_inputs,)`` laid out as :attr:`input_names` and returns
-    ``(mean (3,), var (3,))`` in each model's target unit (N, rad/s; variance in unit²) — views of
-    buffers owned by the predictor, overwritten by the next call (copy them to keep them). No array
-    is allocated per call. ``predict_batch(X)`` takes ``X (n_sessions, n_inputs)`` and returns new
-    arrays ``(n_sessions, 3)``. Model order: :attr:`model_names` (tension, omega_u, omega_r).
-    Not thread-safe (shared buffers): one instance per worker.
+    Inputs: ``x (n_inputs,)`` laid out as :attr:`input_names`; outputs ``(mean (K,), var (K,))`` in each
+    model's target unit (N, rad/s; variance in unit²). Model order: :attr:`model_names` (tension,
+    omega_u, omega_r). Built once per model load; the arrays are read-only afterwards.
     """
 
     def __init__(self, models: Sequence[FoldedGP], input_names: Sequence[str] | None = None) -> None:
@@ -132,29 +137,33 @@ class StackedPredictor:
             C[k, 0, Mp - 1] = r.b
             C[k, 1: M + 1, :M] = r.H
             s[k], floor[k] = r.s, r.var_floor
-        self.n_inputs, self.n_models, self._Mp = n, K, Mp
-        self._centre, self._G, self._C, self._s, self._floor = centre, G, C, s, floor
-        self._G2 = np.ascontiguousarray(G.reshape(K * Mp, 2 * n + 1))
-        self._Ct = np.ascontiguousarray(C.transpose(0, 2, 1))  # (K, Mp, Mp+1) for the batched path
-        # tick buffers
-        self._xa = np.zeros(2 * n + 1)
-        self._xa[-1] = 1.0
-        self._xl, self._xq = self._xa[:n], self._xa[n: 2 * n]
-        self._Q = np.empty((K, Mp))
-        self._Qcol = self._Q[:, :, None]
-        self._R = np.empty((K, Mp + 1, 1))
-        self._RH = self._R[:, 1:, :]
-        self._RHt = self._RH.transpose(0, 2, 1)
-        self._qaq = np.empty((K, 1, 1))
-        self._qaq_flat = self._qaq.reshape(K)
-        self._mean = self._R[:, 0, 0]
-        self._var = np.empty(K)
+        self.n_inputs, self.n_models, self.rows = n, K, Mp
+        parts = {"centre": centre, "G2": G.reshape(K * Mp, 2 * n + 1), "C": C, "s": s, "floor": floor}
+        self.layout = records(MODEL_LAYOUT)
+        lay = self.layout[0]
+        lay["n_in"], lay["n_models"], lay["rows"] = n, K, Mp
+        offset = 0
+        for key, arr in parts.items():
+            lay[f"o_{key}"] = offset
+            offset += arr.size
+        self._buffer = np.concatenate([a.ravel() for a in parts.values()])
+        self._buffer.flags.writeable = False
+        self._work = np.zeros(2 * n + 1 + K * Mp + Mp + 1)
+        self._mean, self._var = np.zeros(K), np.zeros(K)
 
-    def compiled_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(centre (n,), G₂ (K·M', 2n+1), C (K, M'+1, M'), s (K,), floor (K,))`` for the compiled tick
-        (``control_core.monitor.compiled.predict_into``), C-contiguous."""
-        return (np.ascontiguousarray(self._centre), self._G2, np.ascontiguousarray(self._C),
-                np.ascontiguousarray(self._s), np.ascontiguousarray(self._floor))
+    def buffer(self) -> np.ndarray:
+        """The flat, read-only model buffer (layout: :attr:`layout`)."""
+        return self._buffer
+
+    def check_fits_tick(self) -> None:
+        """Refuse (``ConfigError``) a model the tick's fixed-size records cannot hold."""
+        if self.n_inputs > MAX_INPUTS:
+            raise ConfigError(f"the model has {self.n_inputs} raw inputs; the tick holds at most {MAX_INPUTS}")
+        if self.rows > MAX_STACKED_ROWS:
+            raise ConfigError(f"the model has {self.rows - 1} inducing points; the tick holds at most "
+                              f"{MAX_STACKED_ROWS - 1}")
+        if self.n_models != 3:
+            raise ConfigError(f"the tick needs 3 models (tension, omega_u, omega_r), this one has {self.n_models}")
 
     def pack(self, values: dict[str, float]) -> np.ndarray:
         """A raw feature vector ``(n_inputs,)`` from a name → value mapping (setup / tests, not the tick)."""
@@ -164,30 +173,62 @@ class StackedPredictor:
         return np.array([values[n] for n in self.input_names], dtype=np.float64)
 
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``x (n_inputs,)`` → ``(mean (3,), var (3,))`` views of internal buffers (see class doc)."""
-        np.subtract(x, self._centre, out=self._xl)           # x' = x − c
-        np.square(self._xl, out=self._xq)                    # x'∘x'
-        np.matmul(self._G, self._xa, out=self._Q)            # G_s · x_a
-        np.exp(self._Q, out=self._Q)                         # Q = k(x, z)
-        np.matmul(self._C, self._Qcol, out=self._R)          # [w·q; H·q]
-        np.matmul(self._RHt, self._RH, out=self._qaq)        # |H·q|² = qᵀ·A·q
-        np.subtract(self._s, self._qaq_flat, out=self._var)  # s − |Hq|²
-        np.maximum(self._var, self._floor, out=self._var)
+        """``x (n_inputs,)`` → ``(mean (K,), var (K,))`` through :func:`predict_into` (views of buffers that
+        the next call overwrites)."""
+        predict_into(self._buffer, self.layout[0], np.ascontiguousarray(x, dtype=np.float64), self._work,
+                     self._mean, self._var)
         return self._mean, self._var
 
-    def predict_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``X (n_sessions, n_inputs)`` → ``(mean, var)``, each ``(n_sessions, 3)``, new arrays."""
-        X = np.asarray(X, dtype=np.float64)
+    def predict_rows(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``X (n_rows, n_inputs)`` → ``(mean, var)``, each ``(n_rows, K)`` (the same kernel, rows in parallel)."""
+        X = np.ascontiguousarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.n_inputs:
-            raise ConfigError(f"X must have shape (n_sessions, {self.n_inputs}), got {X.shape}")
-        S, n, K, Mp = X.shape[0], self.n_inputs, self.n_models, self._Mp
-        xa = np.empty((S, 2 * n + 1))
-        np.subtract(X, self._centre, out=xa[:, :n])
-        np.square(xa[:, :n], out=xa[:, n: 2 * n])
-        xa[:, -1] = 1.0
-        Q = np.exp(xa @ self._G2.T).reshape(S, K, Mp).transpose(1, 0, 2)  # (K, S, Mp)
-        R = np.matmul(Q, self._Ct)                                          # (K, S, Mp+1)
-        RH = R[:, :, 1:]
-        qaq = np.einsum("ksm,ksm->ks", RH, RH)
-        var = np.maximum(self._s[:, None] - qaq, self._floor[:, None])
-        return np.ascontiguousarray(R[:, :, 0].T), np.ascontiguousarray(var.T)
+            raise ConfigError(f"X must have shape (n_rows, {self.n_inputs}), got {X.shape}")
+        mean, var = np.empty((X.shape[0], self.n_models)), np.empty((X.shape[0], self.n_models))
+        _predict_rows(self._buffer, self.layout, X, mean, var, self._work.size)
+        return mean, var
+
+
+@kernel
+def predict_into(buf: np.ndarray, lay: Record, x: np.ndarray, work: np.ndarray, mean: np.ndarray,
+                 var: np.ndarray) -> None:
+    """Mean and variance of the stacked models (module docstring) into ``mean (K,)``, ``var (K,)``.
+
+    ``buf`` holds ``centre (n) | G₂ (K·M', 2n+1) | C (K, M'+1, M') | s (K) | floor (K)`` at the offsets
+    of ``lay``; ``work`` (≥ ``2n+1 + K·M' + M'+1``) holds ``x_a``, ``q`` and ``r`` (reused per model), so
+    nothing is allocated; BLAS ``gemv`` writes into it.
+    """
+    n, K, Mp = lay.n_in, lay.n_models, lay.rows
+    centre = buf[lay.o_centre: lay.o_centre + n]
+    G2 = buf[lay.o_G2: lay.o_G2 + K * Mp * (2 * n + 1)].reshape((K * Mp, 2 * n + 1))
+    s = buf[lay.o_s: lay.o_s + K]
+    floor = buf[lay.o_floor: lay.o_floor + K]
+    xa = work[: 2 * n + 1]
+    q = work[2 * n + 1: 2 * n + 1 + K * Mp]
+    r = work[2 * n + 1 + K * Mp: 2 * n + 1 + K * Mp + Mp + 1]
+    for j in range(n):
+        d = x[j] - centre[j]
+        xa[j] = d
+        xa[n + j] = d * d
+    xa[2 * n] = 1.0
+    np.dot(G2, xa, q)
+    for i in range(K * Mp):
+        q[i] = math.exp(q[i])
+    size_c = (Mp + 1) * Mp
+    for k in range(K):
+        Ck = buf[lay.o_C + k * size_c: lay.o_C + (k + 1) * size_c].reshape((Mp + 1, Mp))
+        np.dot(Ck, q[k * Mp: (k + 1) * Mp], r)
+        mean[k] = r[0]
+        acc = 0.0
+        for i in range(1, Mp + 1):
+            acc += r[i] * r[i]
+        v = s[k] - acc
+        var[k] = v if (v > floor[k] or v != v) else floor[k]
+
+
+@batch_kernel
+def _predict_rows(buf: np.ndarray, lay: np.ndarray, X: np.ndarray, mean: np.ndarray, var: np.ndarray,
+                  work_size: int) -> None:
+    for i in prange(X.shape[0]):
+        work = np.empty(work_size)
+        predict_into(buf, lay[0], X[i], work, mean[i], var[i])

@@ -47,6 +47,7 @@ from control_core.monitor.calibration import band_metrics
 from control_core.monitor.dataset import dataset_hash
 from control_core.monitor.dtc import RBFHyper, dtc_posterior, dtc_predict, fold
 from control_core.monitor.features import SESSION, Dataset, MonitorModels
+from control_core.monitor.predictor import StackedPredictor
 from control_core.monitor.subset import space_filling_subset
 
 Progress = Callable[[float, str], None]
@@ -266,10 +267,8 @@ def _train(ds: Dataset, feats: MonitorModels, cfg: TrainConfig, created_at: str,
         stage(0.92, 0.92, "held-out metrics")
         metrics: dict[str, Any] = {}
         if hold_rows.any():
-            Xh = X[hold_rows]
-            pred = [folded.predict(Xh[j: j + cfg.chunk_rows]) for j in range(0, Xh.shape[0], cfg.chunk_rows)]
-            metrics = band_metrics(y[hold_rows], np.concatenate([p[0] for p in pred]),
-                                   np.concatenate([p[1] for p in pred]))
+            mean_h, var_h = StackedPredictor([folded]).predict_rows(X[hold_rows])
+            metrics = band_metrics(y[hold_rows], mean_h[:, 0], var_h[:, 0])
         info = {"n_train_rows": int(Xs.shape[0]), "n_holdout_rows": int(hold_rows.sum()),
                 "n_subset": int(sub.size), "n_inducing": int(Z.shape[0]),
                 "log_marginal_likelihood": float(gp.log_marginal_likelihood_value_),

@@ -6,12 +6,18 @@ reading converted to newtons by its calibration. ``actuate`` applies the torque 
 next period (zero-order hold); on the simulator it also advances the physics by one tick, on the
 card the next ``sense`` blocks on the hardware clock. ``zero_outputs`` and ``close`` leave both drive
 commands at zero on every path, including exceptions.
+
+A simulated plant also gives its truth (``truth()``: true tension, speeds and radii — what metrics are
+measured on and a controller never reads) and its state record (``kernel_state()``), which the fused
+tick kernel steps with the same physics kernel as ``actuate``; real hardware returns ``None`` for
+both and is driven through ``sense``/``actuate`` only.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import Any
 
 from control_core.plant.faults import FaultSpec
 
@@ -50,6 +56,17 @@ class Plant(ABC):
     @abstractmethod
     def zero_outputs(self) -> None:
         """Drive commands to zero now (safe state)."""
+
+    def truth(self) -> Any:
+        """The simulator's truth (``plant.model.Truth``); ``None`` on real hardware."""
+        return None
+
+    def kernel_state(self) -> Any:
+        """The plant's ``PLANT_DTYPE`` record array for the fused tick kernel; ``None`` on real hardware."""
+        return None
+
+    def refill_noise(self) -> None:  # noqa: B027 — a no-op for plants without a kernel state
+        """Draw the next noise block into ``kernel_state()`` (after the kernel used the last one up)."""
 
     def inject_fault(self, spec: FaultSpec) -> None:
         """Schedule a fault (simulator only)."""

@@ -17,21 +17,25 @@ Coulomb friction (and a holding brake) is applied as a velocity-domain clamp aft
 so a roll sticks at rest under a torque below break-away instead of chattering.
 
 Integration: ``n_sub`` semi-implicit Euler sub-steps per 1 ms control tick (default 2, 0.5 ms); the
-drive lag is discretised exactly for the held command. The fastest mode (torque lag 0.5 ms) is handled
-exactly; the mechanical modes are below 20 rad/s, two orders under the sub-step's Nyquist.
+drive lag is discretised exactly for the held command (``α = 1 − exp(−h/τ_drive)``). The mechanical
+modes are below 20 rad/s, two orders under the sub-step's Nyquist.
 
 Measurements at the end of every tick: encoder counts ``floor(θ·10000/2π)``; load-cell reading ::
 
     y = g·T + σ·n[k] + a_v·(sin θ_u + sin θ_r) + a_h·sin(2π·50·t + φ) + bias,   quantised to the ADC LSB
 
-Faults (DESIGN.md §3.1) act from their injection time on: a yarn break cuts the span for good; a
+Faults (DESIGN.md §3.1) act from their scheduled time on: a yarn break cuts the span for good; a
 power loss removes the drive torque (the roll coasts, or a holding brake engages after a delay); a
-stuck load cell freezes its last reading; a drifting one adds a bias ramp; a lost encoder stops counting.
+stuck load cell freezes its last reading; a drifting one adds a bias ramp; a lost encoder stops
+counting. The schedule lives in the state record (``at_*``, ``inf`` = none; one per kind, the
+earliest wins), so a batch of sessions carries one schedule each.
 
-The same code runs one session on floats and many on arrays (leading session axis): see
-``control_core.ops``. Each session owns a ``numpy.random.Generator`` seeded from its own seed, drawn
-in a fixed order (mismatch → hum phase → noise blocks), so session ``i`` of a batch equals the single
-session with the same seed.
+State: one ``PLANT_DTYPE`` record per session — ``p`` the constants (``PLANT_PARAMS``), ``s`` the
+state (``PLANT_STATE``) including a block of standard-normal noise drawn by the session's own
+``numpy.random.Generator`` (mismatch → hum phase → noise blocks, in that order), so session ``i`` of a
+batch equals the single session with the same seed. :class:`SimulatedPlant` is one session behind
+the :class:`~control_core.plant.base.Plant` interface; the fused tick kernel calls
+:func:`plant_step` on the same record.
 """
 
 from __future__ import annotations
@@ -44,306 +48,301 @@ import numpy as np
 
 from control_core import params as P
 from control_core.errors import ConfigError
-from control_core.ops import ArrayOps, FloatOps, Ops
+from control_core.jit import Record, field_names, kernel, records, view
 from control_core.plant.base import Plant, Sample
 from control_core.plant.faults import FaultKind, FaultSpec
 
 NOISE_BLOCK = 4096
 TWO_PI = 2.0 * math.pi
+INF = math.inf
+
+_f8 = np.float64
+PLANT_PARAMS = np.dtype([(n, _f8) for n in (
+    "j_core_u", "j_core_r", "material", "core_r4", "b_u", "b_r", "coul_u", "coul_r", "k_s", "inv_len", "half_c",
+    "core", "drive_alpha", "lc_gain", "counts_per_rad", "noise_std", "vibration", "hum", "hum_hz", "lsb",
+    "full_scale", "torque_lim", "dt", "h", "hum_phase")] + [("n_sub", np.int64)], align=True)
+"""Constants of one session: true parameters [SI], sensor model, ``(π/2)·ρ·W`` as ``material``, the
+drive-lag factor ``α``, ``c/2`` as ``half_c``, ``h = dt/n_sub``."""
+
+PLANT_STATE = np.dtype(
+    [("t_s", _f8), ("tick", np.int64)]
+    + [(n, _f8) for n in (
+        "tau_u", "tau_r", "omega_u", "omega_r", "theta_u", "theta_r", "span_n", "radius_u", "radius_r",
+        "broken", "power_u", "power_r", "brake_u", "brake_r", "brake_torque_u", "brake_torque_r", "enc_lost_u",
+        "enc_lost_r", "stuck", "drift_rate_n_s", "drift_bias_n", "counts_u", "counts_r", "loadcell_n",
+        # the fault schedule [s] (inf: none) and what each fault brings with it
+        "at_break", "at_power_u", "at_power_r", "at_stuck", "at_drift", "at_enc_u", "at_enc_r", "at_brake_u",
+        "at_brake_r", "next_event_s", "sched_drift_rate", "hold_u", "hold_r", "brake_delay_u", "brake_delay_r",
+        "sched_brake_u", "sched_brake_r")]
+    + [("noise_pos", np.int64), ("noise", _f8, (NOISE_BLOCK,))], align=True)
+"""State of one session: angles [rad], speeds [rad/s], torques [N·m], span [N], radii [m], fault flags
+(1 = active), counts and the load-cell reading of the last measurement, the fault schedule."""
+
+PLANT_DTYPE = np.dtype([("p", PLANT_PARAMS), ("s", PLANT_STATE)], align=True)
+
+TRUTH_DTYPE = np.dtype([(n, _f8) for n in (
+    "t_s", "tension_n", "omega_u_rad_s", "omega_r_rad_s", "radius_u_m", "radius_r_m", "counts_u", "counts_r",
+    "loadcell_n")], align=True)
+"""What the simulator knows and a controller must not: true tension and speeds, true radii, and the
+measurement it produced (``Plant.truth()``; one record per tick in ``r2r simulate``)."""
+
+_AT_FIELDS = ("at_break", "at_power_u", "at_power_r", "at_stuck", "at_drift", "at_enc_u", "at_enc_r", "at_brake_u",
+              "at_brake_r")
+_KIND_FIELD = {FaultKind.YARN_BREAK: "at_break", FaultKind.UNWINDER_POWER_LOSS: "at_power_u",
+               FaultKind.REWINDER_POWER_LOSS: "at_power_r", FaultKind.LOADCELL_STUCK: "at_stuck",
+               FaultKind.LOADCELL_DRIFT: "at_drift", FaultKind.ENCODER_LOSS_UNWINDER: "at_enc_u",
+               FaultKind.ENCODER_LOSS_REWINDER: "at_enc_r"}
 
 
-@dataclass
-class Resolved:
-    """Per-session constants of the physics, as floats (one session) or arrays (batch)."""
-
-    j_core_u: Any
-    j_core_r: Any
-    material: Any  # (π/2)·ρ·W  [kg/m²]
-    core_r4: Any
-    b_u: Any
-    b_r: Any
-    coul_u: Any
-    coul_r: Any
-    k_s: Any
-    inv_len: Any
-    half_c: Any
-    core: Any
-    drive_alpha: Any  # 1 − exp(−h/τ_drive)
-    lc_gain: Any
+# --- kernels -------------------------------------------------------------------------------------
+@kernel
+def tension_true(s: Record) -> float:
+    """True span tension ``max(s, 0)·(1 − broken)`` [N]."""
+    return (0.0 if s.span_n < 0.0 else s.span_n) * (1.0 - s.broken)
 
 
-def resolve(params: list[P.PlantParams], h_s: float, ops: Ops) -> Resolved:
-    def col(f: Any) -> Any:
-        vals = [float(f(p)) for p in params]
-        return vals[0] if ops is FloatOps else np.array(vals)
-
-    return Resolved(
-        j_core_u=col(lambda p: p.j_core_u_kg_m2), j_core_r=col(lambda p: p.j_core_r_kg_m2),
-        material=col(lambda p: 0.5 * math.pi * p.package_density_kg_m3 * p.winding_width_m),
-        core_r4=col(lambda p: p.core_radius_m**4), b_u=col(lambda p: p.b_u_n_m_s),
-        b_r=col(lambda p: p.b_r_n_m_s), coul_u=col(lambda p: p.coulomb_u_n_m),
-        coul_r=col(lambda p: p.coulomb_r_n_m), k_s=col(lambda p: p.span_stiffness_n_per_m),
-        inv_len=col(lambda p: 1.0 / p.span_length_m), half_c=col(lambda p: 0.5 * p.wound_area_rate_m),
-        core=col(lambda p: p.core_radius_m), drive_alpha=col(lambda p: 1.0 - math.exp(-h_s / p.drive_lag_s)),
-        lc_gain=col(lambda p: p.loadcell_gain),
-    )
-
-
-class State:
-    """Plant state (floats or arrays). Angles in rad, speeds in rad/s, torques in N·m, span in N."""
-
-    __slots__ = (
-        "brake_r", "brake_u", "broken", "counts_r", "counts_u", "drift_bias_n", "drift_rate_n_s", "enc_lost_r",
-        "enc_lost_u", "loadcell_n", "omega_r", "omega_u", "power_r", "power_u", "radius_r", "radius_u",
-        "span_n", "stuck", "t_s", "tau_r", "tau_u", "theta_r", "theta_u",
-    )
-
-    def __init__(self, zero: Any, radius_u: Any, radius_r: Any, tension_n: Any) -> None:
-        self.t_s = 0.0
-        self.omega_u = zero + 0.0
-        self.omega_r = zero + 0.0
-        self.theta_u = zero + 0.0
-        self.theta_r = zero + 0.0
-        self.tau_u = zero + 0.0
-        self.tau_r = zero + 0.0
-        self.span_n = zero + tension_n
-        self.radius_u = zero + radius_u
-        self.radius_r = zero + radius_r
-        self.broken = zero + 0.0
-        self.power_u = zero + 1.0
-        self.power_r = zero + 1.0
-        self.brake_u = zero + 0.0
-        self.brake_r = zero + 0.0
-        self.enc_lost_u = zero + 0.0
-        self.enc_lost_r = zero + 0.0
-        self.stuck = zero + 0.0
-        self.drift_rate_n_s = zero + 0.0
-        self.drift_bias_n = zero + 0.0
-        self.counts_u = zero + 0.0
-        self.counts_r = zero + 0.0
-        self.loadcell_n = zero + 0.0
-
-    def tension_n(self, ops: Ops) -> Any:
-        """True span tension [N]."""
-        return ops.maximum(self.span_n, 0.0) * (1.0 - self.broken)
+@kernel
+def measure(p: Record, s: Record, noise: float) -> None:
+    """Encoder counts and the load-cell reading at ``s.t_s`` (module docstring)."""
+    k = p.counts_per_rad
+    if not s.enc_lost_u > 0.5:
+        s.counts_u = float(math.floor(s.theta_u * k))
+    if not s.enc_lost_r > 0.5:
+        s.counts_r = float(math.floor(s.theta_r * k))
+    y = (p.lc_gain * tension_true(s) + p.noise_std * noise + p.vibration * (math.sin(s.theta_u) + math.sin(s.theta_r))
+         + p.hum * math.sin(TWO_PI * p.hum_hz * s.t_s + p.hum_phase) + s.drift_bias_n)
+    y = float(math.floor(y / p.lsb + 0.5)) * p.lsb
+    y = -p.full_scale if y < -p.full_scale else (p.full_scale if y > p.full_scale else y)
+    if not s.stuck > 0.5:
+        s.loadcell_n = y
 
 
-def integrate_tick(s: State, c: Resolved, tau_u_cmd: Any, tau_r_cmd: Any, brake_torque: tuple[Any, Any],
-                   ops: Ops, n_sub: int, h: float) -> None:
-    """Advance the physics by ``n_sub`` sub-steps of ``h`` seconds under held torque commands.
+@kernel
+def _apply_due_faults(s: Record) -> None:
+    """Raise the flags of every scheduled fault whose time has come (and engage pending brakes)."""
+    t = s.t_s + 1e-12
+    if s.at_break <= t:
+        s.broken, s.at_break = 1.0, INF
+    if s.at_power_u <= t:
+        s.power_u = 0.0
+        if s.hold_u > 0.5:
+            s.at_brake_u = s.at_power_u + s.brake_delay_u
+        s.at_power_u = INF
+    if s.at_power_r <= t:
+        s.power_r = 0.0
+        if s.hold_r > 0.5:
+            s.at_brake_r = s.at_power_r + s.brake_delay_r
+        s.at_power_r = INF
+    if s.at_stuck <= t:
+        s.stuck, s.at_stuck = 1.0, INF
+    if s.at_drift <= t:
+        s.drift_rate_n_s, s.at_drift = s.sched_drift_rate, INF
+    if s.at_enc_u <= t:
+        s.enc_lost_u, s.at_enc_u = 1.0, INF
+    if s.at_enc_r <= t:
+        s.enc_lost_r, s.at_enc_r = 1.0, INF
+    if s.at_brake_u <= t:
+        s.brake_u, s.brake_torque_u, s.at_brake_u = 1.0, s.sched_brake_u, INF
+    if s.at_brake_r <= t:
+        s.brake_r, s.brake_torque_r, s.at_brake_r = 1.0, s.sched_brake_r, INF
+    s.next_event_s = min(s.at_break, s.at_power_u, s.at_power_r, s.at_stuck, s.at_drift, s.at_enc_u, s.at_enc_r,
+                         s.at_brake_u, s.at_brake_r)
+
+
+@kernel
+def integrate(p: Record, s: Record, tau_u_cmd: float, tau_r_cmd: float) -> None:
+    """Advance the physics by ``n_sub`` sub-steps of ``h`` under held torque commands.
 
     Semi-implicit Euler: speeds from the old tension, then angles, span and radii from the new speeds;
-    Coulomb friction and brakes as a velocity clamp ``ω ← sgn(ω)·max(|ω| − h·τc/J, 0)``.
+    Coulomb friction and brakes as a velocity clamp ``ω ← sgn(ω)·max(|ω| − h·τc/J, 0)``. With no yarn
+    through the span (broken or unthreaded) nothing is pulled off or wound on: the radii hold.
     """
-    lim = P.TORQUE_LIMIT_N_M
-    cmd_u = ops.clip(tau_u_cmd, -lim, lim) * s.power_u
-    cmd_r = ops.clip(tau_r_cmd, -lim, lim) * s.power_r
+    lim, h = p.torque_lim, p.h
+    cmd_u = (-lim if tau_u_cmd < -lim else (lim if tau_u_cmd > lim else tau_u_cmd)) * s.power_u
+    cmd_r = (-lim if tau_r_cmd < -lim else (lim if tau_r_cmd > lim else tau_r_cmd)) * s.power_r
+    broken = s.broken
+    k_eff = p.k_s * (1.0 - broken)
+    half_c = p.half_c * (1.0 - broken)
+    stick_u = p.coul_u + s.brake_u * s.brake_torque_u
+    stick_r = p.coul_r + s.brake_r * s.brake_torque_r
+    alpha, mat, cr4 = p.drive_alpha, p.material, p.core_r4
     tau_u, tau_r, wu, wr = s.tau_u, s.tau_r, s.omega_u, s.omega_r
     th_u, th_r, span, ru, rr = s.theta_u, s.theta_r, s.span_n, s.radius_u, s.radius_r
-    k_eff = c.k_s * (1.0 - s.broken)
-    # with no yarn through the span (broken / unthreaded) nothing is pulled off or wound on: radii hold
-    half_c = c.half_c * (1.0 - s.broken)
-    stick_u = c.coul_u + s.brake_u * brake_torque[0]
-    stick_r = c.coul_r + s.brake_r * brake_torque[1]
-    alpha = c.drive_alpha
-    for _ in range(n_sub):
+    for _ in range(p.n_sub):
         tau_u = tau_u + (cmd_u - tau_u) * alpha
         tau_r = tau_r + (cmd_r - tau_r) * alpha
-        tension = ops.maximum(span, 0.0)
+        tension = 0.0 if span < 0.0 else span
         ru2 = ru * ru
         rr2 = rr * rr
-        j_u = c.j_core_u + c.material * (ru2 * ru2 - c.core_r4)
-        j_r = c.j_core_r + c.material * (rr2 * rr2 - c.core_r4)
-        wu = wu + h * (tau_u - c.b_u * wu + tension * ru) / j_u
-        wr = wr + h * (tau_r - c.b_r * wr - tension * rr) / j_r
-        wu = ops.copysign(ops.maximum(ops.fabs(wu) - h * stick_u / j_u, 0.0), wu)
-        wr = ops.copysign(ops.maximum(ops.fabs(wr) - h * stick_r / j_r, 0.0), wr)
+        j_u = p.j_core_u + mat * (ru2 * ru2 - cr4)
+        j_r = p.j_core_r + mat * (rr2 * rr2 - cr4)
+        wu = wu + h * (tau_u - p.b_u * wu + tension * ru) / j_u
+        wr = wr + h * (tau_r - p.b_r * wr - tension * rr) / j_r
+        a = abs(wu) - h * stick_u / j_u
+        wu = math.copysign(0.0 if a < 0.0 else a, wu)
+        a = abs(wr) - h * stick_r / j_r
+        wr = math.copysign(0.0 if a < 0.0 else a, wr)
         vu = ru * wu
         vr = rr * wr
-        v_take = ops.maximum(vr, 0.0) + ops.maximum(-vu, 0.0)
-        span = span + h * (k_eff * (vr - vu) - v_take * tension * c.inv_len)
+        v_take = (0.0 if vr < 0.0 else vr) + (0.0 if -vu < 0.0 else -vu)
+        span = span + h * (k_eff * (vr - vu) - v_take * tension * p.inv_len)
         th_u = th_u + h * wu
         th_r = th_r + h * wr
-        ru = ops.maximum(ru - half_c * h * wu, c.core)
-        rr = ops.maximum(rr + half_c * h * wr, c.core)
+        a = ru - half_c * h * wu
+        ru = p.core if p.core > a else a
+        a = rr + half_c * h * wr
+        rr = p.core if p.core > a else a
     s.tau_u, s.tau_r, s.omega_u, s.omega_r = tau_u, tau_r, wu, wr
-    s.theta_u, s.theta_r, s.span_n, s.radius_u, s.radius_r = th_u, th_r, span * (1.0 - s.broken), ru, rr
+    s.theta_u, s.theta_r, s.span_n, s.radius_u, s.radius_r = th_u, th_r, span * (1.0 - broken), ru, rr
 
 
-def measure(s: State, c: Resolved, sensor: P.SensorParams, noise: Any, hum_phase: Any, ops: Ops) -> None:
-    """Encoder counts and the load-cell reading at time ``s.t_s`` (see module docstring)."""
-    k = sensor.encoder_counts_per_rev / TWO_PI
-    s.counts_u = ops.where(s.enc_lost_u > 0.5, s.counts_u, ops.floor(s.theta_u * k))
-    s.counts_r = ops.where(s.enc_lost_r > 0.5, s.counts_r, ops.floor(s.theta_r * k))
-    tension = s.tension_n(ops)
-    y = (c.lc_gain * tension + sensor.noise_std_n * noise
-         + sensor.vibration_n * (ops.sin(s.theta_u) + ops.sin(s.theta_r))
-         + sensor.hum_n * ops.sin(TWO_PI * sensor.hum_hz * s.t_s + hum_phase) + s.drift_bias_n)
-    lsb = sensor.adc_lsb_n
-    full = sensor.adc_full_scale_v * sensor.loadcell_n_per_v
-    y = ops.clip(ops.floor(y / lsb + 0.5) * lsb, -full, full)
-    s.loadcell_n = ops.where(s.stuck > 0.5, s.loadcell_n, y)
+@kernel
+def plant_step(pl: Record, tau_u_cmd: float, tau_r_cmd: float) -> bool:
+    """Hold the torque commands for one tick, advance the physics, take the next measurement.
 
-
-class _Noise:
-    """Per-session standard-normal noise, drawn in blocks from each session's own generator."""
-
-    def __init__(self, rngs: list[np.random.Generator]) -> None:
-        self.rngs = rngs
-        self.block = np.empty((len(rngs), NOISE_BLOCK))
-        self.pos = NOISE_BLOCK
-
-    def next(self) -> np.ndarray:
-        if self.pos == NOISE_BLOCK:
-            for i, rng in enumerate(self.rngs):
-                self.block[i] = rng.standard_normal(NOISE_BLOCK)
-            self.block_t = np.ascontiguousarray(self.block.T)
-            self.pos = 0
-        col = self.block_t[self.pos]
-        self.pos += 1
-        return col
-
-
-class PlantSim:
-    """The simulator core for one or many sessions; ``ops`` picks floats or arrays.
-
-    Args:
-        seeds: one seed per session (a batch of one on the float path).
-        nominal: the nominal machine + yarn; each session's true plant is ``nominal.mismatched``.
-        radius_u_m, radius_r_m, tension0_n: initial radii and pre-tension (floats or per-session arrays).
-        mismatch: fraction for ``PlantParams.mismatched``.
+    Returns ``True`` when the noise block is used up (the owner refills it before the next step).
     """
+    p, s = pl.p, pl.s
+    if s.t_s + 1e-12 >= s.next_event_s:
+        _apply_due_faults(s)
+    s.tick += 1
+    s.t_s = s.tick * p.dt
+    s.drift_bias_n = s.drift_bias_n + s.drift_rate_n_s * p.dt
+    noise = s.noise[s.noise_pos]
+    s.noise_pos += 1
+    integrate(p, s, tau_u_cmd, tau_r_cmd)
+    measure(p, s, noise)
+    return s.noise_pos >= NOISE_BLOCK
 
-    def __init__(self, seeds: list[int], nominal: P.PlantParams, *, radius_u_m: Any, radius_r_m: Any,
-                 tension0_n: Any, mismatch: float = 0.0, sensor: P.SensorParams | None = None,
-                 dt_s: float = P.CONTROL_DT_S, n_sub: int = 2, batched: bool | None = None) -> None:
-        if not seeds:
-            raise ConfigError("seeds: at least one session is needed")
-        if n_sub < 1:
-            raise ConfigError(f"n_sub = {n_sub}: must be ≥ 1")
-        self.ops: Ops = ArrayOps if (batched or len(seeds) > 1) else FloatOps
-        self.n = len(seeds)
-        self.dt_s = dt_s
-        self.n_sub = n_sub
-        self.h = dt_s / n_sub
-        self.sensor = sensor or P.SensorParams()
-        rngs = [np.random.default_rng(int(sd)) for sd in seeds]
-        self.true_params = [nominal.mismatched(mismatch, rng) for rng in rngs]
-        phases = [float(rng.uniform(0.0, TWO_PI)) for rng in rngs]
-        self._noise = _Noise(rngs)
-        self.c = resolve(self.true_params, self.h, self.ops)
-        batch = self.ops is ArrayOps
-        zero: Any = np.zeros(self.n) if batch else 0.0
-        self.hum_phase: Any = np.array(phases) if batch else phases[0]
-        self.s = State(zero, radius_u_m, radius_r_m, tension0_n)
-        self.tick = 0
-        self.brake_torque: tuple[Any, Any] = (zero + 0.0, zero + 0.0)
-        self._faults: list[tuple[float, FaultSpec, Any]] = []  # (time, spec, session mask or None)
-        self._next_fault_s = math.inf
-        self._pending_brakes: list[tuple[float, str, Any, float]] = []
-        # one session on floats: the compiled twin of integrate_tick + measure (plant.compiled)
-        self._consts: np.ndarray | None = None
-        if not batch:
-            from control_core.plant.compiled import plant_constants, warm_up
 
-            self._consts = plant_constants(self.c, self.sensor)
-            warm_up()
-        self._measure()
+@kernel
+def fill_truth(s: Record, out: Record) -> None:
+    """The simulator's truth after the last step into a ``TRUTH_DTYPE`` record."""
+    out.t_s, out.tension_n = s.t_s, tension_true(s)
+    out.omega_u_rad_s, out.omega_r_rad_s = s.omega_u, s.omega_r
+    out.radius_u_m, out.radius_r_m = s.radius_u, s.radius_r
+    out.counts_u, out.counts_r, out.loadcell_n = s.counts_u, s.counts_r, s.loadcell_n
 
-    # --- faults -------------------------------------------------------------------------------
-    def schedule(self, spec: FaultSpec, sessions: Any = None) -> None:
-        """Inject ``spec`` at ``spec.at_s`` in the given sessions (a boolean mask; default all)."""
-        mask = None if sessions is None else np.asarray(sessions, dtype=bool)
-        self._faults.append((spec.at_s, spec, mask))
-        self._faults.sort(key=lambda f: f[0])
-        self._next_fault_s = self._faults[0][0]
 
-    def _flag(self, name: str, mask: Any, value: float = 1.0) -> None:
-        if mask is None:
-            setattr(self.s, name, getattr(self.s, name) * 0.0 + value)
-        else:
-            setattr(self.s, name, np.where(mask, value, getattr(self.s, name)))
+@kernel
+def _actuate(pl: np.ndarray, tau_u: float, tau_r: float) -> bool:
+    return plant_step(pl[0], tau_u, tau_r)
 
-    def _apply_due_faults(self) -> None:
-        t = self.s.t_s + 1e-12
-        while self._faults and self._faults[0][0] <= t:
-            _, spec, mask = self._faults.pop(0)
-            k = spec.kind
-            if k is FaultKind.YARN_BREAK:
-                self._flag("broken", mask)
-            elif k in (FaultKind.UNWINDER_POWER_LOSS, FaultKind.REWINDER_POWER_LOSS):
-                axis = "u" if k is FaultKind.UNWINDER_POWER_LOSS else "r"
-                self._flag(f"power_{axis}", mask, 0.0)
-                if spec.brake == "hold":
-                    self._pending_brakes.append((spec.at_s + spec.brake_delay_s, axis, mask, spec.brake_torque_n_m))
-            elif k is FaultKind.LOADCELL_STUCK:
-                self._flag("stuck", mask)
-            elif k is FaultKind.LOADCELL_DRIFT:
-                self._flag("drift_rate_n_s", mask, spec.drift_rate_n_s)
-            elif k is FaultKind.ENCODER_LOSS_UNWINDER:
-                self._flag("enc_lost_u", mask)
-            elif k is FaultKind.ENCODER_LOSS_REWINDER:
-                self._flag("enc_lost_r", mask)
-        for item in list(self._pending_brakes):
-            at, axis, mask, torque = item
-            if at <= t:
-                self._flag(f"brake_{axis}", mask)
-                i = 0 if axis == "u" else 1
-                bt = list(self.brake_torque)
-                bt[i] = np.where(mask, torque, bt[i]) if mask is not None else bt[i] * 0.0 + torque
-                self.brake_torque = (bt[0], bt[1])
-                self._pending_brakes.remove(item)
-        self._next_fault_s = min([f[0] for f in self._faults] + [b[0] for b in self._pending_brakes],
-                                 default=math.inf)
 
-    # --- stepping -----------------------------------------------------------------------------
-    def _measure(self) -> None:
-        noise = self._noise.next()
-        measure(self.s, self.c, self.sensor, noise if self.ops is ArrayOps else float(noise[0]),
-                self.hum_phase, self.ops)
+@kernel
+def _sense(pl: np.ndarray) -> tuple[float, float, float, float]:
+    s = pl[0].s
+    return s.t_s, s.counts_u, s.counts_r, s.loadcell_n
 
-    def step(self, tau_u_cmd: Any, tau_r_cmd: Any) -> None:
-        """Hold the torque commands for one tick, advance the physics, take the next measurement."""
-        if self.s.t_s + 1e-12 >= self._next_fault_s:
-            self._apply_due_faults()
-        if self._consts is not None:
-            self._step_compiled(self._consts, float(tau_u_cmd), float(tau_r_cmd))
-            return
-        integrate_tick(self.s, self.c, tau_u_cmd, tau_r_cmd, self.brake_torque, self.ops, self.n_sub, self.h)
-        s = self.s
-        self.tick += 1
-        s.t_s = self.tick * self.dt_s
-        s.drift_bias_n = s.drift_bias_n + s.drift_rate_n_s * self.dt_s
-        self._measure()
 
-    def _step_compiled(self, consts: np.ndarray, tau_u_cmd: float, tau_r_cmd: float) -> None:
-        """``step`` for one session through ``plant.compiled.plant_tick`` (same operations, one call)."""
-        from control_core.plant.compiled import plant_tick
+@kernel
+def measure_now(pl: np.ndarray) -> None:
+    """Take a measurement of every session in ``pl`` at its current time (the next noise draw each)."""
+    for i in range(pl.shape[0]):
+        s = pl[i].s
+        measure(pl[i].p, s, s.noise[s.noise_pos])
+        s.noise_pos += 1
 
-        s = self.s
-        self.tick += 1
-        s.t_s = self.tick * self.dt_s
-        s.drift_bias_n = s.drift_bias_n + s.drift_rate_n_s * self.dt_s
-        noise = float(self._noise.next()[0])
-        (s.tau_u, s.tau_r, s.omega_u, s.omega_r, s.theta_u, s.theta_r, s.span_n, s.radius_u, s.radius_r,
-         s.counts_u, s.counts_r, s.loadcell_n) = plant_tick(
-            consts, self.n_sub, self.h, tau_u_cmd, tau_r_cmd, float(s.power_u), float(s.power_r),
-            float(s.brake_u * self.brake_torque[0]), float(s.brake_r * self.brake_torque[1]), float(s.broken),
-            s.tau_u, s.tau_r, s.omega_u, s.omega_r, s.theta_u, s.theta_r, s.span_n, s.radius_u, s.radius_r,
-            float(s.enc_lost_u), float(s.enc_lost_r), float(s.stuck), s.counts_u, s.counts_r, s.loadcell_n, noise,
-            s.t_s, self.hum_phase, s.drift_bias_n)
 
-    @property
-    def tension_n(self) -> Any:
-        return self.s.tension_n(self.ops)
+@kernel
+def _truth(pl: np.ndarray, out: np.ndarray) -> None:
+    fill_truth(pl[0].s, out[0])
+
+
+# --- set-up (Python) -----------------------------------------------------------------------------
+def init_plant(arr: np.ndarray, i: int, params: P.PlantParams, sensor: P.SensorParams, *, dt_s: float, n_sub: int,
+               hum_phase: float, radius_u_m: float, radius_r_m: float, tension0_n: float) -> None:
+    """Fill record ``i`` of a ``PLANT_DTYPE`` array: constants, initial state, empty fault schedule.
+
+    No measurement is taken (the caller draws the noise and calls :func:`measure` through a kernel).
+    """
+    if n_sub < 1:
+        raise ConfigError(f"n_sub = {n_sub}: must be ≥ 1")
+    h = dt_s / n_sub
+    p, s = arr["p"], arr["s"]
+    for name, value in (
+            ("j_core_u", params.j_core_u_kg_m2), ("j_core_r", params.j_core_r_kg_m2),
+            ("material", 0.5 * math.pi * params.package_density_kg_m3 * params.winding_width_m),
+            ("core_r4", params.core_radius_m**4), ("b_u", params.b_u_n_m_s), ("b_r", params.b_r_n_m_s),
+            ("coul_u", params.coulomb_u_n_m), ("coul_r", params.coulomb_r_n_m),
+            ("k_s", params.span_stiffness_n_per_m), ("inv_len", 1.0 / params.span_length_m),
+            ("half_c", 0.5 * params.wound_area_rate_m), ("core", params.core_radius_m),
+            ("drive_alpha", 1.0 - math.exp(-h / params.drive_lag_s)), ("lc_gain", params.loadcell_gain),
+            ("counts_per_rad", sensor.encoder_counts_per_rev / TWO_PI), ("noise_std", sensor.noise_std_n),
+            ("vibration", sensor.vibration_n), ("hum", sensor.hum_n), ("hum_hz", sensor.hum_hz),
+            ("lsb", sensor.adc_lsb_n), ("full_scale", sensor.adc_full_scale_v * sensor.loadcell_n_per_v),
+            ("torque_lim", P.TORQUE_LIMIT_N_M), ("dt", dt_s), ("h", h), ("hum_phase", hum_phase),
+            ("n_sub", n_sub)):
+        p[name][i] = value
+    for name in field_names(PLANT_STATE):
+        if name != "noise":
+            s[name][i] = 0
+    s["span_n"][i], s["radius_u"][i], s["radius_r"][i] = tension0_n, radius_u_m, radius_r_m
+    s["power_u"][i] = s["power_r"][i] = 1.0
+    for name in (*_AT_FIELDS, "next_event_s"):
+        s[name][i] = INF
+    s["noise_pos"][i] = NOISE_BLOCK
+
+
+def schedule_fault(arr: np.ndarray, i: int, spec: FaultSpec) -> None:
+    """Schedule ``spec`` in record ``i`` of a ``PLANT_DTYPE`` array (the earliest fault of a kind wins)."""
+    s = arr["s"]
+    field = _KIND_FIELD[spec.kind]
+    s[field][i] = min(float(s[field][i]), spec.at_s)
+    if spec.kind is FaultKind.LOADCELL_DRIFT:
+        s["sched_drift_rate"][i] = spec.drift_rate_n_s
+    elif spec.kind in (FaultKind.UNWINDER_POWER_LOSS, FaultKind.REWINDER_POWER_LOSS):
+        axis = "u" if spec.kind is FaultKind.UNWINDER_POWER_LOSS else "r"
+        s[f"hold_{axis}"][i] = 1.0 if spec.brake == "hold" else 0.0
+        s[f"brake_delay_{axis}"][i] = spec.brake_delay_s
+        s[f"sched_brake_{axis}"][i] = spec.brake_torque_n_m
+    s["next_event_s"][i] = min(float(s["next_event_s"][i]), spec.at_s)
+
+
+def refill_noise(arr: np.ndarray, i: int, rng: np.random.Generator) -> None:
+    """The next ``NOISE_BLOCK`` standard-normal draws of session ``i``'s generator into its record."""
+    s = arr["s"]
+    s["noise"][i] = rng.standard_normal(NOISE_BLOCK)
+    s["noise_pos"][i] = 0
+
+
+def draw_session(arr: np.ndarray, i: int, nominal: P.PlantParams, *, seed: int, mismatch: float,
+                 sensor: P.SensorParams | None = None, dt_s: float = P.CONTROL_DT_S, n_sub: int = 2,
+                 radius_u_m: float, radius_r_m: float, tension0_n: float) -> tuple[P.PlantParams, np.random.Generator]:
+    """Session ``i`` from its seed: the true plant (``nominal.mismatched``), the hum phase and the first
+    noise block, drawn from one generator in that order; returns ``(true parameters, generator)``.
+    The first measurement is :func:`measure_now`'s."""
+    rng = np.random.default_rng(int(seed))
+    true = nominal.mismatched(mismatch, rng)
+    hum_phase = float(rng.uniform(0.0, TWO_PI))
+    init_plant(arr, i, true, sensor or P.SensorParams(), dt_s=dt_s, n_sub=n_sub, hum_phase=hum_phase,
+               radius_u_m=radius_u_m, radius_r_m=radius_r_m, tension0_n=tension0_n)
+    refill_noise(arr, i, rng)
+    return true, rng
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The simulator's truth at ``t_s`` (``TRUTH_DTYPE`` as attributes)."""
+
+    t_s: float
+    tension_n: float
+    omega_u_rad_s: float
+    omega_r_rad_s: float
+    radius_u_m: float
+    radius_r_m: float
+    counts_u: float
+    counts_r: float
+    loadcell_n: float
 
 
 class SimulatedPlant(Plant):
-    """One simulated session behind the ``Plant`` interface (used by the runtime, sysid and tests).
+    """One simulated session behind the ``Plant`` interface (the runtime, sysid and tests).
 
     ``threaded=False`` starts with no yarn in the span (as for axis identification on a real rig).
-    ``true_params`` and ``state`` expose the simulator's truth for tests and for ``r2r sysid``'s
-    ``true`` block; a controller must never read them.
+    ``true_params`` and :meth:`truth` are the simulator's truth for tests, ``r2r simulate``'s metrics
+    and ``r2r sysid``'s ``true`` block; a controller never reads them. ``kernel_state`` hands the
+    record to the fused tick kernel, which steps it with the same :func:`plant_step`.
     """
 
     supports_fault_injection = True
@@ -352,36 +351,46 @@ class SimulatedPlant(Plant):
                  radius_u_m: float = P.TABLE2_R_U_M, radius_r_m: float = P.TABLE2_R_R_M,
                  tension0_n: float = 0.0, sensor: P.SensorParams | None = None,
                  dt_s: float = P.CONTROL_DT_S, n_sub: int = 2, threaded: bool = True) -> None:
-        self.sim = PlantSim([seed], nominal or P.PlantParams(), radius_u_m=radius_u_m, radius_r_m=radius_r_m,
-                            tension0_n=tension0_n if threaded else 0.0, mismatch=mismatch, sensor=sensor,
-                            dt_s=dt_s, n_sub=n_sub)
-        if not threaded:  # yarn not threaded through the span: the rolls are mechanically independent
-            self.sim.s.broken = 1.0
-            self.sim.s.span_n = 0.0
-            self.sim._measure()
         self.dt_s = dt_s
-        self._cmd = (0.0, 0.0)
+        self.rec = records(PLANT_DTYPE)
+        self.true_params, self._rng = draw_session(
+            self.rec, 0, nominal or P.PlantParams(), seed=seed, mismatch=mismatch, sensor=sensor, dt_s=dt_s,
+            n_sub=n_sub, radius_u_m=radius_u_m, radius_r_m=radius_r_m, tension0_n=tension0_n if threaded else 0.0)
+        measure_now(self.rec)
+        if not threaded:  # yarn not threaded through the span: the rolls are mechanically independent
+            self.rec["s"]["broken"][0] = 1.0
+            self.rec["s"]["span_n"][0] = 0.0
+            measure_now(self.rec)
+        self._truth = records(TRUTH_DTYPE)
 
     @property
-    def true_params(self) -> P.PlantParams:
-        return self.sim.true_params[0]
+    def state(self) -> Any:
+        """The live ``PLANT_STATE`` record (attribute access, e.g. ``plant.state.omega_u``) — truth, for tests."""
+        return view(self.rec).s
 
-    @property
-    def state(self) -> State:
-        return self.sim.s
+    def kernel_state(self) -> np.ndarray:
+        return self.rec
+
+    def refill_noise(self) -> None:
+        refill_noise(self.rec, 0, self._rng)
 
     def sense(self) -> Sample:
-        s = self.sim.s
-        return Sample(t_s=s.t_s, counts_u=int(s.counts_u), counts_r=int(s.counts_r), loadcell_n=float(s.loadcell_n))
+        t_s, counts_u, counts_r, loadcell_n = _sense(self.rec)
+        return Sample(t_s=t_s, counts_u=int(counts_u), counts_r=int(counts_r), loadcell_n=loadcell_n)
 
     def actuate(self, tau_u_n_m: float, tau_r_n_m: float) -> None:
-        self._cmd = (tau_u_n_m, tau_r_n_m)
-        self.sim.step(tau_u_n_m, tau_r_n_m)
+        if _actuate(self.rec, float(tau_u_n_m), float(tau_r_n_m)):
+            self.refill_noise()
 
     def zero_outputs(self) -> None:
-        self._cmd = (0.0, 0.0)
+        """Nothing is held between ticks on the simulator: the next step applies what it is given."""
+
+    def truth(self) -> Truth:
+        _truth(self.rec, self._truth)
+        return Truth(*(float(v) for v in self._truth[0].tolist()))
 
     def inject_fault(self, spec: FaultSpec) -> None:
-        if spec.at_s < self.sim.s.t_s - 1e-12:
-            spec = FaultSpec(**{**spec.__dict__, "at_s": self.sim.s.t_s})
-        self.sim.schedule(spec)
+        t_now = float(self.rec["s"]["t_s"][0])
+        if spec.at_s < t_now - 1e-12:
+            spec = FaultSpec(**{**spec.__dict__, "at_s": t_now})
+        schedule_fault(self.rec, 0, spec)

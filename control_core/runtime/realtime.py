@@ -11,6 +11,10 @@ kernels compiled) and before its first paced tick:
   (``sched_rt_runtime_us``, 95 % by default) still bounds a runaway loop. Refused: the loop runs at
   normal priority and the reason is reported.
 * optional CPU affinity (``cpu``): keep the loop on one core.
+* a short GIL switch interval (``SWITCH_INTERVAL_S``, 0.1 ms instead of Python's 5 ms): when the
+  worker's background thread (a start or a model load being prepared) holds the GIL, the loop gets
+  it back within 0.1 ms instead of up to 5 ms. The background thread itself runs at normal priority
+  on any CPU (:func:`background_thread_setup`), never at the loop's.
 
 :func:`cpu_steal_ms` reads the time the hypervisor gave this VM's CPUs to someone else
 (``/proc/stat``, "steal"): a stall no in-guest measure can prevent shows up there.
@@ -28,13 +32,15 @@ from contextlib import contextmanager, suppress
 from typing import Any
 
 FIFO_PRIORITY = 50
+SWITCH_INTERVAL_S = 1e-4
 
 
 def prepare_realtime(*, fifo: bool = True, cpu: int | None = None) -> dict[str, Any]:
     """Apply the set-up above; returns what was applied (and why not, where refused)."""
     gc.collect()
     gc.freeze()
-    applied: dict[str, Any] = {"gc_frozen_objects": gc.get_freeze_count()}
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    applied: dict[str, Any] = {"gc_frozen_objects": gc.get_freeze_count(), "switch_interval_s": SWITCH_INTERVAL_S}
     if fifo:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FIFO_PRIORITY))
@@ -50,6 +56,15 @@ def prepare_realtime(*, fifo: bool = True, cpu: int | None = None) -> dict[str, 
         except (OSError, ValueError) as exc:
             applied["cpu"] = f"not pinned ({exc})"
     return applied
+
+
+def background_thread_setup() -> None:
+    """Initializer of the worker's background thread: normal priority, any CPU of the process's set
+    (a thread inherits the real-time policy and pinning of the loop that creates it)."""
+    with suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    with suppress(OSError, AttributeError):
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
 
 
 def describe(applied: dict[str, Any]) -> str:

@@ -1,46 +1,61 @@
-"""The worker's tick and its line state machine (DESIGN.md §1).
+"""The worker's tick and its line state machine (DESIGN.md §1) — the one loop of the product.
 
-One tick: **sense → estimate → monitor → control → safety gate → actuate → publish**, then the
-commands queued since the last tick are applied (at the tick boundary) and acknowledged.
+One tick: **sense → estimate → monitor → control → safety gate → actuate → publish**, as one fused
+kernel call (``runtime.kernel``); the commands queued since the last tick are applied between ticks.
+The worker steps it at 1 kHz; ``r2r simulate``, ``r2r evaluate`` and the dataset builder run the same
+kernel unpaced (:meth:`LineTick.run`, ``control_core.batch``).
 
 States (``LineState``)::
 
-    IDLE ──start──▶ RUNNING ──profile ends / stop──▶ STOPPING ──speed 0──▶ IDLE
+    IDLE ──start──▶ RUNNING ──profile ends / stop──▶ STOPPING ──speed 0, held──▶ IDLE
       ▲                │  any trip (monitor, e-stop, watchdog, deadline, plant I/O)
       └────reset────── TRIPPED ◀──────────────────────────────────────────┘
 
 In IDLE and TRIPPED both torque commands are zero every tick (the estimators keep running so the
 HMI still sees live measurements). A trip is latched: only ``reset`` clears it, and the supervisor
-allows that only once the trip's alarms are acknowledged. Trip causes beyond the detector's
-(``monitor.detector.Cause``) are ``ESTOP``, ``SUPERVISOR_LOST``, ``DEADLINE`` and ``PLANT_IO``.
+allows that only once the trip's alarms are acknowledged. A command the line state forbids raises
+:class:`~control_core.errors.InterlockError` and changes nothing; bad input raises ``ConfigError``.
+
+Commands by state (✓ accepted, ✗ ``InterlockError``)::
+
+                 start  stop  estop  reset  setpoint  inject_fault  load model
+    IDLE           ✓     ✗     ✓      ✗       ✗          ✓             ✓
+    RUNNING        ✗     ✓     ✓      ✗       ✓          ✓             ✗
+    STOPPING       ✗     ✗     ✓      ✗       ✗          ✓             ✗
+    TRIPPED        ✗     ✗     ✓ (no-op)  ✓    ✗          ✓             ✗
+
+The slow part of a start or a model load (recipe check, plant, controller design, the session
+record) is :meth:`LineTick.prepare_start` / :meth:`LineTick.prepare_idle`, which touch nothing of the
+running line and may run on another thread; :meth:`LineTick.install` swaps the result in between
+ticks. Trip causes beyond the detector's (``monitor.detector.Cause``) are ``ESTOP``,
+``SUPERVISOR_LOST``, ``DEADLINE`` and ``PLANT_IO``.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
 
 import numpy as np
 
 from control_core import params as P
-from control_core.control import compiled as CC
-from control_core.control.cascade import CascadeController
 from control_core.control.design import design_cascade
-from control_core.errors import ConfigError, R2RError
-from control_core.monitor.compiled import DET_RES, CompiledDetector, CompiledMonitor
-from control_core.monitor.detector import CHANNEL, Cause
-from control_core.monitor.online import OnlineMonitor, monitor_values
+from control_core.errors import ConfigError, InterlockError, R2RError
+from control_core.jit import records, view
+from control_core.monitor.detector import CHANNEL, Cause, isolation_of
+from control_core.monitor.detector import reset as reset_detector
 from control_core.monitor.predictor import StackedPredictor
-from control_core.ops import FloatOps
 from control_core.plant.base import Plant
-from control_core.plant.faults import FaultKind, FaultSpec
-from control_core.recipe import TORQUE_BUDGET, Recipe, parse_recipe, torque_needed_n_m
+from control_core.plant.faults import FaultSpec, parse_fault_kind
+from control_core.plant.model import PLANT_DTYPE, TRUTH_DTYPE
+from control_core.recipe import TORQUE_BUDGET, Recipe, builtin_recipe, parse_recipe, profile_table, torque_needed_n_m
+from control_core.runtime import kernel as K
+from control_core.runtime.session import detector_settings, init_session, new_sessions, nominal_model
 from control_core.runtime.telemetry import TELEMETRY_DTYPE, LineState
-from control_core.setpoints import SetpointGenerator
-from control_core.simulate import detector_settings
+from control_core.setpoints import STOP_DECEL_M_S2, init_profile
 
 
 class RuntimeCause(IntEnum):
@@ -52,16 +67,12 @@ class RuntimeCause(IntEnum):
     PLANT_IO = 23
 
 
-STOP_DECEL_M_S2 = 0.5
-"""Line deceleration of a controlled stop (and of the end of a profile)."""
-STOP_HOLD_S = 0.5
-"""Time at standstill, tension held, before a stopping line is IDLE."""
-POST_TRIP_S = 5.0
-"""Telemetry after a trip still belongs to the tripped run for this long (the coast-down is evidence)."""
+RUNTIME_KINDS = {RuntimeCause.ESTOP: "estop", RuntimeCause.SUPERVISOR_LOST: "supervisor_lost",
+                 RuntimeCause.DEADLINE: "deadline", RuntimeCause.PLANT_IO: "plant_io"}
 
 
-def cause_text(code: int, detector: Any = None, values: dict[str, float] | None = None) -> str:
-    """The first-out cause in an operator's words, with the values that matter."""
+def cause_text(code: int, kind: str, values: dict[str, float] | None = None) -> str:
+    """The first-out cause in an operator's words, with the values that matter (``kind``: the isolation)."""
     v = values or {}
     t, t_ref = v.get("tension_meas_n", math.nan), v.get("tension_ref_n", math.nan)
     if code == RuntimeCause.ESTOP:
@@ -72,7 +83,6 @@ def cause_text(code: int, detector: Any = None, values: dict[str, float] | None 
         return "Control loop missed its deadline repeatedly: line stopped"
     if code == RuntimeCause.PLANT_IO:
         return "Plant I/O failed: drives set to zero"
-    kind = detector.isolation() if detector is not None else "unknown"
     c = Cause(code)
     if kind == "yarn_break":
         return f"Yarn break detected: tension {t:.2f} N, expected {t_ref:.2f} N"
@@ -89,17 +99,12 @@ def cause_text(code: int, detector: Any = None, values: dict[str, float] | None 
     return f"Fault monitor tripped on {CHANNEL.get(c, 'monitor')}"
 
 
-RUNTIME_KINDS = {RuntimeCause.ESTOP: "estop", RuntimeCause.SUPERVISOR_LOST: "supervisor_lost",
-                 RuntimeCause.DEADLINE: "deadline", RuntimeCause.PLANT_IO: "plant_io"}
-
-
-def trip_kind(code: int, detector: Any) -> str:
+def trip_kind(code: int, kind: str) -> str:
     """The trip's kind as the service names its alarms: the isolated fault kind (DESIGN.md §3.1) for
     a monitor trip, ``monitor_trip`` when isolation has no kind for it, else the runtime cause."""
     if code in RUNTIME_KINDS:
         return RUNTIME_KINDS[RuntimeCause(code)]
-    kind = detector.isolation() if detector is not None else "none"
-    return "monitor_trip" if kind in ("none", "unknown") else str(kind)
+    return "monitor_trip" if kind in ("none", "unknown") else kind
 
 
 @dataclass(frozen=True)
@@ -110,109 +115,181 @@ class TickSettings:
     supervisor_timeout_s: float = 0.5
     max_consecutive_misses: int = 5
     simulated: bool = True
-    compiled: bool = True
-    """Run estimate → control → monitor as one numba-compiled call (``control.compiled``); ``False`` runs
-    the Python reference classes (the same equations, ~3× slower)."""
+    rules: bool = True
+    """The rule-based checks beside the GPR (``False`` only for analysis: nothing but the models trips)."""
+
+
+@dataclass(eq=False)
+class Prepared:
+    """A run (or an idle line) built off the loop, ready for :meth:`LineTick.install`."""
+
+    sessions: np.ndarray
+    buffer: np.ndarray
+    plant: Plant
+    recipe: Recipe
+    version: int
+    nominal: P.PlantParams
+    running: bool
+
+
+PlantFactory = Callable[[Recipe | None, int, float], Plant]
 
 
 class LineTick:
-    """State machine + the one-tick pipeline over pre-allocated state.
+    """State machine + the one-tick pipeline over pre-allocated records.
 
     Args:
         plant_factory: ``plant_factory(recipe | None, seed, mismatch) -> Plant``; called at start-up
             (``None``: the idle line) and, on the simulator, at every start (a fresh roll pair with the
             recipe's radii). On hardware it returns the same open card every time.
         predictor: the GPR monitor (``None``: rules only).
-        publish: ``publish(record)`` — the telemetry ring's ``write``.
+        publish: ``publish(record)`` — the telemetry ring's ``write``; gets a 0-d ``TELEMETRY_DTYPE`` array
+            (a view of :attr:`record`, overwritten by the next tick: copy it to keep it).
     """
 
-    def __init__(self, plant_factory: Callable[[Recipe | None, int, float], Plant], *,
-                 predictor: StackedPredictor | None, publish: Callable[[np.ndarray], Any],
-                 settings: TickSettings | None = None) -> None:
+    def __init__(self, plant_factory: PlantFactory, *, predictor: StackedPredictor | None,
+                 publish: Callable[[np.ndarray], Any], settings: TickSettings | None = None) -> None:
         self.cfg = settings or TickSettings()
         self.plant_factory = plant_factory
         self.predictor = predictor
         self.publish = publish
-        self.plant: Plant = plant_factory(None, 0, 0.0)
-        self.state = LineState.IDLE
+        self.record = records(TELEMETRY_DTYPE)
+        self.record["tension_true_n"] = math.nan
+        self._published = self.record.reshape(())  # the 0-d view publish() gets (same memory)
+        self.truth_record = records(TRUTH_DTYPE)
+        self._no_plant = records(PLANT_DTYPE)
         self.tick = 0
-        self.run_id = 0
-        self.run_t0_tick = 0
-        self.recipe: Recipe | None = None
         self.recipe_version = 0
-        self.trip_code = 0
-        self.trip_tick = -1
+        self.recipe: Recipe | None = None
         self.trip_text = ""
         self.trip_kind = ""
-        self.end_reason = ""
-        self.record = np.zeros((), dtype=TELEMETRY_DTYPE)
-        self.record["tension_true_n"] = math.nan
-        self.override: tuple[float, float, float, float, float, float] | None = None
-        self.stop_from: tuple[float, float, float] | None = None
-        self._idle_controller()
-        if self.compiled:
-            self._warm_up()
+        self.plant: Plant = plant_factory(None, 0, 0.0)
+        self.install(self.prepare_idle(self.plant))
+        self._warm_up()
 
-    # --- set-up --------------------------------------------------------------------------------
-    def _idle_controller(self) -> None:
-        from control_core.recipe import builtin_recipe
+    # --- building and swapping in a run (the slow part may run on another thread) ------------------
+    def _prepare(self, plant: Plant, recipe: Recipe, *, version: int, run_id: int, running: bool,
+                 predictor: StackedPredictor | None, identified: Any = None) -> Prepared:
+        nominal = nominal_model(recipe, identified)
+        design = design_cascade(nominal, recipe.control, self.cfg.dt_s)
+        model = predictor if recipe.monitor.enabled else None
+        det = detector_settings(recipe.monitor, recipe.limits, model, nominal, rules=self.cfg.rules, dt_s=self.cfg.dt_s)
+        S = new_sessions(1)
+        table = profile_table(recipe)
+        buf = init_session(S, 0, design=design, radius_u0_m=recipe.rolls.unwinder_radius_m,
+                           radius_r0_m=recipe.rolls.rewinder_radius_m, tension0_n=recipe.profile[0].tension_n,
+                           detector=det, predictor=model,
+                           setpoints=lambda sp: init_profile(sp, table, recipe.rolls.core_radius_m),
+                           duration_s=recipe.duration_s, simulated=plant.kernel_state() is not None,
+                           running=running, run_id=run_id)
+        return Prepared(S, buf, plant, recipe, version, nominal, running)
 
-        r = self.recipe or builtin_recipe("paper-fig9")
-        self._build(r)
+    def prepare_idle(self, plant: Plant | None = None, predictor: StackedPredictor | None = None) -> Prepared:
+        """An idle line on ``plant`` (default: the current one) with the monitor ``predictor`` (default:
+        the current one); the controller is built from the last recipe (or paper-fig9)."""
+        recipe = getattr(self, "recipe", None) or builtin_recipe("paper-fig9")
+        return self._prepare(plant if plant is not None else self.plant, recipe, version=self.recipe_version,
+                             run_id=0, running=False, predictor=predictor if predictor is not None else self.predictor)
 
-    def _build(self, r: Recipe) -> None:
-        nominal = replace(r.plant_params(), core_radius_m=r.rolls.core_radius_m)
-        design = design_cascade(nominal, r.control, self.cfg.dt_s)
-        start = {"radius_u0_m": r.rolls.unwinder_radius_m, "radius_r0_m": r.rolls.rewinder_radius_m,
-                 "tension0_n": r.profile[0].tension_n}
-        predictor = self.predictor if r.monitor.enabled else None
-        settings = detector_settings(r, self.predictor)
-        self.compiled = self.cfg.compiled and CC.supports(design)
-        self.ctl: CascadeController | CC.CompiledCascade
-        self.monitor: OnlineMonitor | CompiledMonitor
-        if self.compiled:
-            self.ctl = ctl = CC.CompiledCascade(design, **start)
-            self.monitor = mon = CompiledMonitor(predictor, settings, self.cfg.dt_s)
-            self._kernel_args = ctl.kernel_args(mon)
-        else:
-            self.ctl = CascadeController(design, ops=FloatOps, **start)
-            self.monitor = OnlineMonitor(predictor, settings, FloatOps, dt_s=self.cfg.dt_s)
-        self.sp = SetpointGenerator(r)
-        self.duration_s = r.duration_s
-        self.inv_len = 1.0 / nominal.span_length_m
-        self.last_sp = (r.profile[0].tension_n, 0.0, 0.0)
+    def check_state(self, command: str, *allowed: LineState) -> None:
+        """Raise ``InterlockError`` unless the line is in one of ``allowed``."""
+        if self.state not in allowed:
+            hint = " — reset the trip first" if self.state is LineState.TRIPPED and command == "start" else ""
+            raise InterlockError(f"{command} refused: the line is {self.state.name.lower()}{hint}")
 
-    def _warm_up(self) -> None:
-        """Compile the tick's kernel (or load it from numba's on-disk cache) before the first real tick,
-        on copies of the state so nothing of the line changes."""
-        if not isinstance(self.ctl, CC.CompiledCascade):
-            return
-        args: tuple[Any, ...] = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self._kernel_args)
-        CC.control_and_monitor(0, True, self.ctl.st.copy(), self.ctl.cfg, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 1.0, *args)
-
-    # --- commands (applied between ticks) ------------------------------------------------------
-    def start(self, payload: dict[str, Any]) -> str:
-        if self.state is not LineState.IDLE:
-            raise ConfigError(f"start refused: the line is {self.state.name.lower()}"
-                              + (" — reset the trip first" if self.state is LineState.TRIPPED else ""))
+    def prepare_start(self, payload: dict[str, Any]) -> Prepared:
+        """Validate a START payload and build the run: ``recipe`` (JSON), ``run_id`` (> 0), optional
+        ``version``, ``seed``, ``mismatch`` and ``nominal`` (an identification result's JSON, as
+        ``r2r sysid --save`` writes it: the cascade is designed from it instead of the recipe's model)."""
+        self.check_state("start", LineState.IDLE)
+        if not isinstance(payload, dict) or "recipe" not in payload:
+            raise ConfigError("start: the payload needs a 'recipe'")
         recipe = parse_recipe(payload["recipe"])
         run_id = int(payload.get("run_id", 0))
         if run_id <= 0:
             raise ConfigError(f"run_id: {run_id} must be a positive integer")
-        self.recipe, self.recipe_version = recipe, int(payload.get("version", 1))
-        self.plant.zero_outputs()
-        self.plant = self.plant_factory(recipe, int(payload.get("seed", run_id)), float(payload.get("mismatch", 0.0)))
-        self._build(recipe)
-        self.run_id, self.run_t0_tick = run_id, self.tick
-        self.override = self.stop_from = None
-        self.trip_code, self.trip_text, self.trip_kind, self.end_reason = 0, "", "", ""
-        self.state = LineState.RUNNING
-        return f"run {run_id} started with {recipe.name} v{self.recipe_version}"
+        plant = self.plant_factory(recipe, int(payload.get("seed", run_id)), float(payload.get("mismatch", 0.0)))
+        return self._prepare(plant, recipe, version=int(payload.get("version", 1)), run_id=run_id, running=True,
+                             predictor=self.predictor, identified=payload.get("nominal"))
+
+    def install(self, prep: Prepared, predictor: StackedPredictor | None = None) -> None:
+        """Swap a prepared run (or idle line) in, between ticks; refused unless the line is idle."""
+        if hasattr(self, "S"):
+            self.check_state("start" if prep.running else "load model", LineState.IDLE)
+            if prep.plant is not self.plant:
+                self.plant.zero_outputs()
+        line = prep.sessions["line"]
+        line["tick"][0] = line["run_t0_tick"][0] = self.tick
+        self.S, self.buf, self.plant, self.nominal = prep.sessions, prep.buffer, prep.plant, prep.nominal
+        if predictor is not None:
+            self.predictor = predictor
+        self._line = line
+        pl = prep.plant.kernel_state()
+        self._pl = pl if pl is not None else self._no_plant
+        self._sim = pl is not None
+        if prep.running:
+            self.recipe = prep.recipe
+            self.recipe_version = prep.version
+            self.trip_text, self.trip_kind = "", ""
+        self._set_state(int(line["state"][0]))
+
+    def _warm_up(self) -> None:
+        """Load (or compile) the tick kernel before the first real tick, on copies of the records."""
+        K.step(self.S.copy(), self._pl.copy(), self.buf, self.record.copy(), self.truth_record.copy(), 0.0, 0.0, 0.0,
+               0.0, 0.0)
+
+    # --- reading -----------------------------------------------------------------------------------
+    def _set_state(self, code: int) -> None:
+        self._state_code = code
+        self.state = LineState(code)
+
+    @property
+    def run_id(self) -> int:
+        return int(self._line["run_id"][0])
+
+    @property
+    def trip_code(self) -> int:
+        return int(self._line["trip_code"][0])
+
+    @property
+    def trip_tick(self) -> int:
+        return int(self._line["trip_tick"][0])
+
+    @property
+    def end_reason(self) -> str:
+        return K.END_REASONS[int(self._line["end_code"][0])]
+
+    @property
+    def last_sp(self) -> tuple[float, float, float]:
+        line = self._line[0]
+        return float(line["last_t"]), float(line["last_v"]), float(line["last_a"])
+
+    @property
+    def ctl(self) -> Any:
+        """The controller's state record (``tension_est``, ``radius_r``, ``omega_ref_u``, …), live."""
+        return view(self.S).ctl
+
+    @property
+    def monitor(self) -> Any:
+        """The monitor's record (``x`` the last feature vector, ``mean``, ``var``), live."""
+        return view(self.S).mon
+
+    def isolation(self) -> str:
+        """The isolated fault kind of the latched monitor trip (``none`` without one)."""
+        return isolation_of(self.S["det"][0], float(self.S["dcfg"]["web_n"][0]))
+
+    # --- commands (applied between ticks) ------------------------------------------------------------
+    def start(self, payload: dict[str, Any]) -> str:
+        """``prepare_start`` + ``install`` in one go (tests, ``r2r simulate``)."""
+        prep = self.prepare_start(payload)
+        self.install(prep)
+        return f"run {self.run_id} started with {prep.recipe.name} v{self.recipe_version}"
 
     def stop(self) -> str:
-        if self.state is not LineState.RUNNING:
-            raise ConfigError(f"stop refused: the line is {self.state.name.lower()}")
-        self._begin_stop("stopped")
+        self.check_state("stop", LineState.RUNNING)
+        K.begin_stop(self._line[0], self.S["sp"][0], (self.tick - int(self._line["run_t0_tick"][0])) * self.cfg.dt_s,
+                     K.END_STOPPED)
+        self._set_state(int(self._line["state"][0]))
         return "controlled stop"
 
     def estop(self) -> str:
@@ -220,160 +297,140 @@ class LineTick:
         return "emergency stop: torque zero"
 
     def reset(self) -> str:
-        if self.state is not LineState.TRIPPED:
-            raise ConfigError(f"reset refused: the line is {self.state.name.lower()}, not tripped")
-        self.monitor.detector.reset()
-        self.state = LineState.IDLE
-        self.trip_code, self.trip_text, self.trip_kind = 0, "", ""
+        self.check_state("reset", LineState.TRIPPED)
+        reset_detector(self.S["det"][0])
+        self._line["state"][0], self._line["trip_code"][0] = K.IDLE, 0
+        self._set_state(K.IDLE)
+        self.trip_text, self.trip_kind = "", ""
         return "trip reset: line idle"
 
     def setpoint(self, payload: dict[str, Any]) -> str:
-        if self.state is not LineState.RUNNING or self.recipe is None:
-            raise ConfigError(f"setpoint refused: the line is {self.state.name.lower()}, not running")
+        """An operator's set-point change of the running line, ramped (``tension_n``, ``line_speed_m_s``,
+        ``ramp_s``); checked against the load cell, the recipe's limits and the machine."""
+        self.check_state("setpoint", LineState.RUNNING)
+        if self.recipe is None:
+            raise InterlockError("setpoint refused: no recipe is running")
         t_now, v_now, _ = self.last_sp
         tension = float(payload.get("tension_n", t_now))
         speed = float(payload.get("line_speed_m_s", v_now))
         ramp = float(payload.get("ramp_s", 1.0))
         lim = self.recipe.limits
-        if not P.LOADCELL_MIN_N <= tension <= min(P.LOADCELL_MAX_N, lim.tension_high_n):
-            high = min(P.LOADCELL_MAX_N, lim.tension_high_n)
+        high = min(P.LOADCELL_MAX_N, lim.tension_high_n)
+        if not P.LOADCELL_MIN_N <= tension <= high:
             raise ConfigError(f"tension_n = {tension}: must be within {P.LOADCELL_MIN_N}–{high} N "
                               "(load cell range and the recipe's tension_high_n)")
-        r_min = min(self.ctl.radius_u, self.ctl.radius_r)
+        ctl = self.S["ctl"][0]
+        r_u, r_r = float(ctl["radius_u"]), float(ctl["radius_r"])
+        r_min = min(r_u, r_r)
         if abs(speed) > P.SPEED_LIMIT_RAD_S * r_min:
             raise ConfigError(f"line_speed_m_s = {speed}: above {P.SPEED_LIMIT_RAD_S * r_min:.2f} m/s, the 3000 rpm "
                               f"limit at the current radius {r_min:.4f} m")
-        nominal = self.ctl.d.nominal
-        for roll, radius in (("unwinder", self.ctl.radius_u), ("rewinder", self.ctl.radius_r)):
-            need = torque_needed_n_m(nominal, roll, radius, 0.0, abs(speed), tension)
+        for roll, radius in (("unwinder", r_u), ("rewinder", r_r)):
+            need = torque_needed_n_m(self.nominal, roll, radius, 0.0, abs(speed), tension)
             if need > TORQUE_BUDGET * P.TORQUE_LIMIT_N_M:
                 raise ConfigError(f"line_speed_m_s = {speed}, tension_n = {tension}: the {roll} would need "
                                   f"{need:.2f} N·m at radius {radius:.4f} m, above {TORQUE_BUDGET:.0%} of the "
                                   f"{P.TORQUE_LIMIT_N_M} N·m drive limit")
         if not 0.0 <= ramp <= 600.0:
             raise ConfigError(f"ramp_s = {ramp}: must be within 0–600 s")
-        t0 = (self.tick - self.run_t0_tick) * self.cfg.dt_s
-        self.override = (t0, max(ramp, abs(speed - v_now) / STOP_DECEL_M_S2 if speed != v_now else ramp),
-                         t_now, tension, v_now, speed)
+        sp = self.S["sp"][0]
+        sp["ov_t0_s"] = (self.tick - int(self._line["run_t0_tick"][0])) * self.cfg.dt_s
+        sp["ov_ramp_s"] = max(ramp, abs(speed - v_now) / STOP_DECEL_M_S2 if speed != v_now else ramp)
+        sp["ov_ta_n"], sp["ov_tb_n"], sp["ov_va_m_s"], sp["ov_vb_m_s"] = t_now, tension, v_now, speed
+        sp["ov_active"] = 1.0
         return f"set point: {tension} N, {speed} m/s over {ramp} s"
 
     def inject_fault(self, payload: dict[str, Any]) -> str:
+        """Simulator only: ``kind`` at ``at_s`` seconds from now (default 0); optional ``drift_rate_n_s``,
+        ``brake`` (``coast``/``hold``), ``brake_delay_s``, ``brake_torque_n_m`` (``plant.faults.FaultSpec``)."""
         if not getattr(self.plant, "supports_fault_injection", False):
             raise ConfigError("fault injection refused: the plant is real hardware")
-        kind = FaultKind(str(payload.get("kind")))
+        kind = parse_fault_kind(str(payload.get("kind")))
         at = max(float(payload.get("at_s", 0.0)), 0.0)
-        t_plant = self.plant.sense().t_s
-        self.plant.inject_fault(FaultSpec(kind, t_plant + at))
+        options = {k: payload[k] for k in ("drift_rate_n_s", "brake", "brake_delay_s", "brake_torque_n_m")
+                   if k in payload}
+        self.plant.inject_fault(FaultSpec(kind, self.plant.sense().t_s + at, **options))
         return f"{kind.value} injected"
 
     def trip(self, code: int, values: dict[str, float] | None = None) -> None:
+        """Latch a trip from outside the kernel (e-stop, watchdogs, plant I/O); zero torque now."""
         if self.state is LineState.TRIPPED:
             return
-        self.trip_code = int(code)
-        self.trip_tick = self.tick
-        self.trip_text = cause_text(int(code), self.monitor.detector, values)
-        self.trip_kind = trip_kind(int(code), self.monitor.detector)
-        self.state = LineState.TRIPPED
-        self.end_reason = "tripped"
+        v = values or {}
+        K.latch_trip(self._line[0], int(code), self.tick, float(v.get("tension_meas_n", math.nan)),
+                     float(v.get("tension_ref_n", math.nan)))
+        self._tripped()
         self.plant.zero_outputs()
 
-    def _begin_stop(self, reason: str) -> None:
-        t, v, _ = self.last_sp
-        self.stop_from = ((self.tick - self.run_t0_tick) * self.cfg.dt_s, t, v)
-        self.end_reason = reason
-        self.state = LineState.STOPPING
+    def _tripped(self) -> None:
+        line = self._line[0]
+        code = int(line["trip_code"])
+        kind = self.isolation()
+        values = {"tension_meas_n": float(line["trip_y"]), "tension_ref_n": float(line["trip_t_ref"])}
+        self.trip_text = cause_text(code, kind, values)
+        self.trip_kind = trip_kind(code, kind)
+        self._set_state(K.TRIPPED)
 
-    # --- set points -----------------------------------------------------------------------------
-    def _setpoints(self, t_run: float) -> tuple[float, float, float]:
-        if self.stop_from is not None:
-            t0, tension, v0 = self.stop_from
-            dur = abs(v0) / STOP_DECEL_M_S2
-            if t_run - t0 >= dur:
-                return tension, 0.0, 0.0
-            return tension, v0 - math.copysign(STOP_DECEL_M_S2, v0) * (t_run - t0), -math.copysign(STOP_DECEL_M_S2, v0)
-        if self.override is not None:
-            t0, ramp, ta, tb, va, vb = self.override
-            f = 1.0 if ramp <= 0 else min(max((t_run - t0) / ramp, 0.0), 1.0)
-            accel = (vb - va) / ramp if 0 < f < 1 and ramp > 0 else 0.0
-            return ta + f * (tb - ta), va + f * (vb - va), accel
-        return self.sp.at(t_run, self.ctl.radius_r)
-
-    # --- the tick -------------------------------------------------------------------------------
+    # --- the tick --------------------------------------------------------------------------------------
     def step(self, lateness_us: float = 0.0, compute_prev_us: float = 0.0) -> None:
         """One tick of the pipeline (module docstring); never leaves torque on after a trip."""
-        k = self.tick
+        if self._sim:
+            code = K.step(self.S, self._pl, self.buf, self.record, self.truth_record, 0.0, 0.0, 0.0, lateness_us,
+                          compute_prev_us)
+            if code >= K.REFILL:
+                self.plant.refill_noise()
+                code -= K.REFILL
+        else:
+            code = self._step_hardware(lateness_us, compute_prev_us)
+        self.tick += 1
+        if code != self._state_code:
+            self._state_changed(code)
+        self.publish(self._published)
+
+    def _step_hardware(self, lateness_us: float, compute_prev_us: float) -> int:
+        rec = self.record
         try:
             sample = self.plant.sense()
         except R2RError:
             self.trip(RuntimeCause.PLANT_IO)
-            self._publish_idle(k, lateness_us, compute_prev_us)
-            self.tick += 1
-            return
-        running = self.state in (LineState.RUNNING, LineState.STOPPING)
-        t_run = (k - self.run_t0_tick) * self.cfg.dt_s
-        t_sp, v_sp, a_sp = self._setpoints(t_run) if running else (self.last_sp[0], 0.0, 0.0)
-        ctl = self.ctl
-        values: dict[str, float] | None = None
-        if isinstance(ctl, CC.CompiledCascade):
-            tau_u, tau_r, tripped = CC.control_and_monitor(
-                k - self.run_t0_tick, running, ctl.st, ctl.cfg, float(sample.counts_u), float(sample.counts_r),
-                sample.loadcell_n, t_sp, v_sp, a_sp, 1.0 if running else 0.0, *self._kernel_args)
-        else:
-            tau_u, tau_r = ctl.step(sample.counts_u, sample.counts_r, sample.loadcell_n, t_sp, v_sp, a_sp,
-                                    1.0 if running else 0.0)
-            tripped = running and isinstance(self.monitor, OnlineMonitor) and self.monitor.observe(
-                k - self.run_t0_tick, ctl, sample.loadcell_n, sample.counts_u, sample.counts_r, t_sp, v_sp, tau_u,
-                tau_r, self.inv_len)
-        if tripped:
-            values = monitor_values(ctl, sample.loadcell_n, t_sp, v_sp, tau_u, tau_r)
-            self.trip(int(self.monitor.detector.cause), values)
-        # safety gate: nothing but RUNNING/STOPPING may drive the rolls
-        if self.state not in (LineState.RUNNING, LineState.STOPPING):
-            tau_u = tau_r = 0.0
+            rec["tick"], rec["state"], rec["tau_u_n_m"], rec["tau_r_n_m"] = self.tick, K.TRIPPED, 0.0, 0.0
+            rec["lateness_us"], rec["compute_us"] = lateness_us, compute_prev_us
+            self._line["tick"][0] = self.tick + 1
+            return K.TRIPPED
+        code = K.step(self.S, self._pl, self.buf, rec, self.truth_record, float(sample.counts_u),
+                      float(sample.counts_r), sample.loadcell_n, lateness_us, compute_prev_us)
+        if code == K.TRIPPED and self._state_code != K.TRIPPED:
+            self._state_changed(code)  # zero the outputs before the (zero) torques are written
         try:
-            self.plant.actuate(tau_u, tau_r)
+            self.plant.actuate(float(rec["tau_u_n_m"][0]), float(rec["tau_r_n_m"][0]))
         except R2RError:
-            self.trip(RuntimeCause.PLANT_IO, values)
-            tau_u = tau_r = 0.0
-        self.last_sp = (t_sp, v_sp, a_sp)
-        if self.state is LineState.RUNNING and self.stop_from is None and self.override is None \
-                and self.recipe is not None and t_run >= self.duration_s:
-            self._begin_stop("completed")
-        if self.state is LineState.STOPPING and self.stop_from is not None and v_sp == 0.0 \
-                and t_run - self.stop_from[0] >= abs(self.stop_from[2]) / STOP_DECEL_M_S2 + STOP_HOLD_S:
-            self.state = LineState.IDLE
-        self._fill(k, sample.loadcell_n, t_sp, v_sp, tau_u, tau_r, lateness_us, compute_prev_us)
-        self.publish(self.record)
-        self.tick += 1
+            self.trip(RuntimeCause.PLANT_IO)
+            rec["tau_u_n_m"], rec["tau_r_n_m"], rec["state"] = 0.0, 0.0, K.TRIPPED
+            rec["fault_bits"] = 1 << RuntimeCause.PLANT_IO
+            code = K.TRIPPED
+        return code
 
-    def _fill(self, k: int, y: float, t_sp: float, v_sp: float, tau_u: float, tau_r: float, lateness_us: float,
-              compute_us: float) -> None:
-        """Write this tick's record in one assignment (field order of ``TELEMETRY_DTYPE``)."""
-        c, det = self.ctl, self.monitor.detector
-        st = getattr(self.plant, "state", None)
-        in_run = self.state in (LineState.RUNNING, LineState.STOPPING) or (
-            self.state is LineState.TRIPPED and k - self.trip_tick < POST_TRIP_S / self.cfg.dt_s)
-        if isinstance(c, CC.CompiledCascade) and isinstance(det, CompiledDetector):
-            # one conversion each instead of a property read per field
-            _, w_u, w_r, _, _, w_ref_u, w_ref_r, _, _, r_u, r_r, t_est = c.vals.tolist()
-            rt = det.st[DET_RES: DET_RES + 6].tolist()  # residuals, then thresholds
+    def _state_changed(self, code: int) -> None:
+        if code == K.TRIPPED:
+            self._tripped()
+            self.plant.zero_outputs()
         else:
-            t_est, w_u, w_r, w_ref_u, w_ref_r = c.tension_est, c.omega_u_meas, c.omega_r_meas, c.omega_ref_u, \
-                c.omega_ref_r
-            r_u, r_r = c.radius_u, c.radius_r
-            rt = [*det.residual, *det.threshold]
-        self.record[()] = (
-            k, k * self.cfg.dt_s, y, t_est, t_sp,
-            st.tension_n(FloatOps) if st is not None else math.nan,
-            w_u, w_r, w_ref_u, w_ref_r, tau_u, tau_r, r_u, r_r,
-            v_sp, rt[0], rt[1], rt[2], rt[3], rt[4], rt[5], int(self.state),
-            (1 << self.trip_code) if 0 < self.trip_code < 32 else 0, compute_us, lateness_us,
-            self.run_id if in_run else 0)
+            self._set_state(code)
 
-    def _publish_idle(self, k: int, lateness_us: float, compute_us: float) -> None:
-        self.record["tick"] = k
-        self.record["state"] = int(self.state)
-        self.record["tau_u_n_m"] = self.record["tau_r_n_m"] = 0.0
-        self.record["lateness_us"] = lateness_us
-        self.record["compute_us"] = compute_us
-        self.publish(self.record)
+    def run(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` unpaced ticks (a simulated plant; no commands in between): returns the telemetry
+        records and the plant's truth after each tick — the in-process publisher of a headless run."""
+        if not self._sim:
+            raise ConfigError("run(): an unpaced run needs a simulated plant")
+        recs, truths = records(TELEMETRY_DTYPE, n), records(TRUTH_DTYPE, n)
+        done = 0
+        while done < n:
+            done += K.run(self.S, self._pl, self.buf, recs[done:], truths[done:], n - done)
+            if int(self._pl["s"]["noise_pos"][0]) >= self._pl["s"]["noise"].shape[1]:
+                self.plant.refill_noise()
+        self.tick += n
+        code = int(self._line["state"][0])
+        if code != self._state_code:
+            self._state_changed(code)
+        return recs, truths
+

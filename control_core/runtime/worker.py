@@ -5,6 +5,12 @@
 ``shutdown`` request. Pacing: ``--pacing realtime`` (drift-free sleep-then-spin rate keeper),
 ``headless`` (as fast as the CPU allows) or, on QUANSER, the card's clock (``task_read`` blocks).
 
+Slow work stays off the 1 kHz loop: a START (recipe check, plant, controller design, session record),
+a LOAD_MODEL (reading and checking the file, building the predictor and the idle session) and the
+timing statistics' percentiles run on one background thread; the loop swaps the result in between
+ticks (``LineTick.install``) and only then acknowledges the command. A model that fails to load or
+does not fit the tick is refused with the reason, and the active one stays.
+
 Watchdogs: the supervisor beats the status block; if its heartbeat does not move for
 ``--supervisor-timeout`` seconds while a run is active the worker trips the line (zero torque). The
 supervisor in turn watches the worker's heartbeat. ``--max-misses`` consecutive deadline misses trip
@@ -23,44 +29,33 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
-from control_core.errors import R2RError
-from control_core.plant.base import Plant
-from control_core.recipe import Recipe
-from control_core.runtime.pacing import DEFAULT_SPIN_S, RateKeeper, TimingStats, Unpaced
-from control_core.runtime.realtime import describe, prepare_realtime
-from control_core.runtime.shm import CommandChannel, CommandKind, StatusBlock, TelemetryRing, segment_names
+from control_core.errors import InterlockError, R2RError
+from control_core.monitor.predictor import StackedPredictor
+from control_core.runtime.pacing import DEFAULT_SPIN_S, RateKeeper, TimingStats, TimingSummary, Unpaced
+from control_core.runtime.plants import quanser_plant_factory, sim_plant_factory
+from control_core.runtime.realtime import background_thread_setup, describe, prepare_realtime
+from control_core.runtime.shm import Command, CommandChannel, CommandKind, StatusBlock, TelemetryRing, segment_names
 from control_core.runtime.telemetry import LineState
-from control_core.runtime.tick import LineTick, RuntimeCause, TickSettings
+from control_core.runtime.tick import LineTick, Prepared, RuntimeCause, TickSettings
+
+__all__ = ["Worker", "build_parser", "main", "run_worker", "sim_plant_factory"]
 
 STATUS_EVERY_TICKS = 50
 
 
-def sim_plant_factory(recipe: Recipe | None, seed: int, mismatch: float) -> Plant:
-    from dataclasses import replace
+@dataclass
+class _Job:
+    """A slow command being prepared on the background thread."""
 
-    from control_core.plant.model import SimulatedPlant
-    from control_core.recipe import builtin_recipe
-
-    r = recipe or builtin_recipe("paper-fig9")
-    nominal = replace(r.plant_params(), core_radius_m=r.rolls.core_radius_m)
-    return SimulatedPlant(nominal, seed=seed, mismatch=mismatch, radius_u_m=r.rolls.unwinder_radius_m,
-                          radius_r_m=r.rolls.rewinder_radius_m, tension0_n=r.profile[0].tension_n)
-
-
-def quanser_plant_factory() -> Any:
-    from control_core.plant.quanser import QuanserPlant
-
-    card: list[Plant] = []
-
-    def factory(recipe: Recipe | None, seed: int, mismatch: float) -> Plant:
-        if not card:
-            card.append(QuanserPlant())
-        return card[0]
-
-    return factory
+    command: Command
+    future: Future[Any]
+    finish: Callable[[Any], str]
 
 
 def _spin_us(text: str) -> float:
@@ -132,6 +127,11 @@ class Worker:
                                                    max_consecutive_misses=args.max_misses,
                                                    simulated=args.plant == "sim"))
         self.stats = TimingStats()
+        self._background = ThreadPoolExecutor(max_workers=1, thread_name_prefix="r2r-worker-prep",
+                                              initializer=background_thread_setup)
+        self._job: _Job | None = None
+        self._summary: Future[TimingSummary] | None = None
+        self._last_summary = self.stats.summary()
         period = self.tick.cfg.dt_s
         self.pacer: RateKeeper | Unpaced = RateKeeper(period, spin_s=args.spin_us * 1e-6, stats=self.stats) \
             if args.pacing == "realtime" else Unpaced(period, stats=self.stats)
@@ -149,13 +149,24 @@ class Worker:
                            realtime=realtime)
 
     def _apply_commands(self) -> None:
+        job = self._job
+        if job is not None and job.future.done():
+            self._job = None
+            self._finish(job)
         for cmd in self.commands.poll():
             t = self.tick
             try:
                 payload = cmd.json() or {}
                 if cmd.kind is CommandKind.START:
-                    msg = t.start(payload)
-                elif cmd.kind is CommandKind.STOP:
+                    t.check_state("start", LineState.IDLE)
+                    self._begin(cmd, partial(t.prepare_start, payload), self._finish_start)
+                    continue
+                if cmd.kind is CommandKind.LOAD_MODEL:
+                    t.check_state("load model", LineState.IDLE)
+                    path, model_id = str(payload["path"]), payload.get("id")
+                    self._begin(cmd, partial(self._prepare_model, path, model_id), self._finish_model)
+                    continue
+                if cmd.kind is CommandKind.STOP:
                     msg = t.stop()
                 elif cmd.kind is CommandKind.ESTOP:
                     msg = t.estop()
@@ -165,8 +176,6 @@ class Worker:
                     msg = t.setpoint(payload)
                 elif cmd.kind is CommandKind.INJECT_FAULT:
                     msg = t.inject_fault(payload)
-                elif cmd.kind is CommandKind.LOAD_MODEL:
-                    msg = self._load_model(payload)
                 else:
                     raise R2RError(f"unknown command {cmd.kind}")
                 self.commands.ack(cmd.command_id, True, msg)
@@ -174,16 +183,49 @@ class Worker:
                 self.commands.ack(cmd.command_id, False, str(exc))
             self._publish_status()
 
-    def _load_model(self, payload: dict[str, Any]) -> str:
+    def _begin(self, cmd: Command, prepare: Callable[[], Any], finish: Callable[[Any], str]) -> None:
+        """Run ``prepare`` on the background thread; ``finish`` its result between two later ticks."""
+        if self._job is not None:
+            raise InterlockError(f"{cmd.kind.name.lower()} refused: the worker is still preparing "
+                                 f"{self._job.command.kind.name.lower()}")
+        self._job = _Job(cmd, self._background.submit(prepare), finish)
+
+    def _finish(self, job: _Job) -> None:
+        try:
+            msg = job.finish(job.future.result())
+            self.commands.ack(job.command.command_id, True, msg)
+        except (R2RError, ValueError, KeyError, TypeError, OSError) as exc:
+            self.commands.ack(job.command.command_id, False, str(exc))
+        self._publish_status()
+
+    def _finish_start(self, prep: Prepared) -> str:
+        self.tick.install(prep)
+        return f"run {self.tick.run_id} started with {prep.recipe.name} v{self.tick.recipe_version}"
+
+    def _prepare_model(self, path: str, model_id: Any) -> tuple[Prepared, StackedPredictor, str]:
+        """Load and check a model file, and build the idle line with it (background thread)."""
         from control_core.monitor.artifact import load
 
-        if self.tick.state is not LineState.IDLE:
-            raise R2RError(f"load model refused: the line is {self.tick.state.name.lower()}, not idle")
-        artifact = load(str(payload["path"]))
-        self.tick.predictor = artifact.predictor()
-        self.model_id = str(payload.get("id") or artifact.dataset_hash[:12])
-        self.tick._idle_controller()
+        artifact = load(path)
+        predictor = artifact.predictor()
+        predictor.check_fits_tick()
+        return self.tick.prepare_idle(predictor=predictor), predictor, str(model_id or artifact.dataset_hash[:12])
+
+    def _finish_model(self, result: tuple[Prepared, StackedPredictor, str]) -> str:
+        prep, predictor, model_id = result
+        self.tick.install(prep, predictor=predictor)
+        self.model_id = model_id
         return f"model {self.model_id} loaded"
+
+    def _timing(self) -> TimingSummary:
+        """The latest percentiles, computed on the background thread (never on the loop)."""
+        fut = self._summary
+        if fut is not None and fut.done():
+            self._last_summary = fut.result()
+            fut = None
+        if fut is None:
+            self._summary = self._background.submit(self.stats.summary)
+        return self._last_summary
 
     def _publish_status(self) -> None:
         t = self.tick
@@ -191,7 +233,7 @@ class Worker:
         self.status.update(state=t.state, tripped=t.state is LineState.TRIPPED, first_out_code=t.trip_code,
                            cause_text=t.trip_text or t.end_reason, fault_kind=t.trip_kind,
                            recipe_id=r.name if r else "", recipe_version=t.recipe_version, model_id=self.model_id,
-                           timing=self.stats.summary(), deadline_misses=self.pacer.deadline_misses,
+                           timing=self._timing(), deadline_misses=self.pacer.deadline_misses,
                            consecutive_misses=self.pacer.consecutive_misses)
 
     def run(self) -> int:
@@ -228,6 +270,7 @@ class Worker:
         return 0
 
     def close(self) -> None:
+        self._background.shutdown(wait=True, cancel_futures=True)
         try:
             self.tick.plant.zero_outputs()
             self.tick.plant.close()

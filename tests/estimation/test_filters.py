@@ -1,4 +1,5 @@
-"""Estimators: the unrolled Kalman filters match filterpy; tracker and radius maths."""
+"""Estimator kernels against independent references: filterpy's KalmanFilter, the scalar Riccati
+solution, a numerical wound-length integral, a constant-acceleration trajectory."""
 
 from __future__ import annotations
 
@@ -6,50 +7,78 @@ import math
 
 import numpy as np
 import pytest
+from filterpy.kalman import KalmanFilter
 
 from control_core.estimation.kalman import (
-    FilterpyTension,
-    KalmanState,
+    KALMAN3,
+    KALMAN3_TUNING,
+    KINEMATIC,
+    KINEMATIC_TUNING,
     KalmanTuning,
-    KinematicState,
     KinematicTuning,
     RandomWalk1,
-    TensionModel,
+    init_kalman3,
+    init_kinematic,
+    kalman3_step,
     kinematic_step,
-    unrolled_step,
+    random_walk_step,
 )
-from control_core.estimation.radius import RadiusModel
-from control_core.estimation.velocity import AlphaBeta
-from control_core.ops import ArrayOps, FloatOps
+from control_core.estimation.radius import radius
+from control_core.estimation.velocity import TRACKER, AlphaBeta, track
+from control_core.jit import records
+
+DT = 1e-3
 
 
-def _model(k: int) -> TensionModel:
-    return TensionModel(a=1.6 + 0.5 * math.sin(k / 900), k_ru=8.0 - 1e-4 * k / 10, k_rr=3.0, ru_ju=10.1,
-                        rr_jr=6.9, bu_ju=1.27, br_jr=2.37, accel_u=0.3 * math.sin(k / 300), accel_r=-0.2)
+def _coefficients(k: int) -> tuple[float, ...]:
+    """A slowly moving operating point: a, k_s·R_u, k_s·R_r, R_u/J_u, R_r/J_r, B_u/J_u, B_r/J_r, accel_u, accel_r."""
+    return (1.6 + 0.5 * math.sin(k / 900), 8.0 - 1e-4 * k / 10, 3.0, 10.1, 6.9, 1.27, 2.37, 0.3 * math.sin(k / 300),
+            -0.2)
+
+
+def _filterpy_paper_filter(t: KalmanTuning, tension0_n: float, n: int) -> KalmanFilter:
+    """The paper's filter as filterpy sees it: x = [T, ω_u, ω_r, d][:n], z = [y, ω_u, ω_r]."""
+    kf = KalmanFilter(dim_x=n, dim_z=3)
+    kf.x = np.zeros((n, 1))
+    kf.x[0, 0] = tension0_n
+    kf.P = np.diag([t.p0_tension_n2, t.p0_omega_rad2_s2, t.p0_omega_rad2_s2, t.p0_rate_n2_s2][:n])
+    kf.Q = np.diag([t.q_tension_n2, t.q_omega_rad2_s2, t.q_omega_rad2_s2, t.q_rate_n2_s2][:n])
+    kf.R = np.diag([t.r_tension_n2, t.r_omega_rad2_s2, t.r_omega_rad2_s2])
+    kf.H = np.eye(3, n)
+    kf.B = np.eye(n)
+    return kf
 
 
 @pytest.mark.parametrize("with_rate_state", [True, False])
-def test_unrolled_kalman_matches_filterpy_over_a_long_run(with_rate_state: bool) -> None:
+def test_paper_kalman_kernel_matches_filterpy_over_a_long_run(with_rate_state: bool) -> None:
     tuning = KalmanTuning()
-    ours = KalmanState(0.0, 1.0, tuning, with_rate_state)
-    ref = FilterpyTension(1.0, tuning, 1e-3, with_rate_state)
+    rec, tu = records(KALMAN3), records(KALMAN3_TUNING)
+    init_kalman3(rec[0], tu[0], 1.0, tuning, with_rate_state)
+    n = 4 if with_rate_state else 3
+    ref = _filterpy_paper_filter(tuning, 1.0, n)
     rng = np.random.default_rng(42)
     worst = 0.0
     for k in range(30_000):
-        m = _model(k)
-        y, wu, wr = 1 + 0.05 * rng.standard_normal(3) * [1, 1, 1] + [0, 9, 25]
-        unrolled_step(ours, m, y, wu, wr, 1e-3, tuning, with_rate_state)
-        x = ref.step(m, y, wu, wr)
-        worst = max(worst, abs(ours.x0 - x[0]), abs(ours.x1 - x[1]), abs(ours.x2 - x[2]))
+        a, k_ru, k_rr, ru_ju, rr_jr, bu_ju, br_jr, acc_u, acc_r = c = _coefficients(k)
+        y, wu, wr = 1 + 0.05 * rng.standard_normal(3) + [0, 9, 25]
+        kalman3_step(rec[0], tu[0], y, wu, wr, DT, *c)
+        # F = I + A·T_s of the model in the module docstring, u = T_s·[0, accel_u, accel_r, 0]
+        A = np.array([[-a, -k_ru, k_rr, 1.0], [ru_ju, -bu_ju, 0.0, 0.0], [-rr_jr, 0.0, -br_jr, 0.0], [0, 0, 0, 0]])
+        ref.F = (np.eye(4) + DT * A)[:n, :n]
+        ref.predict(u=(DT * np.array([0.0, acc_u, acc_r, 0.0]))[:n].reshape(-1, 1))
+        ref.update(np.array([[y], [wu], [wr]]))
+        x = rec[0]
+        worst = max(worst, abs(x["x0"] - ref.x[0, 0]), abs(x["x1"] - ref.x[1, 0]), abs(x["x2"] - ref.x[2, 0]))
     assert worst < 1e-9
-    assert ours.p00 == pytest.approx(ref.kf.P[0, 0], rel=1e-9)
+    assert rec[0]["p00"] == pytest.approx(ref.P[0, 0], rel=1e-9)
+    if with_rate_state:
+        assert rec[0]["x3"] == pytest.approx(ref.x[3, 0], abs=1e-9)
 
 
-def test_kinematic_filter_matches_filterpy() -> None:
-    from filterpy.kalman import KalmanFilter
-
+def test_kinematic_kernel_matches_filterpy() -> None:
     t = KinematicTuning()
-    ours = KinematicState(0.0, 0.5, t)
+    rec, tu = records(KINEMATIC), records(KINEMATIC_TUNING)
+    init_kinematic(rec[0], tu[0], 0.5, t)
     kf = KalmanFilter(dim_x=2, dim_z=1)
     kf.x = np.array([[0.5], [0.0]])
     kf.P = np.diag([t.p0_tension_n2, t.p0_rate_n2_s2])
@@ -63,23 +92,24 @@ def test_kinematic_filter_matches_filterpy() -> None:
         a = 1.6 * (k > 5000)
         stretch = 1e-3 * math.sin(k / 200)
         y = 0.5 + 0.06 * rng.standard_normal()
-        kinematic_step(ours, y, stretch, a, 1e-3, t)
-        kf.F = np.array([[1 - a * 1e-3, 1e-3], [0.0, 1.0]])
+        kinematic_step(rec[0], tu[0], y, stretch, a, DT)
+        kf.F = np.array([[1 - a * DT, DT], [0.0, 1.0]])
         kf.predict(u=np.array([[stretch], [0.0]]))
         kf.update(np.array([[y]]))
-        worst = max(worst, abs(ours.x0 - kf.x[0, 0]), abs(ours.x1 - kf.x[1, 0]))
+        worst = max(worst, abs(rec[0]["x0"] - kf.x[0, 0]), abs(rec[0]["x1"] - kf.x[1, 0]))
     assert worst < 1e-9
 
 
-def test_kalman_covariance_stays_positive_definite_on_arrays() -> None:
+def test_kalman_covariance_stays_symmetric_positive_definite() -> None:
     tuning = KalmanTuning()
-    s = KalmanState(np.zeros(4), 1.0, tuning, True)
+    rec, tu = records(KALMAN3), records(KALMAN3_TUNING)
+    init_kalman3(rec[0], tu[0], 1.0, tuning, True)
     for k in range(3000):
-        unrolled_step(s, _model(k), np.ones(4), np.full(4, 10.0), np.full(4, 26.0), 1e-3, tuning, True)
-    P = np.array([[s.p00, s.p01, s.p02, s.p03], [s.p01, s.p11, s.p12, s.p13],
-                  [s.p02, s.p12, s.p22, s.p23], [s.p03, s.p13, s.p23, s.p33]])
-    for i in range(4):
-        assert np.all(np.linalg.eigvalsh(P[:, :, i]) > 0)
+        kalman3_step(rec[0], tu[0], 1.0, 10.0, 26.0, DT, *_coefficients(k))
+    s = rec[0]
+    P = np.array([[s["p00"], s["p01"], s["p02"], s["p03"]], [s["p01"], s["p11"], s["p12"], s["p13"]],
+                  [s["p02"], s["p12"], s["p22"], s["p23"]], [s["p03"], s["p13"], s["p23"], s["p33"]]])
+    assert np.all(np.linalg.eigvalsh(P) > 0)
 
 
 def test_random_walk_converges_to_its_steady_state_gain() -> None:
@@ -87,35 +117,32 @@ def test_random_walk_converges_to_its_steady_state_gain() -> None:
     f = RandomWalk1()
     x, p = 0.0, 1.0
     for _ in range(5000):
-        x, p = f.step(x, p, 1.0)
+        x, p = random_walk_step(x, p, 1.0, f.q_n2, f.r_n2)
     q, r = f.q_n2, f.r_n2
     assert x == pytest.approx(1.0, abs=1e-9)
     assert p + q == pytest.approx((q + math.sqrt(q * q + 4 * q * r)) / 2, rel=1e-9)
 
 
 def test_tracker_follows_a_constant_acceleration_from_counts() -> None:
-    ab = AlphaBeta.design(30.0, 1e-3)
-    th, w = 0.0, 0.0
+    ab = AlphaBeta.design(30.0, DT)
+    tr = records(TRACKER)
     acc = 20.0
     for k in range(1, 3000):
-        t = k * 1e-3
-        true_th = 0.5 * acc * t * t
-        counts = math.floor(true_th / (2 * math.pi / 10_000))
-        th, w = ab.step(th, w, counts * 2 * math.pi / 10_000, acc)
-    assert w == pytest.approx(acc * 2.999, abs=0.1)
+        t = k * DT
+        counts = math.floor(0.5 * acc * t * t / (2 * math.pi / 10_000))
+        track(tr[0], counts * 2 * math.pi / 10_000, acc, DT, ab.alpha, ab.beta_over_dt)
+    assert tr[0]["omega"] == pytest.approx(acc * 2.999, abs=0.1)
 
 
 def test_radius_is_linear_in_angle_as_the_wound_length_integral() -> None:
     c = 5e-4**2 / (math.pi * 0.05)
-    rm = RadiusModel(0.08, 0.03, 0.5 * c, 0.02)
     theta = 2 * math.pi * 200  # 200 turns of each roll
-    ru, rr = rm.radii(theta, theta, FloatOps)
+    ru = radius(0.08, -0.5 * c * theta, 0.02)
+    rr = radius(0.03, 0.5 * c * theta, 0.02)
     # integrate R² = R0² − c·∫R dθ numerically
     r, dth = 0.08, theta / 200_000
     for _ in range(200_000):
-        r2 = r * r - c * r * dth
-        r = math.sqrt(r2)
+        r = math.sqrt(r * r - c * r * dth)
     assert ru == pytest.approx(r, rel=1e-6)
     assert rr > 0.03
-    au, _ = rm.radii(np.array([theta]), np.array([theta]), ArrayOps)
-    assert au[0] == ru
+    assert radius(0.021, -0.5 * c * theta, 0.02) == 0.02  # clamped at the core

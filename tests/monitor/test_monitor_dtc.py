@@ -9,8 +9,15 @@ from monitor_helpers import CREATED, function_dataset
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
-from control_core.monitor.dtc import RBFHyper, dtc_posterior, dtc_predict, fold, rbf_kernel
+from control_core.monitor.dtc import RBFHyper, dtc_posterior, dtc_predict, fold
+from control_core.monitor.predictor import StackedPredictor
 from control_core.monitor.train import TrainConfig, train
+
+
+def _tick_predict(folded, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    """The tick's predictor kernel for one model, over rows."""
+    mean, var = StackedPredictor([folded]).predict_rows(X)
+    return mean[:, 0], var[:, 0]
 
 
 def _data(n: int, d: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -44,22 +51,21 @@ def test_chunking_does_not_change_the_posterior() -> None:
     np.testing.assert_allclose(a.H, b.H, rtol=1e-9, atol=1e-9 * np.abs(a.H).max())
 
 
-def test_folded_exp_form_equals_direct_kernel_in_raw_units() -> None:
+def test_folded_tick_form_equals_the_posterior_in_raw_units() -> None:
     X, y = _data(400, 3, seed=4)
     post = dtc_posterior(X, y, X[::8], HYPER)
     x_mean, x_scale, y_mean, y_scale = np.array([1.0, -20.0, 0.05]), np.array([0.3, 10.0, 0.01]), 5.0, 2.0
     f = fold("tension", ("a", "b", "c"), post, HYPER, x_mean, x_scale, y_mean, y_scale)
     Xt = np.random.default_rng(5).normal(size=(100, 3)) * 1.5
     Xraw = Xt * x_scale + x_mean
-    np.testing.assert_allclose(f.kernel_row(Xraw), rbf_kernel(Xt, post.Z, HYPER), rtol=1e-9, atol=0.0)
     mu_s, var_s = dtc_predict(post, HYPER, Xt)
-    mu, var = f.predict(Xraw)
+    mu, var = _tick_predict(f, Xraw)
     np.testing.assert_allclose(mu, y_mean + y_scale * mu_s, rtol=1e-9)
     # s − qᵀAq cancels where the data are dense: the error is relative to the prior variance s
-    np.testing.assert_allclose(var, y_scale**2 * var_s, rtol=0.0, atol=1e-9 * f.s)
+    np.testing.assert_allclose(var, np.maximum(y_scale**2 * var_s, f.var_floor), rtol=0.0, atol=1e-9 * f.s)
     # re-centring (used when models share an input) is exact algebra, too
     g = f.recentred(np.array([0.0, 3.0, -1.0]))
-    np.testing.assert_allclose(g.predict(Xraw)[1], var, rtol=0.0, atol=1e-9 * f.s)
+    np.testing.assert_allclose(_tick_predict(g, Xraw)[1], var, rtol=0.0, atol=1e-9 * f.s)
 
 
 def test_trained_predictor_matches_sklearn_when_every_row_is_inducing(tmp_path: Path) -> None:
@@ -71,7 +77,7 @@ def test_trained_predictor_matches_sklearn_when_every_row_is_inducing(tmp_path: 
     m, gp = res.artifact.models[0], res.sklearn_models[0]
     assert m.Z.shape[0] == m.info["n_train_rows"] == m.X_subset.shape[0]  # type: ignore[union-attr]
     Xt = np.random.default_rng(8).uniform(-25, 25, size=(50, 2))
-    mu, var = m.folded.predict(Xt)
+    mu, var = _tick_predict(m.folded, Xt)
     mu_ref, sd_ref = gp.predict((Xt - m.x_mean) / m.x_scale, return_std=True)
     np.testing.assert_allclose(mu, m.y_mean + m.y_scale * mu_ref, atol=1e-4 * m.y_scale)
     np.testing.assert_allclose(var, (m.y_scale * sd_ref) ** 2, rtol=1e-3)

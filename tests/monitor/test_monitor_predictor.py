@@ -1,4 +1,5 @@
-"""The stacked tick predictor: equal to the per-model form, batched == single, no sklearn at run time."""
+"""The stacked tick predictor kernel against a direct evaluation of each model's kernel form; rows in
+parallel == one at a time; no sklearn at run time; a model the tick cannot hold is refused."""
 
 from __future__ import annotations
 
@@ -7,7 +8,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+from control_core.errors import ConfigError
+from control_core.monitor.dtc import RBFHyper, rbf_kernel
+from control_core.monitor.predictor import MAX_STACKED_ROWS, StackedPredictor
 from control_core.monitor.train import TrainResult
 
 
@@ -25,7 +30,9 @@ def _inputs(res: TrainResult, n: int, seed: int) -> np.ndarray:
     return mu + sd * rng.normal(size=(n, len(names))) * 1.2
 
 
-def test_stacked_equals_per_model_form(rich_result: TrainResult) -> None:
+def test_stacked_kernel_equals_each_models_direct_kernel_form(rich_result: TrainResult) -> None:
+    """Per model, directly: ``q = σ_f²·exp(−½|(x̃ − z)/l|²)`` on the standardised input, μ = b + q·w,
+    σ² = max(s − |H·q|², floor) — no folding, no stacking, no padding."""
     art = rich_result.artifact
     pred = art.predictor()
     assert pred.model_names == ("tension", "omega_u", "omega_r")
@@ -33,10 +40,12 @@ def test_stacked_equals_per_model_form(rich_result: TrainResult) -> None:
     for x in X:
         mean, var = pred.predict(x)
         for k, m in enumerate(art.models):
-            cols = [pred.index[i] for i in m.folded.inputs]
-            mu_k, var_k = m.folded.predict(x[cols])
-            np.testing.assert_allclose(mean[k], mu_k, rtol=1e-10, atol=1e-10 * m.y_scale)
-            np.testing.assert_allclose(var[k], var_k, rtol=0.0, atol=1e-9 * m.folded.s)
+            f = m.folded
+            xs = (x[[pred.index[i] for i in f.inputs]] - m.x_mean) / m.x_scale
+            q = rbf_kernel(xs[None, :], m.Z, RBFHyper(m.hyper.constant, m.hyper.length_scales, m.hyper.noise))[0]
+            hq = f.H @ q
+            np.testing.assert_allclose(mean[k], f.b + q @ f.w, rtol=1e-9, atol=1e-9 * m.y_scale)
+            np.testing.assert_allclose(var[k], max(f.s - hq @ hq, f.var_floor), rtol=0.0, atol=1e-9 * f.s)
 
 
 def test_batched_equals_single(rich_result: TrainResult) -> None:
@@ -44,7 +53,7 @@ def test_batched_equals_single(rich_result: TrainResult) -> None:
     y_scale = np.array([m.y_scale for m in rich_result.artifact.models])
     prior = np.array([m.folded.s for m in rich_result.artifact.models])
     X = _inputs(rich_result, 17, seed=2)
-    mean_b, var_b = pred.predict_batch(X)
+    mean_b, var_b = pred.predict_rows(X)
     assert mean_b.shape == var_b.shape == (17, 3)
     for s in range(X.shape[0]):
         mean, var = pred.predict(X[s])  # same sums in another order: agree to rounding
@@ -64,6 +73,19 @@ def test_predict_reuses_its_buffers_and_variance_has_the_noise_floor(rich_result
     prior = np.array([m.folded.s for m in rich_result.artifact.models])
     np.testing.assert_allclose(v_far, prior, rtol=1e-12)  # far from data: the prior variance
     assert np.all(v1 >= floors)
+
+
+def test_a_model_too_large_for_the_tick_is_refused(rich_result: TrainResult) -> None:
+    big = rich_result.artifact.models[0].folded
+    M = MAX_STACKED_ROWS  # one more inducing point than the tick's records hold
+    rng = np.random.default_rng(0)
+    from dataclasses import replace
+
+    huge = replace(big, G=rng.normal(size=(M, big.G.shape[1])), h=np.zeros(M), w=np.zeros(M), H=np.zeros((M, M)))
+    pred = StackedPredictor([huge, *[m.folded for m in rich_result.artifact.models[1:]]])
+    with pytest.raises(ConfigError, match="inducing points"):
+        pred.check_fits_tick()
+    rich_result.artifact.predictor().check_fits_tick()  # the trained one fits
 
 
 def test_pack_lays_out_named_inputs(rich_result: TrainResult) -> None:
@@ -90,7 +112,9 @@ def test_runtime_path_does_not_import_sklearn(rich_result: TrainResult, tmp_path
                          cwd=Path(__file__).resolve().parents[2])
     assert "IMPORTED []" in out.stdout, out.stdout + out.stderr
     code2 = ("import sys, control_core.monitor.predictor\n"
-             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('sklearn', 'scipy')))\n")
+             "print(sorted(m for m in sys.modules if m.split('.')[0] == 'sklearn' or m.startswith('scipy.linalg')"
+             " or m.startswith('scipy.signal') or m.startswith('scipy.optimize')))\n")
     out2 = subprocess.run([sys.executable, "-c", code2], capture_output=True, text=True, check=True,
                           cwd=Path(__file__).resolve().parents[2])
-    assert out2.stdout.strip() == "[]"  # the predictor module needs numpy only
+    # the predictor module needs numpy and numba (which loads scipy's base package, none of its solvers)
+    assert out2.stdout.strip() == "[]"

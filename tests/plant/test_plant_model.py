@@ -1,4 +1,4 @@
-"""Simulated plant: physics sanity, mismatch, batched = single, and the physical effect of every fault."""
+"""Simulated plant: physics against analytic solutions, mismatch, and the physical effect of every fault."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from control_core import params as P
 from control_core.plant.faults import FaultKind, FaultSpec, parse_fault
-from control_core.plant.model import PlantSim, SimulatedPlant
+from control_core.plant.model import SimulatedPlant
 from control_core.recipe import builtin_recipe
 from control_core.simulate import run_simulation
 
@@ -41,6 +41,37 @@ def test_free_roll_reaches_torque_over_friction() -> None:
     assert plant.state.omega_r == 0.0  # stiction holds the rewinder at rest
 
 
+def test_free_roll_follows_the_analytic_first_order_response() -> None:
+    """J·ω̇ = τ − τc − B·ω from rest: ω(t) = (τ − τc)/B·(1 − exp(−B·t/J)), J = J(R₀) (no yarn, R fixed)."""
+    plant = SimulatedPlant(threaded=False, seed=2, radius_u_m=0.06)
+    p = plant.true_params
+    tau = 0.2
+    j, b, w_end = p.inertia_u_kg_m2(0.06), p.b_u_n_m_s, (tau - p.coulomb_u_n_m) / p.b_u_n_m_s
+    worst = 0.0
+    for k in range(1, 3001):
+        plant.actuate(tau, 0.0)
+        t = k * plant.dt_s
+        worst = max(worst, abs(plant.truth().omega_u_rad_s - w_end * (1.0 - math.exp(-b * t / j))))
+    # Euler at h = 0.5 ms on a 0.6 s time constant and the 0.5 ms drive lag: well under 0.5 % of ω_end
+    assert worst < 0.005 * w_end
+    assert plant.truth().radius_u_m == 0.06
+
+
+def test_span_integrates_the_surface_speed_difference_at_standstill_of_the_unwinder() -> None:
+    """Unwinder held by its brake, rewinder turning slowly: Ṫ = k_s·R_r·ω_r − (v_r/L_s)·T exactly."""
+    plant = SimulatedPlant(seed=3, tension0_n=0.2)
+    for _ in range(50):  # the unwinder's torque balances the yarn (it stays put), the rewinder winds on
+        plant.actuate(-0.2 * plant.state.radius_u, 0.2 * plant.state.radius_r + 0.02)
+    p = plant.true_params
+    s0 = plant.truth()
+    plant.actuate(-s0.tension_n * s0.radius_u_m, s0.tension_n * s0.radius_r_m + 0.02)
+    s1 = plant.truth()
+    w_r = 0.5 * (s0.omega_r_rad_s + s1.omega_r_rad_s)
+    v_r = s0.radius_r_m * w_r
+    rate = p.span_stiffness_n_per_m * (v_r - s0.radius_u_m * s0.omega_u_rad_s) - v_r / p.span_length_m * s0.tension_n
+    assert (s1.tension_n - s0.tension_n) / plant.dt_s == pytest.approx(rate, rel=0.02)
+
+
 def test_stretched_span_holds_tension_at_standstill_and_the_load_cell_sees_it() -> None:
     plant = SimulatedPlant(seed=2, tension0_n=1.0)
     readings = []
@@ -48,7 +79,7 @@ def test_stretched_span_holds_tension_at_standstill_and_the_load_cell_sees_it() 
         # holding torques that balance the yarn: the unwinder is pulled forward, the rewinder back
         plant.actuate(-1.0 * plant.state.radius_u, 1.0 * plant.state.radius_r)
         readings.append(plant.sense().loadcell_n)
-    assert plant.sim.tension_n == pytest.approx(1.0, abs=0.01)
+    assert plant.truth().tension_n == pytest.approx(1.0, abs=0.01)
     assert np.mean(readings) == pytest.approx(1.0, abs=0.01)
     assert 0.03 < np.std(readings) < 0.1  # ~0.05 N noise + hum
     lsb = P.SensorParams().adc_lsb_n
@@ -63,31 +94,11 @@ def test_encoder_counts_are_quantised_angle() -> None:
     assert s.counts_u == math.floor(plant.state.theta_u * 10_000 / (2 * math.pi))
 
 
-def test_batched_sessions_equal_single_sessions() -> None:
-    seeds = [11, 12, 13]
-    nom = P.PlantParams()
-    batch = PlantSim(seeds, nom, radius_u_m=0.07, radius_r_m=0.03, tension0_n=1.0, mismatch=0.1)
-    singles = [PlantSim([s], nom, radius_u_m=0.07, radius_r_m=0.03, tension0_n=1.0, mismatch=0.1) for s in seeds]
-    batch.schedule(FaultSpec(FaultKind.YARN_BREAK, 1.0), sessions=[False, True, False])
-    singles[1].schedule(FaultSpec(FaultKind.YARN_BREAK, 1.0))
-    rng = np.random.default_rng(0)
-    for k in range(2000):
-        tu = rng.uniform(-0.2, 0.1, 3)
-        tr = rng.uniform(0.0, 0.2, 3)
-        batch.step(tu, tr)
-        for i, s in enumerate(singles):
-            s.step(float(tu[i]), float(tr[i]))
-        if k % 97 == 0:
-            for i, s in enumerate(singles):
-                for name in ("omega_u", "omega_r", "span_n", "radius_r", "counts_u", "counts_r", "loadcell_n"):
-                    assert getattr(batch.s, name)[i] == pytest.approx(getattr(s.s, name), rel=1e-12, abs=1e-12)
-
-
-# --- faults, in closed loop on the 1 N run with the monitor off: the controller keeps acting ----------
+# --- faults, in closed loop on the 1 N run with nothing tripping: the controller keeps acting -----------
 def _around(fault: str, seed: int = 3) -> tuple[dict[str, float], dict[str, float]]:
     recipe = builtin_recipe("paper-fig8")
-    recipe = recipe.model_copy(update={"monitor": recipe.monitor.model_copy(update={"enabled": False})})
-    res = run_simulation(recipe, seed=seed, duration_s=11.0, faults=[parse_fault(fault)], keep_trace=True)
+    res = run_simulation(recipe, seed=seed, duration_s=11.0, faults=[parse_fault(fault)], keep_trace=True,
+                         rules=False)
     tr = res.trace
     t = tr["t_s"]
     before = (t > 9.5) & (t < 10.0)

@@ -43,10 +43,10 @@ def test_cpu_steal_is_a_non_negative_counter() -> None:
 
 def test_bench_reports_every_contract_key() -> None:
     out = bench(resolve_model(None, "rich"), ticks=2000, monitor_calls=50, sklearn_calls=5, realtime_s=0.3)
-    for key in ("tick_us", "monitor_us", "sklearn_monitor_us", "lateness_us", "python_tick_us", "numpy_monitor_us"):
+    for key in ("tick_us", "monitor_us", "sklearn_monitor_us", "lateness_us"):
         assert set(out[key]) >= {"p50", "p99"}, key
         assert out[key]["p50"] > 0 or key == "lateness_us"
-    assert out["realtime_factor"] > 0 and out["deadline_misses"] >= 0 and out["compiled_speedup"] > 0
+    assert out["realtime_factor"] > 0 and out["deadline_misses"] >= 0 and out["monitor_speedup_p50"] > 0
     assert out["realtime_setup"]["gc_frozen_objects"] > 0
 
 

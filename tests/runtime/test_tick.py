@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from control_core.errors import ConfigError
+from control_core.errors import ConfigError, InterlockError
 from control_core.plant.base import Plant, Sample
 from control_core.recipe import builtin_recipe, parse_recipe
 from control_core.runtime.telemetry import LineState
@@ -55,7 +55,7 @@ def test_latched_trip_zeroes_torque_until_reset() -> None:
     assert t.state is LineState.TRIPPED and t.trip_code == RuntimeCause.ESTOP
     assert np.all(a["tau_u_n_m"] == 0.0) and np.all(a["tau_r_n_m"] == 0.0)
     assert np.all(a["state"] == LineState.TRIPPED)
-    with pytest.raises(ConfigError, match="reset the trip first"):
+    with pytest.raises(InterlockError, match="reset the trip first"):
         t.start({"recipe": _short_recipe(), "run_id": 2})
     t.reset()
     assert t.state is LineState.IDLE
@@ -103,9 +103,9 @@ def test_setpoint_override_ramps_to_the_new_values() -> None:
 
 def test_commands_the_state_forbids_are_refused() -> None:
     t, _ = _tick()
-    with pytest.raises(ConfigError, match="stop refused"):
+    with pytest.raises(InterlockError, match="stop refused"):
         t.stop()
-    with pytest.raises(ConfigError, match="reset refused"):
+    with pytest.raises(InterlockError, match="reset refused"):
         t.reset()
     with pytest.raises(ConfigError, match="run_id"):
         t.start({"recipe": _short_recipe(), "run_id": 0})

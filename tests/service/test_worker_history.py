@@ -138,17 +138,15 @@ def test_every_trip_cause_has_a_stable_alarm_kind() -> None:
     """The worker names the kind (isolated fault or runtime cause); the service passes it through."""
     import dataclasses
 
-    from control_core.monitor.detector import Cause, Detector, DetectorSettings
-    from control_core.ops import FloatOps
+    from control_core.monitor.detector import Cause, isolate
     from control_core.runtime.shm import StatusSnapshot
     from control_core.runtime.telemetry import LineState
     from control_core.runtime.tick import RuntimeCause
     from control_core.runtime.tick import trip_kind as worker_kind
 
-    det = Detector(DetectorSettings(z=3.89, consecutive=2), FloatOps)
     for code, kind in ((RuntimeCause.ESTOP, "estop"), (RuntimeCause.SUPERVISOR_LOST, "supervisor_lost"),
                        (RuntimeCause.DEADLINE, "deadline"), (RuntimeCause.PLANT_IO, "plant_io")):
-        assert worker_kind(code, det) == kind
+        assert worker_kind(code, "none") == kind
     cases = [(Cause.WEB_BREAK, (-0.9, 0.0, 0.0), 0.01, "yarn_break"),
              (Cause.GPR_TENSION, (-0.9, 0.0, 0.0), 0.02, "yarn_break"),
              (Cause.GPR_TENSION, (0.5, 0.0, 0.0), 1.5, "unwinder_power_loss"),
@@ -159,9 +157,8 @@ def test_every_trip_cause_has_a_stable_alarm_kind() -> None:
              (Cause.ENCODER_STOPPED_U, (0.0, 0.0, 0.0), 1.0, "encoder_loss_unwinder"),
              (Cause.ENCODER_STOPPED_R, (0.0, 0.0, 0.0), 1.0, "encoder_loss_rewinder"),
              (Cause.NONE, (0.0, 0.0, 0.0), 1.0, "monitor_trip")]
-    for cause, residuals, y, kind in cases:
-        det.cause, det.at_trip_residual, det.at_trip_y = float(cause), list(residuals), y
-        assert worker_kind(int(cause), det) == kind, cause
+    for cause, residuals, y, kind in cases:  # the worker isolates the latched trip, then names its kind
+        assert worker_kind(int(cause), isolate(int(cause), *residuals, y, 0.05)) == kind, cause
     blank = {f.name: 0 for f in dataclasses.fields(StatusSnapshot)}
     snap = StatusSnapshot(**{**blank, "state": LineState.TRIPPED, "tripped": True, "cause_text": "",
                              "recipe_id": "", "model_id": "", "fault_kind": "yarn_break"})

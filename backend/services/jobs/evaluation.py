@@ -94,7 +94,7 @@ def predict_rows(artifact: MonitorArtifact, prepared: Dataset) -> tuple[np.ndarr
     y = np.column_stack([np.asarray(prepared[t], dtype=np.float64) for t in TARGETS])
     means, variances = [], []
     for j in range(0, X.shape[0], CHUNK_ROWS):
-        m, v = pred.predict_batch(X[j: j + CHUNK_ROWS])
+        m, v = pred.predict_rows(X[j: j + CHUNK_ROWS])
         means.append(m)
         variances.append(v)
     if not means:
