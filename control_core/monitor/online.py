@@ -35,13 +35,13 @@ MONITOR = np.dtype(
     [("layout", MODEL_LAYOUT), ("has_model", np.int64), ("have_prev", np.int64), ("n_in", np.int64)]
     + [(n, np.float64, (N_VALUES,)) for n in ("vals", "prev")]
     + [("x", np.float64, (MAX_INPUTS,)), ("src", np.int64, (MAX_INPUTS,)), ("lag", np.int64, (MAX_INPUTS,)),
-       ("mean", np.float64, (3,)), ("var", np.float64, (3,)), ("work", np.float64, (WORK_SIZE,))], align=True)
+       ("pred_mean", np.float64, (3,)), ("pred_var", np.float64, (3,)), ("work", np.float64, (WORK_SIZE,))], align=True)
 
 
 def init_monitor(mon: Record, predictor: StackedPredictor | None) -> np.ndarray:
     """Fill a ``MONITOR`` record for ``predictor`` (``None``: the rules alone) and return the model
     buffer the kernel reads (a one-element dummy without a model)."""
-    for name in ("has_model", "have_prev", "n_in", "vals", "prev", "x", "src", "lag", "mean", "var"):
+    for name in ("has_model", "have_prev", "n_in", "vals", "prev", "x", "src", "lag", "pred_mean", "pred_var"):
         mon[name] = 0
     if predictor is None:
         return np.zeros(1)
@@ -75,7 +75,7 @@ def monitor_step(k: int, mon: Record, det: Record, dcfg: Record, buf: np.ndarray
         n = mon.n_in
         for j in range(n):
             mon.x[j] = mon.prev[mon.src[j]] if mon.lag[j] else v[mon.src[j]]
-        predict_into(buf, mon.layout, mon.x[:n], mon.work, mon.mean, mon.var)
+        predict_into(buf, mon.layout, mon.x[:n], mon.work, mon.pred_mean, mon.pred_var)
         mon.prev[:] = v
     return detect(k, det, dcfg, y_n, counts_u, counts_r, omega_u, omega_r, omega_ref_u, omega_ref_r, t_ref, v_ref,
-                  transport_a, rate_est_n_s, has_rate, tau_u, tau_r, r_u, r_r, t_hat, has_model, mon.mean, mon.var)
+                  transport_a, rate_est_n_s, has_rate, tau_u, tau_r, r_u, r_r, t_hat, has_model, mon.pred_mean, mon.pred_var)

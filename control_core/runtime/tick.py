@@ -271,7 +271,7 @@ class LineTick:
 
     @property
     def monitor(self) -> Any:
-        """The monitor's record (``x`` the last feature vector, ``mean``, ``var``), live."""
+        """The monitor's record (``x`` the last feature vector, ``pred_mean``, ``pred_var``), live."""
         return view(self.S).mon
 
     def isolation(self) -> str:
