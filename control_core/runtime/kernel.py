@@ -7,9 +7,10 @@ Per tick ``k`` (DESIGN.md §1)::
     set points T_sp, v_sp, a_sp            (setpoints.setpoint_at — profile, override or stop ramp)
     estimate → control                     (control.cascade.cascade_step; en = running)
     monitor    GPR + rules → first-out     (monitor.online.monitor_step; only while running)
-    safety gate: not RUNNING/STOPPING ⇒ τ_u = τ_r = 0 (a latched trip zeroes torque on its own tick)
-    actuate    the simulated plant's step  (plant.model.plant_step), or τ handed back to Python
     transitions RUNNING → STOPPING (profile ended), STOPPING → IDLE (standstill held)
+    safety gate: not RUNNING/STOPPING ⇒ τ_u = τ_r = 0 (a latched trip, or the end of a stop, zeroes the
+               torque on its own tick: a record never shows IDLE or TRIPPED with torque)
+    actuate    the simulated plant's step  (plant.model.plant_step), or τ handed back to Python
     publish    the telemetry record of tick k, written here field by field (and the truth record)
 
 The line state machine's *tick-driven* transitions (a trip, the end of the profile, the end of a
@@ -102,12 +103,6 @@ def tick_once(s: Record, pl: Record, buf: np.ndarray, rec: Record, truth: Record
                                ccfg.has_rate > 0)
         if tripped > 0.5:
             latch_trip(line, int(s.det.cause), k, loadcell_n, t_sp)
-    # safety gate: nothing but RUNNING/STOPPING may drive the rolls
-    if not (line.state == RUNNING or line.state == STOPPING):
-        tau_u = tau_r = 0.0
-    refill = False
-    if sim:
-        refill = plant_step(pl, tau_u, tau_r)
     line.last_t, line.last_v, line.last_a = t_sp, v_sp, a_sp
     if line.state == RUNNING and sp.stop_active < 0.5 and sp.ov_active < 0.5 and line.has_profile > 0 \
             and t_run >= line.duration_s:
@@ -115,6 +110,12 @@ def tick_once(s: Record, pl: Record, buf: np.ndarray, rec: Record, truth: Record
     if line.state == STOPPING and sp.stop_active > 0.5 and v_sp == 0.0 \
             and t_run - sp.stop_t0_s >= abs(sp.stop_v0_m_s) / STOP_DECEL_M_S2 + STOP_HOLD_S:
         line.state = IDLE
+    # safety gate: nothing but RUNNING/STOPPING may drive the rolls (the state after this tick's transitions)
+    if not (line.state == RUNNING or line.state == STOPPING):
+        tau_u = tau_r = 0.0
+    refill = False
+    if sim:
+        refill = plant_step(pl, tau_u, tau_r)
     # --- the telemetry record of this tick (runtime.telemetry.TELEMETRY_DTYPE) ---------------------------
     state = line.state
     in_run = state in (RUNNING, STOPPING) or (state == TRIPPED and k - line.trip_tick < line.post_trip_ticks)

@@ -285,6 +285,13 @@ class LineTick:
         self.install(prep)
         return f"run {self.run_id} started with {prep.recipe.name} v{self.recipe_version}"
 
+    def load_model(self, predictor: StackedPredictor) -> str:
+        """``prepare_idle`` with a new monitor + ``install`` in one go; refused unless the line is idle."""
+        self.check_state("load model", LineState.IDLE)
+        predictor.check_fits_tick()
+        self.install(self.prepare_idle(predictor=predictor), predictor=predictor)
+        return "model loaded"
+
     def stop(self) -> str:
         self.check_state("stop", LineState.RUNNING)
         K.begin_stop(self._line[0], self.S["sp"][0], (self.tick - int(self._line["run_t0_tick"][0])) * self.cfg.dt_s,
