@@ -29,11 +29,12 @@ from typing import Any
 import numpy as np
 
 from control_core import params as P
-from control_core.batch import BatchRun, SessionPlan, random_profile
+from control_core.batch import random_profile
 from control_core.monitor.detector import Cause, DetectorSettings
 from control_core.monitor.predictor import StackedPredictor
 from control_core.plant.faults import FAULT_KINDS, FaultKind, FaultSpec
 from control_core.recipe import Limits, Monitor
+from control_core.runtime.batch import BatchRun, SessionPlan
 
 HEALTHY_SESSION_S = 30.0
 TRIAL_S = 16.0

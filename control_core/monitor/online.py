@@ -78,4 +78,5 @@ def monitor_step(k: int, mon: Record, det: Record, dcfg: Record, buf: np.ndarray
         predict_into(buf, mon.layout, mon.x[:n], mon.work, mon.pred_mean, mon.pred_var)
         mon.prev[:] = v
     return detect(k, det, dcfg, y_n, counts_u, counts_r, omega_u, omega_r, omega_ref_u, omega_ref_r, t_ref, v_ref,
-                  transport_a, rate_est_n_s, has_rate, tau_u, tau_r, r_u, r_r, t_hat, has_model, mon.pred_mean, mon.pred_var)
+                  transport_a, rate_est_n_s, has_rate, tau_u, tau_r, r_u, r_r, t_hat, has_model, mon.pred_mean,
+                  mon.pred_var)

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from control_core.batch import BatchRun, random_profile
 from control_core.monitor.store import resolve_model
 from control_core.recipe import builtin_recipe
+from control_core.runtime.batch import BatchRun, SessionPlan
 from control_core.runtime.plants import sim_plant_factory
 from control_core.runtime.tick import LineTick
 
@@ -32,8 +32,8 @@ def compile_all() -> None:
     plant.actuate(0.0, 0.0)
     plant.sense()
     plant.truth()
-    rng = np.random.default_rng(0)
-    run = BatchRun([random_profile(rng, 1.0, seed=1)], duration_s=0.01, predictor=predictor)
+    plan = SessionPlan(1, 0.07, 0.03, np.array([0.0, 0.5]), np.array([1.0, 1.0]), np.array([0.0, 0.4]))
+    run = BatchRun([plan], duration_s=0.01, predictor=predictor)
     run.run(lambda k0, recs, truths: None)
     if predictor is not None:
         x = np.zeros((2, predictor.n_inputs))

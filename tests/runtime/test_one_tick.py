@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from tests_helpers import random_recipe
 
-from control_core.batch import BatchRun, SessionPlan
 from control_core.monitor.store import resolve_model
 from control_core.plant.faults import FaultKind, FaultSpec
 from control_core.recipe import Recipe, builtin_recipe, parse_recipe, profile_table
+from control_core.runtime.batch import BatchRun, SessionPlan
 from control_core.runtime.plants import sim_plant_factory
 from control_core.runtime.session import detector_settings, nominal_model
 from control_core.runtime.shm import RingReader, TelemetryRing
