@@ -27,8 +27,9 @@ with ``ω_n = 2π·25 Hz`` (≥ 10× the tension loop) and ``J_n = J_n(R̂)`` re
 load ``∓T_ref·R``; anti-windup by conditional integration; torque limit ±0.96 N·m.
 
 The first-order filters are discretised with ``scipy.signal.cont2discrete`` (zero-order hold); the
-scheduled PI is the backward-Euler form, which ``outer_loop_discrete`` reproduces with scipy for the
-margin report and the tests.
+scheduled PI is the forward-Euler form (the tick outputs ``k_p·e + I`` and then integrates
+``I += k_p·a·T_s·e``), which ``outer_loop_discrete`` reproduces with scipy for the margin report and
+the tests (``tests/control/test_cascade_kernel.py`` holds the kernel to it).
 """
 
 from __future__ import annotations
@@ -123,14 +124,14 @@ class OperatingPoint:
 def outer_loop_discrete(d: CascadeDesign, op: OperatingPoint) -> dict[str, signal.dlti]:
     """The outer-loop blocks at one operating point as scipy discrete systems (for reports and tests).
 
-    ``C_fb`` backward-Euler PI ``k_p + k_p·a·T_s·z/(z − 1)``; ``plant`` the nominal span with the
-    inner loop taken as ideal, zoh-discretised.
+    ``C_fb`` forward-Euler PI ``k_p + k_p·a·T_s/(z − 1)`` (the tick's form); ``plant`` the nominal span
+    with the inner loop taken as ideal, zoh-discretised.
     """
     k_r = d.nominal.span_stiffness_n_per_m * op.radius_r_m
     a = abs(op.line_speed_m_s) / d.nominal.span_length_m
     kp = d.omega_fb_rad_s / k_r
     ki = kp * a
-    c_fb = signal.dlti([kp + ki * d.dt_s, -kp], [1.0, -1.0], dt=d.dt_s)
+    c_fb = signal.dlti([kp, ki * d.dt_s - kp], [1.0, -1.0], dt=d.dt_s)
     num, den, _ = signal.cont2discrete(([k_r], [1.0, a]), d.dt_s, method="zoh")
     plant = signal.dlti(np.trim_zeros(np.ravel(num), "f"), den, dt=d.dt_s)
     return {"C_fb": c_fb, "plant": plant}

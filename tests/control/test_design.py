@@ -53,12 +53,12 @@ def test_scheduled_pi_equals_scipy_discretisation() -> None:
     k_r = d.nominal.span_stiffness_n_per_m * op.radius_r_m
     kp = d.omega_fb_rad_s / k_r
     a = op.line_speed_m_s / d.nominal.span_length_m
-    # the tick's form: u = kp·e + I, I += kp·a·T_s·e  (backward Euler)
+    # the tick's form: u = kp·e + I, then I += kp·a·T_s·e  (forward Euler; the kernel: test_cascade_kernel)
     e = np.sin(np.arange(400) / 13.0)
     integ, ours = 0.0, []
     for ek in e:
-        integ += kp * a * d.dt_s * ek
         ours.append(kp * ek + integ)
+        integ += kp * a * d.dt_s * ek
     _, y = signal.dlsim(c_fb, e)
     assert np.allclose(ours, np.ravel(y), rtol=1e-12, atol=1e-12)
 
