@@ -36,7 +36,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import Any
 
 import numpy as np
@@ -45,7 +44,7 @@ from control_core import params as P
 from control_core.control.design import design_cascade
 from control_core.errors import ConfigError, InterlockError, R2RError
 from control_core.jit import records, view
-from control_core.monitor.detector import CHANNEL, Cause, isolation_of
+from control_core.monitor.detector import isolation_of
 from control_core.monitor.detector import reset as reset_detector
 from control_core.monitor.predictor import StackedPredictor
 from control_core.plant.base import Plant
@@ -55,56 +54,8 @@ from control_core.recipe import TORQUE_BUDGET, Recipe, builtin_recipe, parse_rec
 from control_core.runtime import kernel as K
 from control_core.runtime.session import detector_settings, init_session, new_sessions, nominal_model
 from control_core.runtime.telemetry import TELEMETRY_DTYPE, LineState
+from control_core.runtime.trips import RUNTIME_KINDS, RuntimeCause, cause_text, trip_kind
 from control_core.setpoints import STOP_DECEL_M_S2, init_profile
-
-
-class RuntimeCause(IntEnum):
-    """First-out codes of trips that do not come from the fault detector (detector codes are < 20)."""
-
-    ESTOP = 20
-    SUPERVISOR_LOST = 21
-    DEADLINE = 22
-    PLANT_IO = 23
-
-
-RUNTIME_KINDS = {RuntimeCause.ESTOP: "estop", RuntimeCause.SUPERVISOR_LOST: "supervisor_lost",
-                 RuntimeCause.DEADLINE: "deadline", RuntimeCause.PLANT_IO: "plant_io"}
-
-
-def cause_text(code: int, kind: str, values: dict[str, float] | None = None) -> str:
-    """The first-out cause in an operator's words, with the values that matter (``kind``: the isolation)."""
-    v = values or {}
-    t, t_ref = v.get("tension_meas_n", math.nan), v.get("tension_ref_n", math.nan)
-    if code == RuntimeCause.ESTOP:
-        return "Emergency stop pressed"
-    if code == RuntimeCause.SUPERVISOR_LOST:
-        return "Supervisor heartbeat lost: the control worker stopped the line"
-    if code == RuntimeCause.DEADLINE:
-        return "Control loop missed its deadline repeatedly: line stopped"
-    if code == RuntimeCause.PLANT_IO:
-        return "Plant I/O failed: drives set to zero"
-    c = Cause(code)
-    if kind == "yarn_break":
-        return f"Yarn break detected: tension {t:.2f} N, expected {t_ref:.2f} N"
-    if kind == "loadcell_stuck":
-        return f"Load cell frozen at {t:.3f} N"
-    if kind == "loadcell_drift":
-        return f"Load cell drifting: it disagrees with the encoders' kinematics (reading {t:.2f} N)"
-    if kind.startswith("encoder_loss"):
-        roll = "unwinder" if kind.endswith("unwinder") else "rewinder"
-        return f"Encoder lost on the {roll}: counts stopped while the roll was turning"
-    if kind.endswith("power_loss"):
-        roll = "Unwinder" if kind.startswith("unwinder") else "Rewinder"
-        return f"{roll} drive power loss suspected ({CHANNEL.get(c, 'monitor')} residual out of band)"
-    return f"Fault monitor tripped on {CHANNEL.get(c, 'monitor')}"
-
-
-def trip_kind(code: int, kind: str) -> str:
-    """The trip's kind as the service names its alarms: the isolated fault kind (DESIGN.md §3.1) for
-    a monitor trip, ``monitor_trip`` when isolation has no kind for it, else the runtime cause."""
-    if code in RUNTIME_KINDS:
-        return RUNTIME_KINDS[RuntimeCause(code)]
-    return "monitor_trip" if kind in ("none", "unknown") else kind
 
 
 @dataclass(frozen=True)
@@ -131,6 +82,8 @@ class Prepared:
     nominal: P.PlantParams
     running: bool
 
+
+__all__ = ["RUNTIME_KINDS", "LineTick", "Prepared", "RuntimeCause", "TickSettings", "cause_text", "trip_kind"]
 
 PlantFactory = Callable[[Recipe | None, int, float], Plant]
 
