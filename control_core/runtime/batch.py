@@ -19,6 +19,7 @@ import numpy as np
 
 from control_core import params as P
 from control_core.control.design import design_cascade
+from control_core.errors import ConfigError
 from control_core.jit import records
 from control_core.monitor.detector import DetectorSettings, isolation_of
 from control_core.monitor.predictor import StackedPredictor
@@ -66,6 +67,8 @@ class BatchRun:
     def __init__(self, plans: Sequence[SessionPlan], *, duration_s: float, nominal: P.PlantParams | None = None,
                  mismatch: float = 0.0, control: Control | None = None, predictor: StackedPredictor | None = None,
                  detector: DetectorSettings | None = None, dt_s: float = P.CONTROL_DT_S) -> None:
+        if not plans:
+            raise ConfigError("a batch needs at least one session plan")
         self.n = len(plans)
         self.dt_s = dt_s
         self.n_ticks = round(duration_s / dt_s)
