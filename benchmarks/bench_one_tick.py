@@ -9,7 +9,10 @@ libraries — run both in one session and compare the ratios (the machine is sha
 
 * ``simulate_rtf`` — ``r2r simulate --recipe paper-fig9 --seed 11 --json`` (the GPR monitor and the
   rules in the loop), its own ``realtime_factor``; ``--repeat`` runs, median and range;
-* ``tick_us`` — ``r2r bench --ticks N --realtime 0 --json``: the worker tick in-process, p50 / p99;
+* ``tick_us`` — ``r2r bench --ticks N --realtime 0.5 --json``: the worker tick in-process, p50 / p99;
+* ``tick_rt_us`` — the same ``LineTick.step`` into a telemetry ring, timed tick by tick under the
+  worker's real-time set-up (``runtime.realtime.realtime_section``: frozen GC, SCHED_FIFO, pinned to
+  the first allowed CPU) as the worker runs it — one snippet, the same for every checkout;
 * ``dataset_s`` — ``control_core.batch.healthy_dataset(30, 30.0)``, the 900,000-sample healthy
   dataset, wall time inside the process (imports and kernel loading excluded);
 * ``evaluate_s`` — ``r2r evaluate --healthy-hours H --trials T --json``, its ``wall_s`` and the
@@ -31,6 +34,36 @@ ROOT = Path(__file__).resolve().parents[1]
 DATASET = ("import time; from control_core.batch import healthy_dataset; healthy_dataset(2, 1.0); "
            "t0 = time.perf_counter(); ds = healthy_dataset(30, 30.0, seed=0, mismatch=0.1); "
            "import json; print(json.dumps({'s': time.perf_counter() - t0, 'rows': len(ds['t_s'])}))")
+
+
+TICK_RT = """
+import json, os, sys, time
+import numpy as np
+from control_core.monitor.store import resolve_model
+from control_core.recipe import builtin_recipe
+from control_core.runtime.realtime import realtime_section
+from control_core.runtime.shm import TelemetryRing
+from control_core.runtime.tick import LineTick
+from control_core.runtime.worker import sim_plant_factory
+n = int(sys.argv[1])
+ring = TelemetryRing.create(f"r2rbt{os.getpid()}", 4096)
+try:
+    tick = LineTick(sim_plant_factory, predictor=resolve_model(None, "rich").predictor(), publish=ring.write)
+    recipe = builtin_recipe("paper-fig9").model_dump(mode="json")
+    times = np.empty(n)
+    with realtime_section(fifo=True, cpu=min(os.sched_getaffinity(0))) as setup:
+        for k in range(n):
+            if tick.state.name == "IDLE":
+                tick.start({"recipe": recipe, "run_id": tick.run_id + 1, "seed": tick.run_id + 1})
+            t0 = time.perf_counter_ns()
+            tick.step()
+            times[k] = time.perf_counter_ns() - t0
+finally:
+    ring.close()
+us = times / 1e3
+print(json.dumps({"p50": round(float(np.percentile(us, 50)), 2), "p99": round(float(np.percentile(us, 99)), 2),
+                  "max": round(float(us.max()), 2), "set_up": setup}))
+"""
 
 
 def _run(tree: Path, args: list[str], timeout: float = 1800.0) -> tuple[dict, float]:
@@ -62,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     bench, _ = _run(tree, [*cli, "bench", "--ticks", str(args.ticks), "--realtime", "0.5", "--json"])
     out["tick_us"] = bench["tick_us"]
     out["bench_realtime_factor"] = bench["realtime_factor"]
+    out["tick_rt_us"], _ = _run(tree, ["-c", TICK_RT, str(args.ticks)])
     ds, _ = _run(tree, ["-c", DATASET])
     out["dataset_s"] = round(ds["s"], 2)
     out["dataset_rows"] = ds["rows"]

@@ -96,12 +96,14 @@ def realtime_section(*, fifo: bool = True, cpu: int | None = None) -> Iterator[d
     policy = os.sched_getscheduler(0)
     param = os.sched_getparam(0)
     affinity = os.sched_getaffinity(0)
+    switch = sys.getswitchinterval()
     try:
         yield prepare_realtime(fifo=fifo, cpu=cpu)
     finally:
         with suppress(OSError):
             os.sched_setscheduler(0, policy, param)
         os.sched_setaffinity(0, affinity)
+        sys.setswitchinterval(switch)
 
 
 _CANARY = """
