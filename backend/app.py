@@ -40,13 +40,14 @@ from backend.db.session import make_engine, make_sessionmaker, url_kind
 from backend.deps import declared_access
 from backend.middleware.audit import AuditMiddleware
 from backend.middleware.metrics import MetricsMiddleware
-from backend.services import bootstrap, machine
+from backend.services import bootstrap, datadir, machine
 from backend.services import models as model_registry
 from backend.services.alarming import AlarmManager
 from backend.services.alarming.conditions import ConditionSettings
 from backend.services.alarming.sources import AlarmSources, HealthSettings
 from backend.services.auth import Authenticator
 from backend.services.events import EventBus
+from backend.services.historian.retention import RetentionTask
 from backend.services.jobs.runner import JobRunner
 from backend.services.line import LineService
 from backend.services.line_values import LineValuesReader
@@ -68,17 +69,12 @@ log = logging.getLogger(__name__)
 FRONTEND_DIR = Path(__file__).resolve().parents[1] / "frontend"
 
 
-def _prepare_data_dir(settings: Settings) -> None:
-    settings.data_dir.mkdir(parents=True, exist_ok=True)
-    url = make_url(settings.database_url)
-    if url_kind(settings.database_url) == "sqlite" and url.database not in (None, "", ":memory:"):
-        Path(url.database).expanduser().parent.mkdir(parents=True, exist_ok=True)
-
-
 def startup(ctx: AppContext) -> None:
     """Everything the service does once before it answers requests (blocking; run in a thread)."""
     settings = ctx.settings
-    _prepare_data_dir(settings)
+    if ctx.data_lock is not None:  # DataDirBusyError: another service (or a restore) has this data dir
+        ctx.data_lock.acquire()
+    datadir.prepare(settings.data_dir, settings.database_url)  # 0700 dir, 0600 database files
     ctx.auth = Authenticator(settings, TokenSigner(resolve_secret_key(settings)), ctx.passwords)
     upgrade_head(ctx.engine)
     ctx.db_head = head_revision()
@@ -87,7 +83,7 @@ def startup(ctx: AppContext) -> None:
         if seeded:
             log.info("seeded built-in recipes: %s", ", ".join(seeded))
         admin = bootstrap.bootstrap_admin(session, settings, ctx.passwords)
-        aborted = bootstrap.recover_runs(session, ctx.alarms)
+        aborted = bootstrap.recover_runs(session, ctx.alarms, settings.line_id)
         registered = bootstrap.register_models(session, settings)
         failed_jobs = bootstrap.fail_stale_jobs(session, settings)
     if admin is not None and admin.generated_password is not None:
@@ -150,7 +146,8 @@ def _stat_reader(recorder: Recorder, field: str) -> Callable[[], float]:
 
 
 def start_worker(ctx: AppContext) -> None:
-    """Spawn the control worker and start the recorder (blocking; run in a thread, after ``startup``)."""
+    """Spawn the control worker and start the recorder and the retention task (blocking; run in a
+    thread, after ``startup``)."""
     if ctx.supervisor is not None and ctx.recorder is not None:
         ctx.supervisor.start()
         ctx.recorder.start()
@@ -158,12 +155,17 @@ def start_worker(ctx: AppContext) -> None:
         ctx.line.sync_model()
     if ctx.jobs is not None:
         ctx.jobs.start()
+    if ctx.retention is not None:
+        ctx.retention.start()
 
 
 def stop_worker(ctx: AppContext) -> None:
-    """Jobs stopped, worker down (SIGTERM, then SIGKILL), recorder drained, an active run ended ``aborted``."""
+    """Jobs and retention stopped, worker down (SIGTERM, then SIGKILL), recorder drained, an active run ended
+    ``aborted``."""
     if ctx.jobs is not None:
         ctx.jobs.shutdown()
+    if ctx.retention is not None:
+        ctx.retention.stop()
     if ctx.supervisor is not None:
         ctx.supervisor.shutdown()
     if ctx.recorder is not None:
@@ -265,8 +267,8 @@ def create_app(settings: Settings, *, line: LineService | None = None,
     supervisor = recorder = None
     if line is None:
         supervisor = Supervisor(WorkerConfig(plant=settings.plant, log_path=settings.data_dir / "worker.log"))
-        recorder = Recorder(sessions, supervisor)
-        line = WorkerLineService(sessions, supervisor, recorder, plant=settings.plant,
+        recorder = Recorder(sessions, supervisor, line_id=settings.line_id)
+        line = WorkerLineService(sessions, supervisor, recorder, plant=settings.plant, line_id=settings.line_id,
                                  model_for=model_registry.selector(sessions, settings.models_dir),
                                  nominal_for=machine.nominal_provider(sessions), alarms=alarms, events=events)
     if recorder is not None:
@@ -279,6 +281,11 @@ def create_app(settings: Settings, *, line: LineService | None = None,
                      supervisor=supervisor, recorder=recorder)
     ctx.jobs = JobRunner(sessions, settings, ctx.events, worker_pid=lambda: supervisor.pid if supervisor else None,
                          on_finished=_release_after_sysid(line))
+    ctx.data_lock = datadir.DataDirLock(settings.data_dir)
+    rec = recorder
+    ctx.retention = RetentionTask(engine, sessions, settings,
+                                  on_alarm=lambda: rec.on_alarm if rec is not None else None,
+                                  on_clear=lambda: rec.on_clear if rec is not None else None)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -306,6 +313,8 @@ def create_app(settings: Settings, *, line: LineService | None = None,
             if worker_started:
                 await anyio.to_thread.run_sync(stop_worker, ctx)
             engine.dispose()
+            if ctx.data_lock is not None:
+                ctx.data_lock.release()
 
     app = R2RApp(title="R2R Supervisor", version=__version__, lifespan=lifespan,
                   openapi_url=f"{API_PREFIX}/openapi.json", docs_url="/docs", redoc_url=None,

@@ -10,7 +10,9 @@ from sqlalchemy.orm import Session, sessionmaker
 from backend.services.alarming import AlarmManager
 from backend.services.alarming.sources import AlarmSources
 from backend.services.auth import Authenticator
+from backend.services.datadir import DataDirLock
 from backend.services.events import EventBus
+from backend.services.historian.retention import RetentionTask
 from backend.services.jobs.runner import JobRunner
 from backend.services.line import LineService
 from backend.services.metrics import HttpMetrics, Registry
@@ -42,6 +44,10 @@ class AppContext:
     supervisor: Supervisor | None = None
     """The control-worker supervisor (None when the app runs without a worker, e.g. an injected line)."""
     recorder: Recorder | None = None
+    data_lock: DataDirLock | None = None
+    """The data dir's lock, held while the app runs (``backend.services.datadir``)."""
+    retention: RetentionTask | None = None
+    """Retention, disk budget and database sizes (``backend.services.historian.retention``)."""
     twin: Twin | None = None
     """The viser 3D twin (None when turned off or when the app runs without a worker)."""
     jobs: JobRunner | None = None

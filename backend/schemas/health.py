@@ -59,6 +59,8 @@ class TwinHealth(Public):
     clients: int = Field(0, description="browsers viewing the twin")
     updates: int = Field(0, description="scene updates applied since start")
     detail: str | None = Field(None, description="why it is not running, or its last error")
+
+
 class JobsStatus(Public):
     """The engineering-job runner: job processes running, jobs waiting, processes allowed at once."""
 
@@ -78,6 +80,25 @@ class AlarmsStatus(Public):
     out_of_service: list[str] = Field(description="alarm kinds an engineer has taken out of service")
     records_evaluated: int = Field(description="telemetry records the condition alarms have seen since start")
     batches_dropped: int = Field(description="telemetry batches skipped because evaluation fell behind (0 normally)")
+class TierSizeStatus(Public):
+    rows: int
+    bytes: int
+    oldest_ms: int | None = Field(description="oldest stored time [ms since the Unix epoch]")
+    newest_ms: int | None
+
+
+class DatabaseStatus(Public):
+    """The database's size per tier and against its disk budget (``historian.retention``)."""
+
+    url_kind: str
+    total_bytes: int | None = Field(description="the whole database on disk (SQLite: file + WAL)")
+    budget_bytes: int
+    used_pct: float | None
+    alarm_pct: float
+    tiers: dict[str, TierSizeStatus] = Field(description="raw, 100ms, 1s, 1min: this line's rows")
+    retention_removed: dict[str, int] = Field(description="rows deleted by retention since start, per tier")
+    measured_at_ms: int | None
+    last_error: str | None = None
 
 
 class Health(Public):
@@ -90,3 +111,4 @@ class Health(Public):
     twin: TwinHealth | None = None
     jobs: JobsStatus | None = None
     alarms: AlarmsStatus | None = None
+    database: DatabaseStatus | None = None

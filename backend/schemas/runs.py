@@ -21,6 +21,7 @@ class RunSummary(Public):
     started_by: str | None
     trip_cause: str | None
     model_id: int | None = Field(None, description="the monitor model (GET /api/v1/models/{id}) that watched the run")
+    line_id: str = "line-1"
 
 
 class RunPublic(RunSummary):

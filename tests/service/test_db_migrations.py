@@ -8,6 +8,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
+import pg_server
 import pytest
 from alembic import command
 from alembic.autogenerate import compare_metadata
@@ -22,12 +23,13 @@ from backend.db.session import make_engine, make_sessionmaker
 
 REPO = Path(__file__).resolve().parents[2]
 TABLES = {"users", "api_keys", "recipes", "recipe_versions", "runs", "telemetry_blocks", "alarms", "audit",
-          "models", "jobs", "model_evaluations", "machine_settings", "alarm_suppressions", "alembic_version"}
+          "models", "jobs", "model_evaluations", "machine_settings", "alarm_suppressions", "telemetry_tiers",
+          "alembic_version"}
 
 
 @pytest.fixture
-def engine(tmp_path: Path) -> Iterator[Engine]:
-    engine = make_engine(f"sqlite:///{tmp_path / 'r2r.db'}")
+def engine(db_url: str) -> Iterator[Engine]:
+    engine = make_engine(db_url)
     yield engine
     engine.dispose()
 
@@ -59,6 +61,7 @@ def test_constraints_are_named(engine: Engine) -> None:
         "uq_recipe_versions_recipe_id_version"}
 
 
+@pytest.mark.skipif(pg_server.wanted(), reason="SQLite's pragmas")
 def test_sqlite_pragmas(engine: Engine) -> None:
     with engine.connect() as conn:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
@@ -68,9 +71,9 @@ def test_sqlite_pragmas(engine: Engine) -> None:
 
 def test_foreign_keys_enforced(engine: Engine) -> None:
     upgrade_head(engine)
-    with engine.begin() as conn, pytest.raises(IntegrityError, match="FOREIGN KEY"):
+    with engine.begin() as conn, pytest.raises(IntegrityError, match=r"(?i)foreign key"):
         conn.execute(text("INSERT INTO recipe_versions (recipe_id, version, body, created_at, created_by, used)"
-                          " VALUES (999, 1, '{}', '2026-01-01', 'x', 0)"))
+                          " VALUES (999, 1, '{}', '2026-01-01', 'x', FALSE)"))
 
 
 def test_audit_is_append_only_in_the_database_and_the_orm(engine: Engine) -> None:
@@ -110,8 +113,8 @@ def test_used_recipe_version_is_immutable(engine: Engine) -> None:
             s.commit()
 
 
-def test_alembic_command_line_uses_alembic_ini(tmp_path: Path) -> None:
-    env = {**os.environ, "R2R_DB_URL": f"sqlite:///{tmp_path / 'cli.db'}"}
+def test_alembic_command_line_uses_alembic_ini(db_url: str) -> None:
+    env = {**os.environ, "R2R_DB_URL": db_url}
     proc = subprocess.run([sys.executable, "-m", "alembic", "-c", str(REPO / "alembic.ini"), "upgrade", "head"],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
@@ -152,14 +155,14 @@ def test_0004_renames_completed_jobs_and_keeps_recorded_telemetry(engine: Engine
         conn.execute(text("UPDATE models SET stage = 'champion'"))
 
 
-def test_0002_moves_critical_alarms_to_urgent_and_back(engine: Engine) -> None:
+def test_0006_moves_critical_alarms_to_urgent_and_back(engine: Engine) -> None:
     """The alarm-lifecycle migration keeps existing alarms: ``critical`` → ``urgent``, ``announced_at``
     = ``raised_at``, not first-out; its downgrade restores ``critical``."""
     _upgrade(engine, "0001")
     with engine.begin() as conn:
         conn.execute(text("INSERT INTO alarms (kind, message, priority, active, acknowledged, raised_at, suppressed) "
                           "VALUES ('worker_lost', 'lost', 'critical', 1, 0, '2026-01-01 10:00:00', 0)"))
-    _upgrade(engine, "0002")
+    _upgrade(engine, "0006")
     with engine.connect() as conn:
         assert conn.execute(text("SELECT priority, announced_at, first_out, first_out_id FROM alarms")).one() == (
             "urgent", "2026-01-01 10:00:00", 0, None)
@@ -168,7 +171,7 @@ def test_0002_moves_critical_alarms_to_urgent_and_back(engine: Engine) -> None:
     cfg = alembic_config()
     with engine.begin() as conn:
         cfg.attributes["connection"] = conn
-        command.downgrade(cfg, "0002-1")
+        command.downgrade(cfg, "0006-1")
     with engine.connect() as conn:
         assert conn.execute(text("SELECT priority FROM alarms")).scalar() == "critical"
     upgrade_head(engine)

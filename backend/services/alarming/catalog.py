@@ -74,6 +74,8 @@ def _kinds() -> dict[str, AlarmKind]:
     add("recorder_backlog", "medium", "system", "the recorder is seconds behind the worker's ring")
     add("db_error", "high", "system", "telemetry cannot be written to the database")
     add("disk_space_low", "high", "system", "free space for the database is below the setting")
+    add("disk_budget", "high", "system",
+        "the database is above R2R_DISK_ALARM_PCT of its disk budget R2R_DISK_BUDGET_MB (historian retention)")
     add("deadline_burst", "medium", "system", "the control loop missed many deadlines within one second")
     add("run_aborted_on_restart", "medium", "system", "a run was left running by a crash of the service")
     return out

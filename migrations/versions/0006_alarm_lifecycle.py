@@ -11,8 +11,8 @@ shelving with a reason, out-of-service kinds, first-out, the last annunciation t
 ``foreign_keys=ON``, set ``first_out_id`` and ``alarm_suppressions.alarm_id`` to NULL when the old
 table is dropped (their ``ON DELETE SET NULL``) — prefer ``ALTER TABLE ... ADD COLUMN`` then.
 
-Revision ID: 0002
-Revises: 0004
+Revision ID: 0006
+Revises: 0005
 Create Date: 2026-12-16
 """
 
@@ -23,8 +23,8 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-revision: str = "0002"
-down_revision: str | None = "0004"
+revision: str = "0006"
+down_revision: str | None = "0005"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
