@@ -190,6 +190,9 @@ def test_training_job_progress_bar_reaches_100_percent(server: Server, live_run:
     open_screen(page, server.base, "models")
     page.get_by_test_id(f"train-run-{run_id}").check()
     page.get_by_test_id("train-effort").select_option("quick")  # the small exact-fit subset: a test-sized job
+    # one run is one session; training holds one out, so two simulated healthy sessions join it
+    page.get_by_test_id("train-synthetic-sessions").fill("2")
+    page.get_by_test_id("train-synthetic-seconds").fill("10")
     page.get_by_test_id("train-start").click()
     progress = page.get_by_test_id("job-progress")
     expect(progress).to_have_attribute("value", "100", timeout=300_000)

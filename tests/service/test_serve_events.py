@@ -22,6 +22,8 @@ import pytest
 from websockets.asyncio.client import ClientConnection, connect
 from worker_helpers import Server, short_recipe, wait_for
 
+from backend.services.historian.columns import COLUMNS, error_bound
+
 Message = dict[str, Any]
 
 
@@ -164,8 +166,10 @@ def test_start_fault_trip_ack_reset_as_events_in_order_and_a_late_client_is_in_s
     ticks = window["tick"]
     assert evidence["tick"] in ticks and ticks == list(range(ticks[0], ticks[-1] + 1)), "the raw samples around it"
     assert window["state"][ticks.index(evidence["tick"])] == 4 and window["state"][0] == 2  # running, then tripped
+    # the window is read back from the historian, which stores the residual on its quantum
+    stored_within = error_bound(next(c for c in COLUMNS if c.name == "residual_tension_n")) + 1e-9
     assert window["residual_tension_n"][ticks.index(evidence["tick"])] == pytest.approx(
-        evidence["monitor"]["tension_n"]["residual"], abs=1e-6)
+        evidence["monitor"]["tension_n"]["residual"], abs=stored_within)
 
     assert [(e["seq"], e["topic"]) for e in late_first] == [(1, "state"), (2, "alarm")]
     assert (late_first[0]["data"]["state"], late_first[0]["data"]["trip"]["kind"]) == ("tripped", "yarn_break")

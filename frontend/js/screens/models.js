@@ -182,6 +182,8 @@ export function mount(el) {
     const preset = h("select", { id: "train-preset", name: "preset", testid: "train-preset" }, h("option", { value: "rich" }, "rich (default)"), h("option", { value: "paper" }, "paper"));
     const effort = h("select", { id: "train-effort", name: "effort", testid: "train-effort" },
       h("option", { value: "full" }, "full (r2r train's settings)"), h("option", { value: "quick" }, "quick (small subset)"));
+    const synSessions = h("input", { id: "train-synthetic-sessions", name: "synthetic.sessions", type: "number", min: 0, max: 60, step: 1, value: 0, testid: "train-synthetic-sessions" });
+    const synSeconds = h("input", { id: "train-synthetic-seconds", name: "synthetic.seconds", type: "number", min: 2, max: 120, step: 1, value: 30, testid: "train-synthetic-seconds" });
     const boxes = runs.map((r) => h("label", {}, h("input", { type: "checkbox", value: r.id, name: "runs", testid: `train-run-${r.id}` }),
       ` run ${r.id} — ${r.recipe_name} v${r.recipe_version}, ${r.state}, ${fmtTime(r.started_at)}`));
     const start = h("button.primary", { type: "submit", testid: "train-start" }, "Start training");
@@ -191,12 +193,19 @@ export function mount(el) {
         runs.length ? h("div.stack", {}, boxes) : h("p.muted", {}, "No healthy runs recorded yet."),
         h("div.field-error", { dataset: { errorFor: "runs" }, hidden: true })),
       h("div.row", {}, field("Feature preset", preset, { errorFor: "preset" }), field("Effort", effort, { errorFor: "effort" })),
+      h("div.row", {},
+        field("Simulated healthy sessions", synSessions, { hint: "0–60, mixed into the runs; runs + sessions must be two or more", errorFor: "synthetic.sessions" }),
+        field("Length of each [s]", synSeconds, { hint: "2–120 s", errorFor: "synthetic.seconds" })),
       h("div.row", {}, start), progress, progressText, formStatus);
     form.addEventListener("submit", async (e) => {
       e.preventDefault();
       const ids = [...form.querySelectorAll('input[name="runs"]:checked')].map((c) => Number(c.value));
       try {
-        const job = await post("/jobs", { kind: "train", runs: ids, preset: preset.value, effort: effort.value });
+        const body = { kind: "train", runs: ids, preset: preset.value, effort: effort.value };
+        const sessions = Number(synSessions.value);
+        // 0 sessions means none; any other value goes to the API as typed, so its limits are the API's
+        if (synSessions.value !== "" && sessions !== 0) body.synthetic = { sessions, seconds: Number(synSeconds.value) };
+        const job = await post("/jobs", body);
         watched = job.id;
         jobs.set(job.id, job);
         renderJobs();
