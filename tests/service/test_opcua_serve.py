@@ -196,6 +196,9 @@ async def test_a_trip_shows_in_state_and_trip_cause_until_reset(idle: Server, en
                                                                 certs: tuple[Path, Path]) -> None:
     async with session(endpoint, certs, *OPERATOR) as client:
         line = await line_node(client)
+        events = Changes()
+        sub = await client.create_subscription(50, events)
+        await sub.subscribe_events(line, ua.ObjectIds.AlarmConditionType)
         await line.call_method("2:Start", "paper-fig9")
         await wait_value(client, "State", {"running"}, 5.0)
         r = idle.post("/api/v1/line/faults", {"kind": "yarn_break"})
@@ -204,10 +207,32 @@ async def test_a_trip_shows_in_state_and_trip_cause_until_reset(idle: Server, en
         assert await wait_value(client, "TripCause", {"yarn_break"}, 5.0) == "yarn_break"
         alarm = wait_for("yarn_break alarm", lambda: [a for a in idle.get("/api/v1/alarms").json()
                                                       if a["kind"] == "yarn_break" and a["active"]], 5.0)[0]
+        # the alarm manager's own event reaches the OPC UA client as an AlarmConditionType event
+        raised = await next_condition(events, alarm["id"], lambda e: getattr(e, "AckedState/Id") is False)
+        assert (raised.ConditionName, raised.Severity, getattr(raised, "ActiveState/Id"), raised.Retain) == (
+            "yarn_break", 700, True, True)
         assert idle.post(f"/api/v1/alarms/{alarm['id']}/ack", {"comment": "test"}).status_code == 200
+        acked = await next_condition(events, alarm["id"], lambda e: getattr(e, "AckedState/Id") is True)
+        assert acked.ConditionName == "yarn_break"
         await line.call_method("2:Reset")
         assert await wait_value(client, "State", {"idle"}, 10.0) == "idle"
         assert await read(client, "TripCause") == ""
+        cleared = await next_condition(events, alarm["id"], lambda e: getattr(e, "ActiveState/Id") is False)
+        assert (getattr(cleared, "AckedState/Id"), cleared.Retain) == (True, False)  # cleared and acked: gone
+        await sub.delete()
+
+
+async def next_condition(events: Changes, alarm_id: int, match: Any, deadline_s: float = 5.0) -> Any:
+    """The first condition event of alarm ``alarm_id`` that ``match`` accepts, within the deadline."""
+    node = ua.NodeId(f"Line.Alarm.{alarm_id}", 2)
+    end = asyncio.get_running_loop().time() + deadline_s
+    while True:
+        for e in events.events:
+            if e.NodeId == node and match(e):
+                return e
+        seen = [(e.ConditionName, getattr(e, "ActiveState/Id"), getattr(e, "AckedState/Id")) for e in events.events]
+        assert asyncio.get_running_loop().time() < end, f"no matching event for alarm {alarm_id}; saw {seen}"
+        await asyncio.sleep(0.05)
 
 
 def test_line_values_move_while_running(idle: Server) -> None:
