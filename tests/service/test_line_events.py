@@ -39,6 +39,7 @@ def test_state_and_run_event_data() -> None:
     run = Run(id=4, line_id="line-1", recipe_name="paper-fig8", recipe_version=2, state="tripped", plant="sim",
               started_at=at, ended_at=at, started_by="op", trip_cause="estop", summary={"records_stored": 10})
     assert run_event_data(run, "ended") == {
-        "action": "ended", "id": 4, "line_id": "line-1", "recipe_name": "paper-fig8", "recipe_version": 2, "state": "tripped",
+        "action": "ended", "id": 4, "line_id": "line-1", "recipe_name": "paper-fig8", "recipe_version": 2,
+        "state": "tripped",
         "plant": "sim", "started_at": "2026-01-02T03:04:05Z", "ended_at": "2026-01-02T03:04:05Z", "started_by": "op",
         "trip_cause": "estop", "model_id": None, "summary": {"records_stored": 10}}
