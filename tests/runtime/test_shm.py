@@ -197,6 +197,19 @@ def test_ring_errors(names: SegmentNames) -> None:
     assert not (DEV_SHM / names.ring).exists()
 
 
+def test_attaching_while_the_creator_has_not_sized_the_segment_is_a_shared_memory_error(
+        names: SegmentNames) -> None:
+    """The creator's shm_open and ftruncate are two steps: a reader between them finds an empty file
+    (Python raises ValueError there), which must come out as SharedMemoryError so callers retry."""
+    fd = os.open(DEV_SHM / names.ring, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600)
+    try:
+        with pytest.raises(SharedMemoryError, match="not sized yet"):
+            RingReader.attach(names.ring)
+    finally:
+        os.close(fd)
+        os.unlink(DEV_SHM / names.ring)
+
+
 def test_reader_refuses_another_segment_kind_and_layout(names: SegmentNames) -> None:
     with StatusBlock.create(names.status), pytest.raises(SharedMemoryError, match="expected kind"):
         RingReader.attach(names.status)

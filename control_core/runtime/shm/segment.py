@@ -95,6 +95,8 @@ def _attach_segment(name: str) -> SharedMemory:
             raise SharedMemoryError(f"no shared-memory segment named {name!r}") from exc
         except OSError as exc:
             raise SharedMemoryError(f"cannot attach shared-memory segment {name!r}: {exc}") from exc
+        except ValueError as exc:  # the creator has opened the name but not yet sized it (an empty file)
+            raise SharedMemoryError(f"shared-memory segment {name!r} is not sized yet (being created): {exc}") from exc
         finally:
             resource_tracker.register = original
 
