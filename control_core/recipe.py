@@ -8,9 +8,14 @@ optional controller bandwidth overrides. Field names and units are a public cont
 Profile semantics: segment ``i`` starts at ``t_i = Σ_{j<i} duration_s``; over its first ``ramp_s``
 the tension and line-speed set points move linearly from the previous segment's values to its own,
 then hold. The line starts at rest with the yarn pre-tensioned to the first segment's tension.
-``rewind_taper_pct`` tapers tension with the rewinder radius the way industrial winders do::
+``rewind_taper_curve`` (``linear`` with ``rewind_taper_pct``, ``hyperbolic``, or a ``table`` of
+``rewind_taper_table`` points) tapers tension with the rewinder radius the way industrial winders do
+(``control_core.taper``; docs/WINDER.md)::
 
-    T_sp = tension_n · (1 − taper/100 · (R_r − R_core) / (R_max − R_core))
+    linear: T_sp = tension_n · (1 − taper/100 · (R_r − R_core) / (R_max − R_core))
+
+``stall_tension_n`` (optional) is the tension held at standstill: the soft start begins from it, a
+segment with line speed 0 holds it, and a stop with ``stop_mode = "held"`` keeps it after the ramp.
 """
 
 from __future__ import annotations
@@ -23,10 +28,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from control_core import params as P
 from control_core.errors import ConfigError
+from control_core.taper import CURVES, taper_factor
 
 Positive = Annotated[float, Field(gt=0)]
 
@@ -46,6 +53,12 @@ class Yarn(_Strict):
     stiffness_n_per_m: float = Field(100.0, ge=1.0, le=10_000.0,
                                      description="nominal span stiffness k_s = EA/L_s [N/m]")
 
+    @property
+    def grams_per_m(self) -> float:
+        """Yarn mass per length [g/m]: ``1000·ρ·t²`` — the package's square packing (the same ``t²`` per
+        metre as the radius law ``c = t²/(π·W)``)."""
+        return 1000.0 * self.package_density_kg_m3 * self.thickness_m**2
+
 
 class Rolls(_Strict):
     """Initial roll radii and the core radius [m]."""
@@ -64,6 +77,11 @@ class Rolls(_Strict):
         return self
 
 
+MAX_TAPER_POINTS_PER_SEGMENT = 32
+MAX_TAPER_POINTS = 256
+"""Taper-table points: per segment, and in a whole recipe (the set-point record holds them all)."""
+
+
 class Segment(_Strict):
     """One profile segment: set points reached by a linear ramp, then held."""
 
@@ -73,12 +91,40 @@ class Segment(_Strict):
     line_speed_m_s: float = Field(ge=-5.0, le=5.0, description="line speed [m/s], negative = reverse")
     ramp_s: float = Field(0.5, ge=0.0, le=600.0)
     rewind_taper_pct: float = Field(0.0, ge=0.0, le=80.0)
+    rewind_taper_curve: Literal["linear", "hyperbolic", "table"] = "linear"
+    rewind_taper_table: list[tuple[float, float]] | None = Field(
+        None, min_length=2, max_length=MAX_TAPER_POINTS_PER_SEGMENT,
+        description="[[diameter_m, pct_of_setpoint], …], diameters ascending (curve 'table')")
 
     @model_validator(mode="after")
     def _ramp_within_duration(self) -> Segment:
         if self.ramp_s > self.duration_s:
             raise ValueError(f"ramp_s = {self.ramp_s} s: must be ≤ duration_s {self.duration_s} s")
+        table = self.rewind_taper_table
+        if self.rewind_taper_curve == "table":
+            if table is None:
+                raise ValueError("rewind_taper_curve = 'table': needs rewind_taper_table [[diameter_m, pct], …]")
+            for j, (d, q) in enumerate(table):
+                if not 0.0 < d <= 2.0 * P.MAX_ROLL_RADIUS_M:
+                    raise ValueError(f"rewind_taper_table[{j}] diameter_m = {d}: must be within 0–"
+                                     f"{2.0 * P.MAX_ROLL_RADIUS_M} m")
+                if not 0.0 < q <= 200.0:
+                    raise ValueError(f"rewind_taper_table[{j}] pct_of_setpoint = {q}: must be within 0–200 %")
+                if j and d <= table[j - 1][0]:
+                    raise ValueError(f"rewind_taper_table[{j}] diameter_m = {d}: diameters must ascend "
+                                     f"(previous {table[j - 1][0]} m)")
+        elif table is not None:
+            raise ValueError(f"rewind_taper_table: only with rewind_taper_curve = 'table' "
+                             f"(not {self.rewind_taper_curve!r})")
         return self
+
+    def taper_at(self, radius_m: float, core_m: float) -> float:
+        """``T/T₀`` of this segment's taper at rewinder radius ``radius_m`` (``control_core.taper``)."""
+        d, q = (np.array([p[0] for p in self.rewind_taper_table]), np.array([p[1] for p in self.rewind_taper_table])) \
+            if self.rewind_taper_table else (np.zeros(1), np.zeros(1))
+        n = len(self.rewind_taper_table or ())
+        return float(taper_factor(CURVES[self.rewind_taper_curve], self.rewind_taper_pct, radius_m, core_m,
+                                  P.MAX_ROLL_RADIUS_M, d, q, 0, n))
 
 
 class Limits(_Strict):
@@ -130,7 +176,8 @@ class Control(_Strict):
     feedforward_bandwidth_hz: float = Field(40.0, ge=1.0, le=200.0)
     dob_bandwidth_hz: float = Field(1.0, ge=0.0, le=10.0, description="0 disables the observer")
     position_bandwidth_hz: float = Field(25.0, ge=5.0, le=80.0)
-    tension_filter: Literal["kinematic", "kalman3", "kalman1", "lowpass", "raw"] = "kinematic"
+    tension_filter: Literal["kinematic", "kalman3", "kalman3_paper", "kalman1", "lowpass", "raw"] = Field(
+        "kinematic", description="kalman3_paper: the paper's exact 3-state filter (no model-error rate state)")
 
     @model_validator(mode="after")
     def _loops_separated(self) -> Control:
@@ -152,9 +199,19 @@ class Recipe(_Strict):
     limits: Limits = Limits()
     monitor: Monitor = Monitor()
     control: Control = Control()
+    stall_tension_n: float | None = Field(None, ge=P.LOADCELL_MIN_N, le=P.LOADCELL_MAX_N,
+                                          description="tension held at standstill [N] (None: the segment's)")
+    stop_mode: Literal["held", "released"] = Field(
+        "released", description="how a controlled stop ends: tension held at standstill, or released (idle)")
 
     @model_validator(mode="after")
     def _feasible(self) -> Recipe:
+        points = sum(len(s.rewind_taper_table or ()) for s in self.profile)
+        if points > MAX_TAPER_POINTS:
+            raise ValueError(f"rewind_taper_table: {points} points in the recipe, at most {MAX_TAPER_POINTS}")
+        if self.stall_tension_n is not None and self.stall_tension_n > self.limits.tension_high_n:
+            raise ValueError(f"stall_tension_n = {self.stall_tension_n} N: above limits.tension_high_n "
+                             f"{self.limits.tension_high_n} N")
         problems = list(check_profile_feasible(self))
         if problems:
             raise ValueError("; ".join(problems))
@@ -204,7 +261,7 @@ def check_profile_feasible(r: Recipe) -> Iterable[str]:
     for i, s in enumerate(r.profile):
         v = s.line_speed_m_s
         seg_len = 0.5 * (prev_v + v) * s.ramp_s + v * (s.duration_s - s.ramp_s)
-        for frac_len in (0.0, seg_len):
+        for end, frac_len in enumerate((0.0, seg_len)):
             l_now = length + frac_len
             ru = math.sqrt(max(ru2 - c * l_now, 0.0))
             rr = math.sqrt(max(rr2 + c * l_now, 0.0))
@@ -216,6 +273,13 @@ def check_profile_feasible(r: Recipe) -> Iterable[str]:
                 yield (f"profile[{i}]: a roll grows past the maximum roll radius {rmax} m "
                        f"before t = {t + s.duration_s:.1f} s")
                 return
+            if end == 0:
+                rr_seg0 = rr
+            else:
+                bad = _taper_outside_limits(r, i, s, rr_seg0, rr)
+                if bad:
+                    yield bad
+                    return
             for roll, radius in (("unwinder", ru), ("rewinder", rr)):
                 omega = abs(v) / radius
                 if omega > P.SPEED_LIMIT_RAD_S:
@@ -244,6 +308,24 @@ def check_profile_feasible(r: Recipe) -> Iterable[str]:
         prev_v, t = v, t + s.duration_s
 
 
+def _taper_outside_limits(r: Recipe, i: int, s: Segment, rr_from: float, rr_to: float) -> str | None:
+    """The first rewinder diameter of segment ``i`` (radius ``rr_from`` → ``rr_to``) where the tapered
+    tension leaves the load cell's range or ``limits.tension_high_n`` — an error naming it, or None.
+
+    The linear and hyperbolic curves are monotone in R, so the ends decide; a table adds its points."""
+    core = r.rolls.core_radius_m
+    lo_n, hi_n = P.LOADCELL_MIN_N, min(P.LOADCELL_MAX_N, r.limits.tension_high_n)
+    lo_r, hi_r = min(rr_from, rr_to), max(rr_from, rr_to)
+    radii = [lo_r, hi_r] + [0.5 * d for d, _ in (s.rewind_taper_table or ()) if lo_r < 0.5 * d < hi_r]
+    for radius in sorted(radii):
+        tension = s.tension_n * s.taper_at(radius, core)
+        if not lo_n - 1e-12 <= tension <= hi_n + 1e-12:
+            return (f"profile[{i}].rewind_taper_curve = {s.rewind_taper_curve!r}: the tapered tension "
+                    f"{tension:.3f} N at rewinder diameter {2.0 * radius:.4f} m is outside {lo_n}–{hi_n} N "
+                    "(load cell range and limits.tension_high_n)")
+    return None
+
+
 # --- set points --------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ProfileTable:
@@ -259,6 +341,12 @@ class ProfileTable:
     taper_pct: tuple[float, ...]
     segment_start_s: tuple[float, ...]
     settle_until_s: tuple[float, ...]
+    taper_curve: tuple[int, ...] = ()
+    """Per breakpoint: the taper curve code (``control_core.taper.CURVES``) of the segment it belongs to."""
+    taper_table: tuple[tuple[tuple[float, float], ...], ...] = ()
+    """Per breakpoint: that segment's ``rewind_taper_table`` (empty unless the curve is a table)."""
+    stall_tension_n: float = 0.0
+    """The recipe's ``stall_tension_n`` (0: none); when set, breakpoint 0 starts from it."""
 
 
 SETTLE_S = 1.0
@@ -268,17 +356,25 @@ With a 2 Hz tension loop (time constant 80 ms) and a 25 Hz position loop, 1 s is
 
 
 def profile_table(r: Recipe) -> ProfileTable:
-    ts, tn, sp, tp, starts, settle = [0.0], [r.profile[0].tension_n], [0.0], [r.profile[0].rewind_taper_pct], [], []
+    first = r.profile[0]
+    stall = r.stall_tension_n or 0.0
+    ts, tn, sp, tp, starts, settle = [0.0], [stall or first.tension_n], [0.0], [first.rewind_taper_pct], [], []
+    curve = [CURVES[first.rewind_taper_curve]]
+    table: list[tuple[tuple[float, float], ...]] = [tuple(first.rewind_taper_table or ())]
     t = 0.0
     for s in r.profile:
         starts.append(t)
         settle.append(t + s.ramp_s + SETTLE_S)
         ts += [t + s.ramp_s, t + s.duration_s]
-        tn += [s.tension_n, s.tension_n]
+        held = stall if (stall and s.line_speed_m_s == 0.0) else s.tension_n  # standstill holds the stall tension
+        tn += [held, held]
         sp += [s.line_speed_m_s, s.line_speed_m_s]
         tp += [s.rewind_taper_pct, s.rewind_taper_pct]
+        curve += [CURVES[s.rewind_taper_curve]] * 2
+        table += [tuple(s.rewind_taper_table or ())] * 2
         t += s.duration_s
-    return ProfileTable(tuple(ts), tuple(tn), tuple(sp), tuple(tp), tuple(starts), tuple(settle))
+    return ProfileTable(tuple(ts), tuple(tn), tuple(sp), tuple(tp), tuple(starts), tuple(settle), tuple(curve),
+                        tuple(table), stall)
 
 
 # --- loading and errors -------------------------------------------------------------------------

@@ -110,6 +110,13 @@ def run_simulation(recipe: Recipe, *, duration_s: float | None = None, seed: int
     summary = _summary(recipe, recs, truths, t, steady, running & (t < first_fault), dur, dt, n_ticks, seed, wall,
                        faults)
     _fill_trip(summary, tick, recs, t, dt, faults)
+    length_m = float(recs["wound_length_m"][-1]) if n_ticks else 0.0
+    summary["production"] = {
+        "length_m": length_m, "mass_g": length_m * recipe.yarn.grams_per_m,
+        "length_true_m": float(np.sum(truths["radius_r_m"] * truths["omega_r_rad_s"]) * dt),
+        "radius_start_m": {"unwinder": recipe.rolls.unwinder_radius_m, "rewinder": recipe.rolls.rewinder_radius_m},
+        "radius_end_m": {"unwinder": float(recs["radius_u_m"][-1]), "rewinder": float(recs["radius_r_m"][-1])}
+        if n_ticks else None}
     trace: dict[str, np.ndarray] = {}
     if keep_trace:
         trace = {"t_s": t, "tension_true_n": truths["tension_n"], "omega_u_rad_s": truths["omega_u_rad_s"],

@@ -25,8 +25,10 @@ def add_parser(sub: Any) -> None:
                    help="draw the true plant parameters within ±F of the nominal ones")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T", help="inject a fault at T seconds")
     p.add_argument("--no-kalman", action="store_true", help="feed the raw load-cell signal to the controller")
-    p.add_argument("--filter", choices=["kinematic", "kalman3", "kalman1", "lowpass", "raw"], default=None,
-                   help="tension filter (default: the recipe's)")
+    p.add_argument("--filter", "--tension-filter", dest="filter",
+                   choices=["kinematic", "kalman3", "kalman3_paper", "kalman1", "lowpass", "raw"], default=None,
+                   help="tension filter (default: the recipe's; kalman3_paper = the paper's 3-state filter "
+                        "without the rate state)")
     p.add_argument("--model", default=None, metavar="FILE", help="nominal model from an identification result "
                    "(`r2r sysid --save FILE`)")
     p.add_argument("--monitor-model", default=None, metavar="NPZ",

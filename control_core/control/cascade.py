@@ -4,7 +4,8 @@ Equations and gains: ``control_core.control.design``. Per tick ``k`` (period ``T
 
     θ_m      = counts·2π/10000                       encoder angle
     θ̂, ω̂     ← α-β tracker(θ_m; model acceleration)  velocity from counts (estimation.velocity)
-    R̂_u, R̂_r = R₀ ∓ (c/2)·θ_m                        wound-length integral (estimation.radius)
+    R̂_u, R̂_r = R₀ ∓ (c/2)·(θ_m − θ₀)                 wound-length integral (estimation.radius), θ₀ the
+                                                     angle at the run's first tick (or a roll change)
     T̂        ← tension filter(y, …)                  kinematic | kalman3 | kalman1 | lowpass | raw
     T_f      ← ω_ff/(s+ω_ff)·T_ref                    reference filter (zoh)
     u        = u_ff + u_fb − d̂,   |u| ≤ u_max          rewinder speed correction [rad/s]
@@ -44,15 +45,23 @@ from control_core.estimation.kalman import (
     lowpass_beta,
     random_walk_step,
 )
-from control_core.estimation.radius import RATIO_MIN_SPEED_RAD_S, RATIO_TAU_S, radius, ratio_step
+from control_core.estimation.radius import (
+    RATIO_MIN_SPEED_RAD_S,
+    RATIO_TAU_S,
+    radius,
+    ratio_radius_step,
+    ratio_step,
+    wound_length,
+)
 from control_core.estimation.velocity import RAD_PER_COUNT, TRACKER, AlphaBeta, track
 from control_core.jit import Record, clip, field_names, kernel, pymax
 
 MEASURED_SPEED_BANDWIDTH_HZ = 40.0
 """Bandwidth of the torque-independent speed tracker whose output the monitor and telemetry use."""
 
-FILTERS = {"kinematic": 0, "kalman3": 1, "kalman1": 2, "lowpass": 3, "raw": 4}
-"""Tension filters and their codes in ``CTL_CONFIG.filter``."""
+FILTERS = {"kinematic": 0, "kalman3": 1, "kalman3_paper": 1, "kalman1": 2, "lowpass": 3, "raw": 4}
+"""Tension filters and their codes in ``CTL_CONFIG.filter`` (``kalman3_paper``: the 3-state filter
+without the model-error rate state — the paper's exact filter)."""
 
 _f8 = np.float64
 CTL_CONFIG = np.dtype(
@@ -60,7 +69,7 @@ CTL_CONFIG = np.dtype(
         "dt", "j_core_u", "j_core_r", "b_u", "b_r", "coul_u", "coul_r", "material", "core_r4", "k_s", "inv_len",
         "vel_alpha", "vel_beta_dt", "meas_alpha", "meas_beta_dt", "r_u0", "r_r0", "half_c", "core", "rw_q", "rw_r",
         "lp_beta", "ff_pole", "dob_pole", "omega_dob", "omega_fb", "corr_lim", "corr_pole", "pos_wn", "pos_zeta",
-        "pos_rho", "torque_lim")]
+        "pos_rho", "torque_lim", "th0_u", "th0_r", "th0_pending", "rmax")]
     + [("filter", np.int64), ("has_rate", np.int64), ("kk_tune", KINEMATIC_TUNING), ("kf_tune", KALMAN3_TUNING)],
     align=True)
 """Settings of one controller: the nominal model [SI], tracker and filter gains, the loop design."""
@@ -71,11 +80,12 @@ CTL_STATE = np.dtype(
     + [(n, _f8) for n in (
         "radius_u", "radius_r", "tension_est", "p1", "th_prev_u", "th_prev_r", "ratio_residual", "t_filt", "int_fb",
         "dob_t", "dob_u", "u", "u_lp", "theta_ref_u", "theta_ref_r", "int_u", "int_r", "tau_u", "tau_r",
-        "omega_ref_u", "omega_ref_r", "rate_est")],
+        "omega_ref_u", "omega_ref_r", "rate_est", "radius_r_ratio", "wound_m")],
     align=True)
 """State of one controller: trackers (``vel_*`` model-aided, ``meas_*`` the measured speeds), the
 filters, radii [m], tension estimate [N], loop integrators, references and the torques [N·m] before
-the safety gate; ``rate_est`` the filter's model-error state ``d̂`` [N/s] (NaN without one)."""
+the safety gate; ``rate_est`` the filter's model-error state ``d̂`` [N/s] (NaN without one);
+``radius_r_ratio`` the speed-ratio rewinder radius [m], ``wound_m`` the length wound since ``θ₀`` [m]."""
 
 
 def init_controller(cfg: Record, st: Record, d: CascadeDesign, *, radius_u0_m: float, radius_r0_m: float,
@@ -100,7 +110,8 @@ def init_controller(cfg: Record, st: Record, d: CascadeDesign, *, radius_u0_m: f
             ("omega_dob", d.omega_dob_rad_s), ("omega_fb", d.omega_fb_rad_s), ("corr_lim", d.correction_limit_rad_s),
             ("corr_pole", d.correction_pole), ("pos_wn", d.pos_omega_n_rad_s), ("pos_zeta", d.pos_zeta),
             ("pos_rho", d.pos_integral_ratio), ("torque_lim", P.TORQUE_LIMIT_N_M), ("filter", filt),
-            ("has_rate", int(filt == 0 or (filt == 1 and d.kalman_rate_state)))):
+            ("has_rate", int(filt == 0 or (filt == 1 and d.kalman_rate_state))), ("th0_u", 0.0), ("th0_r", 0.0),
+            ("th0_pending", 1.0), ("rmax", P.MAX_ROLL_RADIUS_M)):
         cfg[name] = value
     for name in field_names(CTL_STATE):
         if CTL_STATE.fields[name][0].names is None:  # type: ignore[index]
@@ -109,7 +120,7 @@ def init_controller(cfg: Record, st: Record, d: CascadeDesign, *, radius_u0_m: f
         st[name]["theta"] = st[name]["omega"] = 0.0
     init_kinematic(st["kk"], cfg["kk_tune"], tension0_n, d.kinematic)
     init_kalman3(st["kf"], cfg["kf_tune"], tension0_n, d.kalman, d.kalman_rate_state)
-    st["radius_u"], st["radius_r"] = radius_u0_m, radius_r0_m
+    st["radius_u"], st["radius_r"], st["radius_r_ratio"] = radius_u0_m, radius_r0_m, radius_r0_m
     st["tension_est"] = st["t_filt"] = st["dob_t"] = tension0_n
     st["p1"] = d.kalman.p0_tension_n2
     st["rate_est"] = math.nan
@@ -124,6 +135,11 @@ def cascade_step(c: Record, st: Record, counts_u: float, counts_r: float, loadce
     # --- sense → estimate -------------------------------------------------------------------------
     th_u = counts_u * RAD_PER_COUNT
     th_r = counts_r * RAD_PER_COUNT
+    if c.th0_pending > 0.5:  # the run's first tick: angles, trackers and references start where the rolls are
+        c.th0_pending = 0.0
+        c.th0_u, c.th0_r = th_u, th_r
+        st.vel_u.theta, st.vel_r.theta, st.meas_u.theta, st.meas_r.theta = th_u, th_r, th_u, th_r
+        st.theta_ref_u, st.theta_ref_r, st.th_prev_u, st.th_prev_r = th_u, th_r, th_u, th_r
     r_u, r_r = st.radius_u, st.radius_r  # radii of the last tick, for the model terms
     ru2, rr2 = r_u * r_u, r_r * r_r
     j_u = c.j_core_u + c.material * (ru2 * ru2 - c.core_r4)
@@ -136,9 +152,10 @@ def cascade_step(c: Record, st: Record, counts_u: float, counts_r: float, loadce
     track(st.meas_u, th_u, 0.0, dt, c.meas_alpha, c.meas_beta_dt)
     track(st.meas_r, th_r, 0.0, dt, c.meas_alpha, c.meas_beta_dt)
     w_u, w_r = st.vel_u.omega, st.vel_r.omega
-    r_u = radius(c.r_u0, -(c.half_c * th_u), c.core)
-    r_r = radius(c.r_r0, c.half_c * th_r, c.core)
+    r_u = radius(c.r_u0, -(c.half_c * (th_u - c.th0_u)), c.core)
+    r_r = radius(c.r_r0, c.half_c * (th_r - c.th0_r), c.core)
     st.radius_u, st.radius_r = r_u, r_r
+    st.wound_m = wound_length(c.r_r0, c.half_c, th_r - c.th0_r)
     k_s, inv_len = c.k_s, c.inv_len
     filt = c.filter
     if filt == 0:
@@ -166,8 +183,11 @@ def cascade_step(c: Record, st: Record, counts_u: float, counts_r: float, loadce
     st.tension_est = t_hat
     st.th_prev_u, st.th_prev_r = th_u, th_r
     strain = t_hat * inv_len / k_s
-    st.ratio_residual = ratio_step(st.ratio_residual, r_u, w_u, r_r, w_r, strain, dt, RATIO_TAU_S,
-                                   RATIO_MIN_SPEED_RAD_S)
+    if en > 0.5:  # driven rolls only: a coast-down after a trip says nothing about the radii
+        st.ratio_residual = ratio_step(st.ratio_residual, r_u, w_u, r_r, w_r, strain, dt, RATIO_TAU_S,
+                                       RATIO_MIN_SPEED_RAD_S)
+        st.radius_r_ratio = ratio_radius_step(st.radius_r_ratio, r_u, w_u, w_r, strain, c.core, c.rmax, dt,
+                                              RATIO_TAU_S, RATIO_MIN_SPEED_RAD_S)
     # --- outer tension loop -------------------------------------------------------------------------
     t_ref = tension_sp_n
     pf = c.ff_pole

@@ -109,7 +109,7 @@ def design_cascade(nominal: P.PlantParams, control: Control | None = None,
         velocity_bandwidth_hz=30.0, correction_limit_rad_s=40.0,
         correction_pole=first_order_zoh_pole(w * CORRECTION_LOWPASS_HZ, dt_s),
         tension_filter=tension_filter or c.tension_filter, kalman=KalmanTuning(),
-        kinematic=KinematicTuning(),
+        kinematic=KinematicTuning(), kalman_rate_state=(tension_filter or c.tension_filter) != "kalman3_paper",
     )
 
 

@@ -89,6 +89,10 @@ CHANNEL = {
 
 WEB_BREAK_FRACTION = 0.35
 WEB_BREAK_MIN_REF_N = 0.3
+LOADCELL_SIGMA_N = 0.055
+"""Healthy load-cell spread the low-tension break test assumes [N] (noise 0.05 N, vibration, hum)."""
+WEB_BREAK_CUSUM_H = 23.0
+"""Decision threshold of the low-tension break CUSUM (log-likelihood units)."""
 ENCODER_STOP_TICKS = 2
 ENCODER_MIN_SPEED_RAD_S = 2.0
 FROZEN_TICKS = 10
@@ -149,7 +153,8 @@ def isolate(cause: int, e_t: float, e_u: float, e_r: float, y_n: float, web_brea
 
 _f8 = np.float64
 DET_STATE = np.dtype(
-    [(n, _f8) for n in ("n_web", "n_enc_u", "n_enc_r", "n_frozen", "n_drift", "n_wrong_u", "n_wrong_r", "steady_s",
+    [(n, _f8) for n in ("n_web", "web_cusum", "n_enc_u", "n_enc_r", "n_frozen", "n_drift", "n_wrong_u", "n_wrong_r",
+                        "steady_s",
                         "s_dx", "s_xx", "learn_s", "prev_counts_u", "prev_counts_r", "prev_y", "prev_ref_t",
                         "prev_ref_v", "tripped", "cause", "trip_tick", "at_trip_y", "have_w")]
     + [(n, _f8, (3,)) for n in ("n_gpr", "residual", "threshold", "at_trip_residual")]
@@ -193,7 +198,7 @@ def reset(st: Record) -> None:
     st.tripped, st.cause, st.trip_tick = 0.0, 0.0, -1.0
     for i in range(3):
         st.n_gpr[i] = 0.0
-    st.n_web = st.n_enc_u = st.n_enc_r = st.n_frozen = st.n_drift = st.n_wrong_u = st.n_wrong_r = 0.0
+    st.n_web = st.web_cusum = st.n_enc_u = st.n_enc_r = st.n_frozen = st.n_drift = st.n_wrong_u = st.n_wrong_r = 0.0
     for i in range(2):
         st.tq_r[i] = st.tq_p[i] = st.tq_n[i] = st.tq_b[i] = 0.0
     st.have_w = 0.0
@@ -233,7 +238,12 @@ def detect(k: int, st: Record, cfg: Record, y_n: float, counts_u: float, counts_
     if cfg.rules > 0.5:
         level = pymax(cfg.web_n, WEB_BREAK_FRACTION * t_ref)
         st.n_web = st.n_web + 1.0 if (y_n < level and t_ref >= WEB_BREAK_MIN_REF_N) else 0.0
-        first = _fire(first, Cause.WEB_BREAK, st.n_web >= cfg.web_ticks)
+        if t_ref < WEB_BREAK_MIN_REF_N:
+            inv_var = 1.0 / (LOADCELL_SIGMA_N * LOADCELL_SIGMA_N)
+            st.web_cusum = pymax(0.0, st.web_cusum + t_ref * (0.5 * t_ref - y_n) * inv_var)
+        else:
+            st.web_cusum = 0.0
+        first = _fire(first, Cause.WEB_BREAK, st.n_web >= cfg.web_ticks or st.web_cusum >= WEB_BREAK_CUSUM_H)
         if counts_u == st.prev_counts_u and (st.n_enc_u > 0 or abs(omega_u) > ENCODER_MIN_SPEED_RAD_S):
             st.n_enc_u += 1.0
         else:

@@ -68,6 +68,10 @@ class Plant(ABC):
     def refill_noise(self) -> None:  # noqa: B027 — a no-op for plants without a kernel state
         """Draw the next noise block into ``kernel_state()`` (after the kernel used the last one up)."""
 
+    def change_roll(self, roll: str, radius_m: float) -> None:  # noqa: B027 — real rolls are changed by hand
+        """A roll change (doff or new supply roll) of ``roll`` with its measured radius [m]: on the
+        simulator the roll is replaced; on real hardware the operator has changed it."""
+
     def inject_fault(self, spec: FaultSpec) -> None:
         """Schedule a fault (simulator only)."""
         from control_core.errors import InterlockError

@@ -389,6 +389,10 @@ class SimulatedPlant(Plant):
         _truth(self.rec, self._truth)
         return Truth(*(float(v) for v in self._truth[0].tolist()))
 
+    def change_roll(self, roll: str, radius_m: float) -> None:
+        """The simulated roll replaced by one of ``radius_m`` (the same inertia law, a fresh package)."""
+        self.rec["s"]["radius_u" if roll == "unwinder" else "radius_r"][0] = radius_m
+
     def inject_fault(self, spec: FaultSpec) -> None:
         t_now = float(self.rec["s"]["t_s"][0])
         if spec.at_s < t_now - 1e-12:

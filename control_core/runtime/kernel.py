@@ -7,11 +7,17 @@ Per tick ``k`` (DESIGN.md §1)::
     set points T_sp, v_sp, a_sp            (setpoints.setpoint_at — profile, override or stop ramp)
     estimate → control                     (control.cascade.cascade_step; en = running)
     monitor    GPR + rules → first-out     (monitor.online.monitor_step; only while running)
-    transitions RUNNING → STOPPING (profile ended), STOPPING → IDLE (standstill held)
+    transitions RUNNING → STOPPING (profile ended, jog dead-man timed out), STOPPING → IDLE (standstill
+               held, unless the stop ends "held"), STOPPING → TRIPPED (a category-1 e-stop at standstill)
     safety gate: not RUNNING/STOPPING ⇒ τ_u = τ_r = 0 (a latched trip, or the end of a stop, zeroes the
                torque on its own tick: a record never shows IDLE or TRIPPED with torque)
     actuate    the simulated plant's step  (plant.model.plant_step), or τ handed back to Python
     publish    the telemetry record of tick k, written here field by field (and the truth record)
+
+The line's *mode* (``line.mode``): 0 a run, 1 thread, 2 jog (docs/WINDER.md). Thread and jog are the
+RUNNING/STOPPING states with run id 0, no profile, the operator-override program, the reduced torque
+limit and the GPR models off (the rules stay); their dead-man stops them when the command is not
+repeated. Leaving the mode (IDLE) restores the run's torque limit and models.
 
 The line state machine's *tick-driven* transitions (a trip, the end of the profile, the end of a
 stop) are here so that one session and a batch of them take them identically; the *command-driven*
@@ -30,12 +36,18 @@ from control_core.jit import Record, batch_kernel, kernel
 from control_core.monitor.detector import DET_CONFIG, DET_STATE
 from control_core.monitor.online import MONITOR, monitor_step
 from control_core.plant.model import fill_truth, plant_step, tension_true
-from control_core.setpoints import SETPOINTS, STOP_DECEL_M_S2, setpoint_at
+from control_core.setpoints import SETPOINTS, setpoint_at
 
 # line-state codes (runtime.telemetry.LineState) as the kernels see them
 IDLE, STARTING, RUNNING, STOPPING, TRIPPED = 0, 1, 2, 3, 4
 END_NONE, END_COMPLETED, END_STOPPED, END_TRIPPED = 0, 1, 2, 3
 END_REASONS = {END_NONE: "", END_COMPLETED: "completed", END_STOPPED: "stopped", END_TRIPPED: "tripped"}
+MODE_RUN, MODE_THREAD, MODE_JOG = 0, 1, 2
+ESTOP_CODE = 20
+"""``runtime.trips.RuntimeCause.ESTOP`` (the kernel latches it at the end of a category-1 e-stop)."""
+FLAG_RADIUS_MISMATCH, FLAG_THREAD, FLAG_JOG, FLAG_HELD, FLAG_ESTOP_RAMP = 1, 2, 4, 8, 16
+"""Bits of the telemetry's ``winder_flags``: the radius-mismatch alarm condition, thread, jog, a stop
+holding tension at standstill, a category-1 e-stop ramping down."""
 
 STOP_HOLD_S = 0.5
 """Time at standstill, tension held, before a stopping line is IDLE."""
@@ -44,12 +56,15 @@ REFILL = 256
 
 LINE = np.dtype(
     [(n, np.int64) for n in ("state", "tick", "run_id", "run_t0_tick", "trip_code", "trip_tick", "end_code",
-                             "simulated", "has_profile")]
+                             "simulated", "has_profile", "mode", "deadman_tick", "estop_ramp", "mismatch",
+                             "gpr_saved")]
     + [(n, np.float64) for n in ("dt", "duration_s", "post_trip_ticks", "trip_y", "trip_t_ref", "last_t",
-                                 "last_v", "last_a")], align=True)
+                                 "last_v", "last_a", "mismatch_frac", "full_torque")], align=True)
 """The line: state code, tick counter, run id and start tick, the latched trip (first-out code,
 tick, load cell and set point then), how the last run ended, whether the plant is simulated (the
-kernel steps it) and the profile's duration [s]; the set points of the last tick."""
+kernel steps it) and the profile's duration [s]; the set points of the last tick; the mode (run,
+thread, jog), the jog's dead-man tick, a category-1 e-stop ramping, the radius-mismatch latch and its
+threshold (fraction), the run's torque limit and GPR switch saved while jogging."""
 
 SESSION = np.dtype([("line", LINE), ("sp", SETPOINTS), ("ccfg", CTL_CONFIG), ("ctl", CTL_STATE),
                     ("dcfg", DET_CONFIG), ("det", DET_STATE), ("mon", MONITOR)], align=True)
@@ -64,10 +79,19 @@ def begin_stop(line: Record, sp: Record, t0_s: float, end_code: int) -> None:
 
 
 @kernel
+def end_mode(line: Record, ccfg: Record, dcfg: Record) -> None:
+    """Leave thread/jog: the run's torque limit and GPR switch back, mode 0."""
+    ccfg.torque_lim = line.full_torque
+    dcfg.gpr = line.gpr_saved
+    line.mode = MODE_RUN
+
+
+@kernel
 def latch_trip(line: Record, code: int, tick: int, y_n: float, t_ref_n: float) -> None:
     """Latch a trip (first-out ``code`` at ``tick``); a trip already latched stays as it is."""
     if line.state == TRIPPED:
         return
+    line.estop_ramp = 0
     line.trip_code, line.trip_tick, line.trip_y, line.trip_t_ref = code, tick, y_n, t_ref_n
     line.end_code = END_TRIPPED
     line.state = TRIPPED
@@ -104,12 +128,27 @@ def tick_once(s: Record, pl: Record, buf: np.ndarray, rec: Record, truth: Record
         if tripped > 0.5:
             latch_trip(line, int(s.det.cause), k, loadcell_n, t_sp)
     line.last_t, line.last_v, line.last_a = t_sp, v_sp, a_sp
-    if line.state == RUNNING and sp.stop_active < 0.5 and sp.ov_active < 0.5 and line.has_profile > 0 \
+    if line.state == RUNNING and sp.stop_active < 0.5 and line.mode == MODE_RUN and line.has_profile > 0 \
             and t_run >= line.duration_s:
         begin_stop(line, sp, t_run, END_COMPLETED)
-    if line.state == STOPPING and sp.stop_active > 0.5 and v_sp == 0.0 \
-            and t_run - sp.stop_t0_s >= abs(sp.stop_v0_m_s) / STOP_DECEL_M_S2 + STOP_HOLD_S:
-        line.state = IDLE
+    if line.state == RUNNING and line.mode != MODE_RUN and k >= line.deadman_tick:
+        begin_stop(line, sp, t_run, line.end_code)
+    if line.state == STOPPING and sp.stop_active > 0.5 and v_sp == 0.0:
+        t_stop = t_run - sp.stop_t0_s
+        ramp_s = abs(sp.stop_v0_m_s) / sp.stop_decel
+        if line.estop_ramp > 0 and t_stop >= ramp_s:
+            line.estop_ramp = 0
+            latch_trip(line, ESTOP_CODE, k, loadcell_n, t_sp)
+        elif sp.hold < 0.5 and t_stop >= ramp_s + STOP_HOLD_S:
+            line.state = IDLE
+    if line.mode != MODE_RUN and not (line.state == RUNNING or line.state == STOPPING):
+        end_mode(line, s.ccfg, s.dcfg)
+    # radius cross-check: the speed-ratio residual past the machine's threshold (hysteresis: clears at half)
+    rho = abs(ctl.ratio_residual)
+    if rho > line.mismatch_frac > 0.0:
+        line.mismatch = 1
+    elif rho < 0.5 * line.mismatch_frac:
+        line.mismatch = 0
     # safety gate: nothing but RUNNING/STOPPING may drive the rolls (the state after this tick's transitions)
     if not (line.state == RUNNING or line.state == STOPPING):
         tau_u = tau_r = 0.0
@@ -135,6 +174,11 @@ def tick_once(s: Record, pl: Record, buf: np.ndarray, rec: Record, truth: Record
     rec.fault_bits = (1 << line.trip_code) if 0 < line.trip_code < 32 else 0
     rec.compute_us, rec.lateness_us = compute_us, lateness_us
     rec.run_id = line.run_id if in_run else 0
+    rec.radius_r_ratio_m, rec.wound_length_m = ctl.radius_r_ratio, ctl.wound_m
+    rec.winder_flags = (FLAG_RADIUS_MISMATCH if line.mismatch > 0 else 0) \
+        | (FLAG_THREAD if line.mode == MODE_THREAD else 0) | (FLAG_JOG if line.mode == MODE_JOG else 0) \
+        | (FLAG_HELD if state == STOPPING and sp.hold > 0.5 and v_sp == 0.0 else 0) \
+        | (FLAG_ESTOP_RAMP if line.estop_ramp > 0 else 0)
     if sim:
         fill_truth(pl.s, truth)
     line.tick = k + 1

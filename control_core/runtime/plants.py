@@ -23,7 +23,7 @@ def sim_plant_factory(recipe: Recipe | None, seed: int, mismatch: float) -> Plan
     r = recipe or builtin_recipe("paper-fig9")
     nominal = replace(r.plant_params(), core_radius_m=r.rolls.core_radius_m)
     return SimulatedPlant(nominal, seed=seed, mismatch=mismatch, radius_u_m=r.rolls.unwinder_radius_m,
-                          radius_r_m=r.rolls.rewinder_radius_m, tension0_n=r.profile[0].tension_n)
+                          radius_r_m=r.rolls.rewinder_radius_m, tension0_n=r.stall_tension_n or r.profile[0].tension_n)
 
 
 def quanser_plant_factory() -> PlantFactory:

@@ -4,7 +4,7 @@ One record is one tick of the control loop, as a numpy structured dtype (``TELEM
 the shared-memory ring (``control_core.runtime.shm``) can copy it as a fixed-size block of bytes and
 the backend can turn a batch of records into columns without a per-record Python loop.
 
-Layout (``align=True``, native byte order, 200 bytes per record):
+Layout (``align=True``, native byte order, 224 bytes per record):
 
 * ``tick`` — int64, the tick counter of the worker (0, 1, 2, ...; strictly increasing).
 * 20 float64 signals in SI units (the unit is in the name); ``tension_true_n`` is the simulator's true
@@ -14,6 +14,11 @@ Layout (``align=True``, native byte order, 200 bytes per record):
   the tick woke after its deadline [µs] (0 when unpaced).
 * ``run_id`` — int64, the run this tick belongs to (0 when no run is active), so a recorder can
   group records by run without racing the command channel.
+* appended by the winder functions (docs/WINDER.md): ``radius_r_ratio_m`` — float64, the rewinder
+  radius from the speed ratio ``R̂_u·ω_u/(ω_r·(1 ∓ ε))`` (filtered, clamped to [core, full]) beside the
+  wound-length estimate ``radius_r_m``; ``wound_length_m`` — float64, the length wound onto the
+  rewinder since the run's start (or the roll change) [m]; ``winder_flags`` — uint32, bits of
+  ``runtime.kernel.FLAG_*`` (radius mismatch, thread, jog, stop held, category-1 e-stop ramping).
 
 The dtype is a public contract (the backend stores these columns): change it only additively, by
 appending fields, and the ring's dtype fingerprint makes a reader built against a different layout
@@ -78,6 +83,9 @@ TELEMETRY_DTYPE: Final[np.dtype[np.void]] = np.dtype(
         ("compute_us", np.float32),
         ("lateness_us", np.float64),
         ("run_id", np.int64),
+        ("radius_r_ratio_m", np.float64),
+        ("wound_length_m", np.float64),
+        ("winder_flags", np.uint32),
     ],
     align=True,
 )
@@ -88,6 +96,9 @@ FIELDS: Final[tuple[str, ...]] = (*FLOAT64_FIELDS, "compute_us", "lateness_us")
 
 INTEGER_FIELDS: Final[tuple[str, ...]] = ("tick", "state", "fault_bits", "run_id")
 """The integer columns of a record."""
+
+WINDER_FIELDS: Final[tuple[str, ...]] = ("radius_r_ratio_m", "wound_length_m", "winder_flags")
+"""The winder's columns, appended after ``run_id`` (not frame signals: ``GET /line`` shows them)."""
 
 
 def dtype_fingerprint(dtype: np.dtype[np.void]) -> int:

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -44,18 +44,20 @@ from control_core import params as P
 from control_core.control.design import design_cascade
 from control_core.errors import ConfigError, InterlockError, R2RError
 from control_core.jit import records, view
+from control_core.machine import WinderMachine
 from control_core.monitor.detector import isolation_of
 from control_core.monitor.detector import reset as reset_detector
 from control_core.monitor.predictor import StackedPredictor
 from control_core.plant.base import Plant
 from control_core.plant.faults import FaultSpec, parse_fault_kind
 from control_core.plant.model import PLANT_DTYPE, TRUTH_DTYPE
-from control_core.recipe import TORQUE_BUDGET, Recipe, builtin_recipe, parse_recipe, profile_table, torque_needed_n_m
+from control_core.recipe import Recipe, builtin_recipe, parse_recipe, profile_table
 from control_core.runtime import kernel as K
 from control_core.runtime.session import detector_settings, init_session, new_sessions, nominal_model
 from control_core.runtime.telemetry import TELEMETRY_DTYPE, LineState
 from control_core.runtime.trips import RUNTIME_KINDS, RuntimeCause, cause_text, trip_kind
-from control_core.setpoints import STOP_DECEL_M_S2, init_profile
+from control_core.runtime.winder import WinderCommands
+from control_core.setpoints import init_profile
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,8 @@ class TickSettings:
     simulated: bool = True
     rules: bool = True
     """The rule-based checks beside the GPR (``False`` only for analysis: nothing but the models trips)."""
+    winder: WinderMachine = field(default_factory=WinderMachine)
+    """The winder's machine settings (stop decelerations and category, jerk limit, jog, thread, mismatch)."""
 
 
 @dataclass(eq=False)
@@ -88,7 +92,7 @@ __all__ = ["RUNTIME_KINDS", "LineTick", "Prepared", "RuntimeCause", "TickSetting
 PlantFactory = Callable[[Recipe | None, int, float], Plant]
 
 
-class LineTick:
+class LineTick(WinderCommands):
     """State machine + the one-tick pipeline over pre-allocated records.
 
     Args:
@@ -116,6 +120,8 @@ class LineTick:
         self.recipe: Recipe | None = None
         self.trip_text = ""
         self.trip_kind = ""
+        self.rolls: dict[str, float] = {}
+        """Radii of the rolls on the machine after a roll change (they replace the recipe's at a start)."""
         self.plant: Plant = plant_factory(None, 0, 0.0)
         self.install(self.prepare_idle(self.plant))
         self._warm_up()
@@ -129,12 +135,19 @@ class LineTick:
         det = detector_settings(recipe.monitor, recipe.limits, model, nominal, rules=self.cfg.rules, dt_s=self.cfg.dt_s)
         S = new_sessions(1)
         table = profile_table(recipe)
+        w = self.cfg.winder
+        jerk = w.jerk_limit_m_s3 if recipe.stall_tension_n is not None else None  # the soft start
+
+        def setpoints(sp: np.void) -> None:
+            init_profile(sp, table, recipe.rolls.core_radius_m, stop_decel_m_s2=w.stop_decel_m_s2,
+                         jerk_limit_m_s3=jerk, hold=recipe.stop_mode == "held")
+
         buf = init_session(S, 0, design=design, radius_u0_m=recipe.rolls.unwinder_radius_m,
-                           radius_r0_m=recipe.rolls.rewinder_radius_m, tension0_n=recipe.profile[0].tension_n,
-                           detector=det, predictor=model,
-                           setpoints=lambda sp: init_profile(sp, table, recipe.rolls.core_radius_m),
-                           duration_s=recipe.duration_s, simulated=plant.kernel_state() is not None,
-                           running=running, run_id=run_id)
+                           radius_r0_m=recipe.rolls.rewinder_radius_m, tension0_n=table.tension_n[0],
+                           detector=det, predictor=model, setpoints=setpoints, duration_s=recipe.duration_s,
+                           simulated=plant.kernel_state() is not None, running=running, run_id=run_id)
+        line = S["line"]
+        line["mismatch_frac"], line["full_torque"] = 0.01 * w.radius_mismatch_pct, P.TORQUE_LIMIT_N_M
         return Prepared(S, buf, plant, recipe, version, nominal, running)
 
     def prepare_idle(self, plant: Plant | None = None, predictor: StackedPredictor | None = None) -> Prepared:
@@ -157,7 +170,7 @@ class LineTick:
         self.check_state("start", LineState.IDLE)
         if not isinstance(payload, dict) or "recipe" not in payload:
             raise ConfigError("start: the payload needs a 'recipe'")
-        recipe = parse_recipe(payload["recipe"])
+        recipe = self.with_rolls(parse_recipe(payload["recipe"]))
         run_id = int(payload.get("run_id", 0))
         if run_id <= 0:
             raise ConfigError(f"run_id: {run_id} must be a positive integer")
@@ -245,17 +258,6 @@ class LineTick:
         self.install(self.prepare_idle(predictor=predictor), predictor=predictor)
         return "model loaded"
 
-    def stop(self) -> str:
-        self.check_state("stop", LineState.RUNNING)
-        K.begin_stop(self._line[0], self.S["sp"][0], (self.tick - int(self._line["run_t0_tick"][0])) * self.cfg.dt_s,
-                     K.END_STOPPED)
-        self._set_state(int(self._line["state"][0]))
-        return "controlled stop"
-
-    def estop(self) -> str:
-        self.trip(RuntimeCause.ESTOP)
-        return "emergency stop: torque zero"
-
     def reset(self) -> str:
         self.check_state("reset", LineState.TRIPPED)
         reset_detector(self.S["det"][0])
@@ -263,42 +265,6 @@ class LineTick:
         self._set_state(K.IDLE)
         self.trip_text, self.trip_kind = "", ""
         return "trip reset: line idle"
-
-    def setpoint(self, payload: dict[str, Any]) -> str:
-        """An operator's set-point change of the running line, ramped (``tension_n``, ``line_speed_m_s``,
-        ``ramp_s``); checked against the load cell, the recipe's limits and the machine."""
-        self.check_state("setpoint", LineState.RUNNING)
-        if self.recipe is None:
-            raise InterlockError("setpoint refused: no recipe is running")
-        t_now, v_now, _ = self.last_sp
-        tension = float(payload.get("tension_n", t_now))
-        speed = float(payload.get("line_speed_m_s", v_now))
-        ramp = float(payload.get("ramp_s", 1.0))
-        lim = self.recipe.limits
-        high = min(P.LOADCELL_MAX_N, lim.tension_high_n)
-        if not P.LOADCELL_MIN_N <= tension <= high:
-            raise ConfigError(f"tension_n = {tension}: must be within {P.LOADCELL_MIN_N}–{high} N "
-                              "(load cell range and the recipe's tension_high_n)")
-        ctl = self.S["ctl"][0]
-        r_u, r_r = float(ctl["radius_u"]), float(ctl["radius_r"])
-        r_min = min(r_u, r_r)
-        if abs(speed) > P.SPEED_LIMIT_RAD_S * r_min:
-            raise ConfigError(f"line_speed_m_s = {speed}: above {P.SPEED_LIMIT_RAD_S * r_min:.2f} m/s, the 3000 rpm "
-                              f"limit at the current radius {r_min:.4f} m")
-        for roll, radius in (("unwinder", r_u), ("rewinder", r_r)):
-            need = torque_needed_n_m(self.nominal, roll, radius, 0.0, abs(speed), tension)
-            if need > TORQUE_BUDGET * P.TORQUE_LIMIT_N_M:
-                raise ConfigError(f"line_speed_m_s = {speed}, tension_n = {tension}: the {roll} would need "
-                                  f"{need:.2f} N·m at radius {radius:.4f} m, above {TORQUE_BUDGET:.0%} of the "
-                                  f"{P.TORQUE_LIMIT_N_M} N·m drive limit")
-        if not 0.0 <= ramp <= 600.0:
-            raise ConfigError(f"ramp_s = {ramp}: must be within 0–600 s")
-        sp = self.S["sp"][0]
-        sp["ov_t0_s"] = (self.tick - int(self._line["run_t0_tick"][0])) * self.cfg.dt_s
-        sp["ov_ramp_s"] = max(ramp, abs(speed - v_now) / STOP_DECEL_M_S2 if speed != v_now else ramp)
-        sp["ov_ta_n"], sp["ov_tb_n"], sp["ov_va_m_s"], sp["ov_vb_m_s"] = t_now, tension, v_now, speed
-        sp["ov_active"] = 1.0
-        return f"set point: {tension} N, {speed} m/s over {ramp} s"
 
     def inject_fault(self, payload: dict[str, Any]) -> str:
         """Simulator only: ``kind`` at ``at_s`` seconds from now (default 0); optional ``drift_rate_n_s``,
@@ -375,6 +341,8 @@ class LineTick:
             self._tripped()
             self.plant.zero_outputs()
         else:
+            if code == K.IDLE and self.run_id:
+                self._run_ended()
             self._set_state(code)
 
     def run(self, n: int) -> tuple[np.ndarray, np.ndarray]:
