@@ -266,7 +266,8 @@ def create_app(settings: Settings, *, line: LineService | None = None,
                           first_out_window_s=settings.alarm_first_out_window_s)
     supervisor = recorder = None
     if line is None:
-        supervisor = Supervisor(WorkerConfig(plant=settings.plant, log_path=settings.data_dir / "worker.log"))
+        supervisor = Supervisor(WorkerConfig(plant=settings.plant, log_path=settings.data_dir / "worker.log",
+                                             winder=settings.winder))
         recorder = Recorder(sessions, supervisor, line_id=settings.line_id)
         line = WorkerLineService(sessions, supervisor, recorder, plant=settings.plant, line_id=settings.line_id,
                                  model_for=model_registry.selector(sessions, settings.models_dir),

@@ -13,10 +13,13 @@ import logging
 import os
 import secrets
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+if TYPE_CHECKING:
+    from control_core.machine import WinderMachine
 
 log = logging.getLogger(__name__)
 
@@ -114,6 +117,10 @@ class Settings(BaseSettings):
     stream_event_queue_messages: int = Field(10_000, ge=10, le=1_000_000, description="… or that has this many "
                                              "events waiting")
 
+    winder: str | None = Field(None, description="winder machine settings as JSON (control_core.machine.WinderMachine: "
+                               "estop_category, jerk_limit_m_s3, stop_decel_m_s2, estop_decel_m_s2, jog_speed_max_m_s, "
+                               "jog_accel_m_s2, jog_tension_n, jog_torque_limit_n_m, deadman_timeout_s, "
+                               "thread_speed_m_s, thread_tension_n, radius_mismatch_pct); unset: the defaults")
     twin_enabled: bool = Field(True, description="start the viser 3D twin with the service (r2r serve --no-twin)")
     twin_host: str | None = Field(None, description="address the twin binds; default the service's host (viser has "
                                   "no authentication of its own: keep it on a trusted network)")
@@ -129,6 +136,25 @@ class Settings(BaseSettings):
         if isinstance(v, str):
             return [o.strip().rstrip("/") for o in v.split(",") if o.strip()]
         return v
+
+    @field_validator("winder")
+    @classmethod
+    def _winder_valid(cls, v: str | None) -> str | None:
+        if v is not None:
+            from control_core.errors import ConfigError
+            from control_core.machine import WinderMachine
+
+            try:
+                WinderMachine.from_json(v)
+            except ConfigError as exc:
+                raise ValueError(f"R2R_WINDER: {exc}") from exc
+        return v
+
+    def winder_machine(self) -> WinderMachine:
+        """The winder machine settings in force (``R2R_WINDER``, else the defaults)."""
+        from control_core.machine import WinderMachine
+
+        return WinderMachine.from_json(self.winder) if self.winder else WinderMachine()
 
     @model_validator(mode="after")
     def _refuse_unsafe_secrets(self) -> Settings:

@@ -29,18 +29,25 @@ MAX_ACCEL_M_S2 = 1.0
 """Steepest line acceleration of a random profile (what the drives follow at every radius)."""
 
 
-def random_profile(rng: np.random.Generator, duration_s: float, seed: int) -> SessionPlan:
-    """A random healthy operating profile within the machine envelope (see module docstring)."""
+TENSION_MIN_N = 0.2
+"""Lowest tension of the training envelope (``r2r evaluate`` goes down to the load cell's 0.1 N)."""
+TENSION_MAX_N = 1.6
+
+
+def random_profile(rng: np.random.Generator, duration_s: float, seed: int,
+                   tension_min_n: float = TENSION_MIN_N) -> SessionPlan:
+    """A random healthy operating profile within the machine envelope (see module docstring);
+    tension set points uniform in ``[tension_min_n, 1.6]`` N."""
     ru = float(rng.uniform(0.03, 0.085))
     rr = float(rng.uniform(0.022, 0.06))
-    ts, tn, sp = [0.0], [float(rng.uniform(0.2, 1.6))], [0.0]
+    ts, tn, sp = [0.0], [float(rng.uniform(tension_min_n, TENSION_MAX_N))], [0.0]
     t = 0.0
     direction = 1.0 if rng.random() < 0.7 else -1.0
     while t < duration_s:
         hold = float(rng.uniform(1.5, 5.0))
         if rng.random() < 0.2:
             direction = -direction
-        tension = float(rng.uniform(0.2, 1.6))
+        tension = float(rng.uniform(tension_min_n, TENSION_MAX_N))
         speed = direction * float(rng.uniform(0.3, 1.2))
         # ramps within the drives' reach: at most MAX_ACCEL_M_S2 of line acceleration
         ramp = max(float(rng.uniform(0.3, 2.0)), abs(speed - sp[-1]) / MAX_ACCEL_M_S2)

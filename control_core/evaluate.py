@@ -1,7 +1,9 @@
 """Fault-detection evaluation: false trips over hours of healthy operation, and fault trials.
 
 * **Healthy**: ``healthy_hours`` of randomised operation (``batch.random_profile``, true plants drawn
-  with ``mismatch``) in batches of ``HEALTHY_SESSION_S``-second sessions; every trip is false.
+  with ``mismatch``) in batches of ``HEALTHY_SESSION_S``-second sessions; every trip is false. The
+  tension set points reach down to ``tension_min_n`` (default the load cell's 0.1 N, below the
+  training envelope's 0.2 N), so recipes at the machine minimum are part of both parts.
 * **Trials**: ``trials`` per fault kind, each on its own random profile, seed and true plant, the fault
   injected at a random time. Every trial runs beside a *twin* — the same seed, plant and noise, no
   fault — so the fault's own effect on the measurements is exactly ``faulted − twin``. The **evidence
@@ -110,7 +112,8 @@ def _run_batch(plans: list[SessionPlan], duration_s: float, mismatch: float, cho
 def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mismatch: float = 0.1,
              detector: str = "gpr", predictor: StackedPredictor | None = None, baseline: Any = None,
              kinds: tuple[str, ...] = FAULT_KINDS, batch_sessions: int = 60, rules: bool = True,
-             progress: Callable[[float, str], None] | None = None) -> dict[str, Any]:
+             progress: Callable[[float, str], None] | None = None,
+             tension_min_n: float = P.LOADCELL_MIN_N) -> dict[str, Any]:
     """Run the evaluation and return the JSON of ``r2r evaluate`` (see the module docstring)."""
     report = progress or (lambda f, m: None)
     t0 = time.perf_counter()
@@ -124,7 +127,7 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
     done = 0
     while done < n_healthy:
         m = min(batch_sessions, n_healthy - done)
-        plans = [random_profile(rng, session_s, int(rng.integers(0, 2**31 - 1))) for _ in range(m)]
+        plans = [random_profile(rng, session_s, int(rng.integers(0, 2**31 - 1)), tension_min_n) for _ in range(m)]
         res = _run_batch(plans, session_s, mismatch, choice)
         false_trips += int(np.sum(res["trip_tick"] >= 0))
         false_causes += [f"{c}@{t / 1000:.3f}s" for c, t in zip(res["cause"], res["trip_tick"], strict=True) if t >= 0]
@@ -135,7 +138,7 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
     for j, kind in enumerate(kinds):
         plans, specs = [], []
         for _ in range(trials):
-            plan = random_profile(rng, TRIAL_S, int(rng.integers(0, 2**31 - 1)))
+            plan = random_profile(rng, TRIAL_S, int(rng.integers(0, 2**31 - 1)), tension_min_n)
             at = float(np.round(rng.uniform(*FAULT_WINDOW_S), 3))
             plans += [plan, plan]
             specs.append(FaultSpec(FaultKind(kind), at))
@@ -147,7 +150,8 @@ def evaluate(*, healthy_hours: float = 0.5, trials: int = 20, seed: int = 0, mis
     return {"detector": detector, "rules": rules, "healthy_hours": healthy_hours, "false_trips": false_trips,
             "false_trip_causes": false_causes,
             "false_trip_rate_per_hour": false_trips / healthy_hours if healthy_hours > 0 else None,
-            "mismatch": mismatch, "seed": seed, "faults": faults_out, "wall_s": round(wall, 2)}
+            "mismatch": mismatch, "seed": seed, "tension_min_n": tension_min_n, "faults": faults_out,
+            "wall_s": round(wall, 2)}
 
 
 Trial = tuple[int, int, FaultSpec]

@@ -11,7 +11,8 @@ from typing import Any
 from fastapi import APIRouter, Request, status
 
 from backend.api import API_PREFIX
-from backend.deps import AuditDep, Engineer, LineDep, Operator, SessionDep, Viewer
+from backend.deps import AuditDep, Engineer, LineDep, Operator, SessionDep, SettingsDep, Viewer
+from backend.errors import FieldError
 from backend.schemas.line import (
     CommandAccepted,
     FaultRequest,
@@ -21,7 +22,15 @@ from backend.schemas.line import (
     StartAccepted,
     StartRequest,
 )
-from backend.services import recipes
+from backend.schemas.production import (
+    JogRequest,
+    RollChangeRequest,
+    RollOut,
+    StopRequest,
+    ThreadRequest,
+    WinderCommandAccepted,
+)
+from backend.services import production, recipes
 from backend.services.line import Setpoint
 from backend.services.line_values import LineValuesReader
 
@@ -67,11 +76,48 @@ def start(body: StartRequest, who: Operator, line: LineDep, session: SessionDep,
     return StartAccepted(run_id=run_id)
 
 
-@router.post("/stop", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT)
-def stop(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
-    audit.changed("line.stop", {"state": line.state().state})
-    line.stop()
+@router.post("/stop", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
+             summary="Controlled stop (optionally ending with tension held); on a held stop, release it")
+def stop(_: Operator, line: LineDep, audit: AuditDep, body: StopRequest | None = None) -> CommandAccepted:
+    hold = body.hold if body is not None else None
+    audit.changed("line.stop", {"state": line.state().state}, None if hold is None else {"hold": hold})
+    line.stop(hold)
     return _accepted(line)
+
+
+def _winder(line: LineDep, message: str) -> WinderCommandAccepted:
+    return WinderCommandAccepted(state=line.state().state, message=message)
+
+
+@router.post("/thread", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
+             summary="Thread a new yarn: crawl speed, low tension; repeat within the dead-man timeout to keep it")
+def thread(_: Operator, line: LineDep, audit: AuditDep, body: ThreadRequest | None = None) -> WinderCommandAccepted:
+    direction = body.direction if body is not None else "forward"
+    audit.changed("line.thread", {"state": line.state().state}, {"direction": direction})
+    return _winder(line, line.thread(direction))
+
+
+@router.post("/jog", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
+             summary="Jog at reduced speed and torque; repeat within the dead-man timeout to keep it moving")
+def jog(body: JogRequest, _: Operator, line: LineDep, audit: AuditDep, settings: SettingsDep) -> WinderCommandAccepted:
+    limit = settings.winder_machine().jog_speed_max_m_s
+    if body.speed_m_s > limit:
+        raise FieldError("speed_m_s", f"{body.speed_m_s} m/s is above the machine's jog limit {limit} m/s "
+                         "(jog_speed_max_m_s)", body.speed_m_s)
+    audit.changed("line.jog", {"state": line.state().state}, body.model_dump())
+    return _winder(line, line.jog(body.speed_m_s, body.direction))
+
+
+@router.post("/roll-change", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
+             summary="Record a doff or a new supply roll (idle only); the radius estimate restarts from it")
+def roll_change(body: RollChangeRequest, who: Operator, line: LineDep, session: SessionDep, audit: AuditDep,
+                settings: SettingsDep) -> RollOut:
+    old = production.current_roll(session, settings.line_id, body.roll)
+    audit.changed("line.roll_change", {"roll_id": old.id if old else None}, body.model_dump())
+    line.roll_change(body.roll, body.radius_m)
+    roll = production.roll_change(session, settings.line_id, body.roll, body.radius_m, who.name)
+    audit.new = {**(audit.new or {}), "roll_id": roll.id}
+    return RollOut.model_validate(roll)
 
 
 @router.post("/estop", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,

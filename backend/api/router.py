@@ -19,6 +19,7 @@ from backend.api import (
     machine,
     metrics,
     models,
+    production,
     recipes,
     runs,
     stream,
@@ -26,7 +27,7 @@ from backend.api import (
 )
 
 MODULES = (health, auth, users, api_keys, recipes, line, runs, history, alarms, audit, models, jobs, machine, metrics,
-           stream)
+           stream, production)
 
 
 def include_routers(app: FastAPI) -> None:

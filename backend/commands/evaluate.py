@@ -22,6 +22,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--detector", choices=["gpr", "pca", "threshold"], default="gpr")
     p.add_argument("--no-rules", action="store_true",
                    help="GPR residual tests alone, without the rule-based checks (to see what the models add)")
+    p.add_argument("--tension-min", type=float, default=0.1, metavar="N",
+                   help="lowest tension set point of the random profiles [N] (default the load cell's 0.1 N)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
@@ -33,6 +35,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--healthy-hours {args.healthy_hours}: must be within 0–100 h")
     if not 1 <= args.trials <= 1000:
         raise ConfigError(f"--trials {args.trials}: must be within 1–1000")
+    if not 0.1 <= args.tension_min <= 1.6:
+        raise ConfigError(f"--tension-min {args.tension_min}: must be within 0.1–1.6 N (load cell minimum to the "
+                          "envelope's top)")
     predictor, baseline = None, None
     if args.detector == "gpr":
         artifact = resolve_model(args.monitor_model, args.preset)
@@ -50,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
     res = evaluate(healthy_hours=args.healthy_hours, trials=args.trials, seed=args.seed, mismatch=args.mismatch,
                    detector=args.detector, predictor=predictor, baseline=baseline, progress=progress,
-                   rules=not args.no_rules)
+                   rules=not args.no_rules, tension_min_n=args.tension_min)
     if sys.stderr.isatty():
         sys.stderr.write("\n")
     res["preset"] = args.preset if args.detector == "gpr" else None

@@ -39,6 +39,7 @@ JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
 JOB_KINDS = ("train", "sysid", "compare")
 MODEL_STAGES = ("candidate", "active", "previous", "archived")
 MODEL_SOURCES = ("shipped", "trained", "uploaded")
+ROLL_POSITIONS = ("unwinder", "rewinder")
 
 
 def _in(column: str, values: tuple[str, ...]) -> str:
@@ -131,6 +132,29 @@ class Run(Base):
         Integer, doc="id of the monitor model (models.id) loaded for this run; no foreign key: SQLite cannot add "
         "one to an existing table without recreating it, which would cascade-delete the telemetry, and model "
         "rows are never deleted")
+    scrap: Mapped[bool] = mapped_column(Boolean, default=False, server_default="0",
+                                        doc="marked scrap by an operator (OEE quality)")
+
+
+class Roll(Base):
+    """A roll on the machine (a supply roll on the unwinder, a package on the rewinder), from its roll
+    change (``POST /line/roll-change``) to the next one: start and end radius, length and runs."""
+
+    __tablename__ = "rolls"
+    __table_args__ = (CheckConstraint(_in("position", ROLL_POSITIONS), name="position"),
+                      Index("ix_rolls_line_id_position_mounted_at", "line_id", "position", "mounted_at"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    line_id: Mapped[str] = mapped_column(String(64), default=DEFAULT_LINE_ID)
+    position: Mapped[str] = mapped_column(String(16))
+    radius_start_m: Mapped[float] = mapped_column(Float, doc="measured radius at the roll change [m]")
+    radius_end_m: Mapped[float | None] = mapped_column(Float, doc="radius estimate at the end of its last run [m]")
+    length_m: Mapped[float] = mapped_column(Float, default=0.0, doc="yarn wound onto / off it in its runs [m]")
+    mass_g: Mapped[float] = mapped_column(Float, default=0.0, doc="yarn mass of that length [g]")
+    runs: Mapped[int] = mapped_column(Integer, default=0)
+    mounted_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    removed_at: Mapped[dt.datetime | None]
+    mounted_by: Mapped[str | None] = mapped_column(String(80))
 
 
 class TelemetryBlock(Base):

@@ -92,11 +92,27 @@ class LineService(Protocol):
         """Start a run of ``recipe``; returns the new run id."""
         ...
 
-    def stop(self) -> None: ...
+    def stop(self, hold: bool | None = None) -> None:
+        """A controlled stop (``hold``: end with tension held, else the recipe's ``stop_mode``); on a
+        stop held at standstill, release it."""
+        ...
 
     def estop(self) -> None: ...
 
     def reset(self) -> None: ...
+
+    def thread(self, direction: Literal["forward", "reverse"] = "forward") -> str:
+        """Thread: crawl speed, low tension, held by repeats (dead-man); refused while a run is active
+        or a trip is latched. Returns the worker's message."""
+        ...
+
+    def jog(self, speed_m_s: float, direction: Literal["forward", "reverse"] = "forward") -> str:
+        """Jog at ``speed_m_s`` (reduced limits; held by repeats, dead-man), refused as thread is."""
+        ...
+
+    def roll_change(self, roll: Literal["unwinder", "rewinder"], radius_m: float) -> str:
+        """A doff or a new supply roll while idle; the radius estimate restarts from ``radius_m``."""
+        ...
 
     def set_setpoint(self, setpoint: Setpoint) -> None: ...
 
@@ -135,8 +151,17 @@ class NoWorkerLineService:
     def start(self, recipe: ResolvedRecipe, started_by: str) -> int:
         raise self._refuse(f"start of {recipe.name} v{recipe.version}")
 
-    def stop(self) -> None:
+    def stop(self, hold: bool | None = None) -> None:
         raise self._refuse("stop")
+
+    def thread(self, direction: Literal["forward", "reverse"] = "forward") -> str:
+        raise self._refuse("thread")
+
+    def jog(self, speed_m_s: float, direction: Literal["forward", "reverse"] = "forward") -> str:
+        raise self._refuse("jog")
+
+    def roll_change(self, roll: Literal["unwinder", "rewinder"], radius_m: float) -> str:
+        raise self._refuse("roll change")
 
     def estop(self) -> None:
         raise InterlockError(f"e-stop refused: {WORKER_NOT_RUNNING} (no drive is powered by this service)")

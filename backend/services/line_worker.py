@@ -1,6 +1,7 @@
 """The line, backed by the supervised control worker (``LineService`` of ``backend.services.line``).
 
-Commands become worker commands (``START``/``STOP``/``ESTOP``/``RESET``/``SETPOINT``/``INJECT_FAULT``)
+Commands become worker commands (``START``/``STOP``/``ESTOP``/``RESET``/``SETPOINT``/``INJECT_FAULT``, and
+the winder's ``THREAD``/``JOG``/``ROLL_CHANGE``: ``backend.services.line_winder``)
 and wait for the worker's acknowledgement; a refusal is an ``InterlockError`` (409) with the worker's
 reason and changes nothing — a refused start deletes the run row it had created and gives the recipe
 version back its previous ``used`` flag.
@@ -15,7 +16,8 @@ supervisor's dispatcher thread, never a request thread):
 * worker lost: the line is ``tripped`` (a supervisor-level latch), alarm ``worker_lost``, the run ends
   ``aborted``; its telemetry up to the death is kept (the recorder drains the dead worker's ring).
 
-Each ended run gets summary metrics computed from its recorded data (``history.summarize_run``).
+Each ended run gets summary metrics computed from its recorded data (``history.summarize_run``) and its
+``production`` block from the worker's counters (``backend.services.production``).
 Every line state change is published as a ``state`` event, every run start and end as a ``run``
 event (``backend.services.line_events``); alarms go through the alarm manager, which publishes them.
 ``reset`` clears a latched trip once every alarm raised for it is acknowledged: it sends ``RESET`` to
@@ -43,7 +45,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from backend.db.base import utcnow
 from backend.db.models import DEFAULT_LINE_ID, Alarm, RecipeVersion, Run
-from backend.services import history, runs
+from backend.services import history, production, runs
 from backend.services.alarming import AlarmManager
 from backend.services.alarming.catalog import trip_alarm_kind
 from backend.services.alarming.evidence import trip_evidence
@@ -58,6 +60,7 @@ from backend.services.line import (
 )
 from backend.services.line_events import run_event_data, state_cause, state_event_data
 from backend.services.line_models import ModelChoice, ensure_loaded, loaded_model_id
+from backend.services.line_winder import WinderLineCommands
 from backend.services.recorder import Recorder
 from backend.services.supervisor import StatusChanged, Supervisor, SupervisorEvent, WorkerLost, WorkerUnavailableError
 from control_core.errors import InterlockError
@@ -102,7 +105,7 @@ class LatchedTrip:
     worker_lost: bool = False
 
 
-class WorkerLineService:
+class WorkerLineService(WinderLineCommands):
     """``LineService`` on a :class:`Supervisor` and a :class:`Recorder` (see the module docstring)."""
 
     def __init__(self, sessions: sessionmaker[Session], supervisor: Supervisor, recorder: Recorder, *,
@@ -274,12 +277,6 @@ class WorkerLineService:
         with self._lock:
             self._reserved = None
 
-    def stop(self) -> None:
-        with self._lock:
-            self._require_worker_state("stop", (LineState.RUNNING,))
-            self._send("stop", CommandKind.STOP)
-            self._cause = "stop"
-
     def estop(self) -> None:
         """Always accepted: with no worker running no drive is powered, so the line is already stopped."""
         with self._lock:
@@ -445,6 +442,9 @@ class WorkerLineService:
                 summary["wall_duration_s"] = round((run.ended_at - run.started_at).total_seconds(), 3)
             run.summary = summary
             session.commit()
+            counters = self.recorder.winder.production(run_id, production.grams_per_m(run.recipe_snapshot))
+            if counters is not None:
+                production.record_run(session, run, counters)
         self._publish_run(run_id, "ended")
 
     def _publish_run(self, run_id: int, action: str) -> None:

@@ -41,6 +41,7 @@ from backend.db.models import DEFAULT_LINE_ID
 from backend.services.historian.blocks import BLOCK_RECORDS, DT_S, Block, make_blocks
 from backend.services.historian.builder import StreamTiers
 from backend.services.historian.store import HistorianWriter
+from backend.services.winder_watch import WinderWatch
 from control_core.errors import SharedMemoryError
 from control_core.runtime.shm import RingReader, SegmentNames
 from control_core.runtime.telemetry import FIELDS, LineState
@@ -168,6 +169,7 @@ class Recorder:
         self._last_flush: float | None = None
         self._last_lag_alarm = -LAG_ALARM_EVERY_S
         self._db_alarm_raised = False
+        self.winder = WinderWatch(self._alarm, self._clear_alarm)
 
     # --- public ---------------------------------------------------------------------------------
     def start(self) -> None:
@@ -290,6 +292,7 @@ class Recorder:
         return total
 
     def _take(self, records: np.ndarray) -> None:
+        self.winder.take(records)
         states = records["state"]
         prev = np.concatenate(([self._prev_state], states[:-1]))
         trips = np.flatnonzero((states == int(LineState.TRIPPED)) & (prev != int(LineState.TRIPPED)))
@@ -427,6 +430,14 @@ class Recorder:
             self._alarm("db_error", "Telemetry cannot be written to the database "
                         f"({self._last_error}); retrying, samples are kept in memory for up to 10 minutes",
                         "high", {"error": self._last_error, "db_errors": self._db_errors})
+
+    def _clear_alarm(self, kind: str) -> None:
+        if self.on_clear is None:
+            return
+        try:
+            self.on_clear(kind)
+        except Exception:
+            log.exception("recorder: could not clear alarm %s", kind)
 
     def _alarm(self, kind: str, message: str, priority: str, values: dict[str, Any]) -> None:
         if self.on_alarm is None:

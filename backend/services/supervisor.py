@@ -121,6 +121,8 @@ class WorkerConfig:
     max_misses: int | None = None
     """``--max-misses`` (consecutive deadline misses that trip); None: the worker's default (5), or
     :data:`SIM_MAX_MISSES` on the simulator."""
+    winder: str | None = None
+    """``--winder`` JSON: the winder machine settings (``control_core.machine.WinderMachine``)."""
 
     def misses(self) -> int | None:
         return self.max_misses if self.max_misses is not None else (SIM_MAX_MISSES if self.plant == "sim" else None)
@@ -346,6 +348,8 @@ class Supervisor:
             args += ["--model", cfg.model]
         if cfg.misses() is not None:
             args += ["--max-misses", str(cfg.misses())]
+        if cfg.winder:
+            args += ["--winder", cfg.winder]
         log_file = cfg.log_path.open("ab") if cfg.log_path is not None else subprocess.DEVNULL
         try:
             proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,

@@ -11,6 +11,16 @@ Rules beside the model, each with its own persistence (ticks):
 * **web break** — load cell below ``max(limits.web_break_tension_n, 0.35·T_ref)`` for
   ``web_break_delay_s`` while the set point is at least ``WEB_BREAK_MIN_REF_N`` = 0.3 N (≈ 5.5σ of
   the load-cell noise: two healthy readings in a row that far down have probability ≈ 5e-8);
+  below 0.3 N (down to the load cell's 0.1 N minimum) single readings cannot tell a break from noise,
+  so the evidence is accumulated: Page's CUSUM of the log-likelihood ratio of "broken" (reading ~
+  N(0, σ²)) against "healthy" (~ N(μ₀, σ²)), σ = ``LOADCELL_SIGMA_N``::
+
+      S[k] = max(0, S[k−1] + μ₀·(μ₀/2 − y[k])/σ²),   break when S ≥ WEB_BREAK_CUSUM_H
+
+  with ``μ₀ = T_ref`` once the set points have been steady for ``WEB_BREAK_STEADY_S`` and
+  ``μ₀ = 0.5·T_ref`` right after a change (a fast ramp down can undershoot for a moment); its healthy
+  run length is ≥ e^h ≈ 10¹⁰ ticks and its expected delay after a break ``h·2σ²/μ₀²`` ticks (steady:
+  ≈ 3 at 0.25 N, ≈ 14 at 0.1 N — the time the noisy load cell needs to show it; 4× that in a transient);
 * **encoder stopped** — the counts of a roll do not change for ``ENCODER_STOP_TICKS`` ticks while that
   roll was turning faster than ``ENCODER_MIN_SPEED_RAD_S`` (3+ counts a tick: a zero increment is
   impossible from a healthy encoder);
@@ -93,6 +103,11 @@ LOADCELL_SIGMA_N = 0.055
 """Healthy load-cell spread the low-tension break test assumes [N] (noise 0.05 N, vibration, hum)."""
 WEB_BREAK_CUSUM_H = 23.0
 """Decision threshold of the low-tension break CUSUM (log-likelihood units)."""
+WEB_BREAK_STEADY_S = 1.0
+"""Set points steady this long: the healthy tension is the set point (tracking within ±0.02 N)."""
+WEB_BREAK_TRANSIENT_SHARE = 0.5
+"""Within ``WEB_BREAK_STEADY_S`` of a set-point change the healthy hypothesis is this share of the set
+point: a fast ramp down to the machine minimum can undershoot to ≈ 40 % of it for a moment."""
 ENCODER_STOP_TICKS = 2
 ENCODER_MIN_SPEED_RAD_S = 2.0
 FROZEN_TICKS = 10
@@ -240,7 +255,8 @@ def detect(k: int, st: Record, cfg: Record, y_n: float, counts_u: float, counts_
         st.n_web = st.n_web + 1.0 if (y_n < level and t_ref >= WEB_BREAK_MIN_REF_N) else 0.0
         if t_ref < WEB_BREAK_MIN_REF_N:
             inv_var = 1.0 / (LOADCELL_SIGMA_N * LOADCELL_SIGMA_N)
-            st.web_cusum = pymax(0.0, st.web_cusum + t_ref * (0.5 * t_ref - y_n) * inv_var)
+            mu0 = t_ref if st.steady_s >= WEB_BREAK_STEADY_S else WEB_BREAK_TRANSIENT_SHARE * t_ref
+            st.web_cusum = pymax(0.0, st.web_cusum + mu0 * (0.5 * mu0 - y_n) * inv_var)
         else:
             st.web_cusum = 0.0
         first = _fire(first, Cause.WEB_BREAK, st.n_web >= cfg.web_ticks or st.web_cusum >= WEB_BREAK_CUSUM_H)

@@ -35,7 +35,8 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
-from control_core.errors import InterlockError, R2RError
+from control_core.errors import ConfigError, InterlockError, R2RError
+from control_core.machine import WinderMachine
 from control_core.monitor.predictor import StackedPredictor
 from control_core.runtime.pacing import DEFAULT_SPIN_S, RateKeeper, TimingStats, TimingSummary, Unpaced
 from control_core.runtime.plants import quanser_plant_factory, sim_plant_factory
@@ -68,6 +69,13 @@ def _spin_us(text: str) -> float:
     return value
 
 
+def _winder(text: str) -> WinderMachine:
+    try:
+        return WinderMachine.from_json(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(f"--winder: {exc}") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="r2r worker", description=__doc__.split("\n")[0])
     p.add_argument("--prefix", required=True, help="shared-memory name prefix")
@@ -85,6 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-fifo", action="store_true",
                    help="do not ask for SCHED_FIFO (by default taken when permitted; see runtime.realtime)")
     p.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU")
+    p.add_argument("--winder", type=_winder, default=WinderMachine(), metavar="JSON",
+                   help="winder machine settings (control_core.machine.WinderMachine fields; default its defaults)")
     return p
 
 
@@ -125,7 +135,7 @@ class Worker:
                              publish=self.ring.write,
                              settings=TickSettings(supervisor_timeout_s=args.supervisor_timeout,
                                                    max_consecutive_misses=args.max_misses,
-                                                   simulated=args.plant == "sim"))
+                                                   simulated=args.plant == "sim", winder=args.winder))
         self.stats = TimingStats()
         self._background = ThreadPoolExecutor(max_workers=1, thread_name_prefix="r2r-worker-prep",
                                               initializer=background_thread_setup)
@@ -167,7 +177,7 @@ class Worker:
                     self._begin(cmd, partial(self._prepare_model, path, model_id), self._finish_model)
                     continue
                 if cmd.kind is CommandKind.STOP:
-                    msg = t.stop()
+                    msg = t.stop(payload)
                 elif cmd.kind is CommandKind.ESTOP:
                     msg = t.estop()
                 elif cmd.kind is CommandKind.RESET:
@@ -176,6 +186,12 @@ class Worker:
                     msg = t.setpoint(payload)
                 elif cmd.kind is CommandKind.INJECT_FAULT:
                     msg = t.inject_fault(payload)
+                elif cmd.kind is CommandKind.THREAD:
+                    msg = t.thread(payload)
+                elif cmd.kind is CommandKind.JOG:
+                    msg = t.jog(payload)
+                elif cmd.kind is CommandKind.ROLL_CHANGE:
+                    msg = t.roll_change(payload)
                 else:
                     raise R2RError(f"unknown command {cmd.kind}")
                 self.commands.ack(cmd.command_id, True, msg)

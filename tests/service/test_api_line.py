@@ -111,8 +111,20 @@ class FakeLine:
         self.run_id = 42
         return 42
 
-    def stop(self) -> None:
-        self.calls.append(("stop", None))
+    def stop(self, hold: bool | None = None) -> None:
+        self.calls.append(("stop", hold))
+
+    def thread(self, direction: str = "forward") -> str:
+        self.calls.append(("thread", direction))
+        return "threading"
+
+    def jog(self, speed_m_s: float, direction: str = "forward") -> str:
+        self.calls.append(("jog", (speed_m_s, direction)))
+        return "jogging"
+
+    def roll_change(self, roll: str, radius_m: float) -> str:
+        self.calls.append(("roll_change", (roll, radius_m)))
+        return "roll changed"
 
     def estop(self) -> None:
         self.calls.append(("estop", None))

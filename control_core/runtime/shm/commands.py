@@ -37,9 +37,10 @@ class CommandKind(enum.IntEnum):
     START = 1
     """Start a run; payload: the recipe JSON."""
     STOP = 2
-    """Controlled stop; no payload."""
+    """Controlled stop; payload ``{"hold"?: bool}`` (or none); releases a stop held at standstill."""
     ESTOP = 3
-    """Emergency stop: latch a trip, zero torque now; no payload."""
+    """Emergency stop: category 0 latches a trip and zeroes torque now, category 1 (machine setting)
+    ramps to standstill first; no payload."""
     RESET = 4
     """Clear a latched trip (the line returns to IDLE); no payload."""
     SETPOINT = 5
@@ -48,6 +49,12 @@ class CommandKind(enum.IntEnum):
     """Load a monitor model; payload: its path (and id)."""
     INJECT_FAULT = 7
     """Simulator only: inject a fault; payload: the fault kind and parameters."""
+    THREAD = 8
+    """Thread at crawl speed and low tension (held by repeats; dead-man); payload ``{"direction"?}``."""
+    JOG = 9
+    """Jog (held by repeats; dead-man); payload ``{"speed_m_s", "direction"?}``."""
+    ROLL_CHANGE = 10
+    """A roll change while idle; payload ``{"roll": "unwinder"|"rewinder", "radius_m"}``."""
 
 
 @dataclass(frozen=True)

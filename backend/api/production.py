@@ -1,0 +1,58 @@
+"""``/api/v1/production`` (the production report of a window), ``/api/v1/rolls`` (roll records) and
+``POST /api/v1/runs/{id}/scrap`` (OEE quality) — ``backend.services.production``."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+
+from backend.api import API_PREFIX
+from backend.db.base import utcnow
+from backend.db.models import Roll, Run
+from backend.deps import AuditDep, Operator, SessionDep, SettingsDep, Viewer
+from backend.errors import FieldError, NotFoundError
+from backend.schemas.production import ProductionOut, RollOut, ScrapRequest
+from backend.services import production
+
+router = APIRouter(prefix=API_PREFIX, tags=["production"])
+
+
+def _utc(t: dt.datetime) -> dt.datetime:
+    """Naive UTC, as the database stores times."""
+    return t.astimezone(dt.UTC).replace(tzinfo=None) if t.tzinfo is not None else t
+
+
+@router.get("/production", summary="Length, mass, runs, trips by cause, running/idle/tripped time and OEE "
+                                    "of a window (a shift)")
+def get_production(_: Viewer, session: SessionDep, settings: SettingsDep,
+                   from_: Annotated[dt.datetime | None, Query(alias="from", description="window start (ISO 8601, "
+                                                              "UTC if no zone; default: 8 h before `to`)")] = None,
+                   to: Annotated[dt.datetime | None, Query(description="window end, excluded (default: now)")] = None,
+                   ) -> ProductionOut:
+    end = _utc(to) if to is not None else _utc(utcnow())
+    start = _utc(from_) if from_ is not None else end - dt.timedelta(hours=8)
+    if end <= start:
+        raise FieldError("to", f"{end.isoformat()} must be after from = {start.isoformat()}", str(to))
+    if (end - start) > dt.timedelta(days=366):
+        raise FieldError("from", "the window is longer than 366 days", str(from_))
+    return ProductionOut.model_validate(production.report(session, settings.line_id, start, end))
+
+
+@router.get("/rolls", summary="Roll records, newest first (start/end radius, length, mass, runs)")
+def list_rolls(_: Viewer, session: SessionDep, settings: SettingsDep,
+               limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[RollOut]:
+    rows = session.query(Roll).filter(Roll.line_id == settings.line_id).order_by(Roll.id.desc()).limit(limit)
+    return [RollOut.model_validate(r) for r in rows]
+
+
+@router.post("/runs/{run_id}/scrap", summary="Mark a run scrap (or not): the OEE quality factor")
+def mark_scrap(run_id: int, body: ScrapRequest, _: Operator, session: SessionDep, audit: AuditDep) -> dict[str, object]:
+    run = session.get(Run, run_id)
+    if run is None:
+        raise NotFoundError(f"no run with id {run_id}")
+    audit.changed("run.scrap", {"run_id": run_id, "scrap": run.scrap}, {"run_id": run_id, "scrap": body.scrap})
+    run.scrap = body.scrap
+    session.commit()
+    return {"run_id": run_id, "scrap": run.scrap}
