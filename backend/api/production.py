@@ -20,8 +20,8 @@ router = APIRouter(prefix=API_PREFIX, tags=["production"])
 
 
 def _utc(t: dt.datetime) -> dt.datetime:
-    """Naive UTC, as the database stores times."""
-    return t.astimezone(dt.UTC).replace(tzinfo=None) if t.tzinfo is not None else t
+    """Aware UTC (a time without a zone is UTC)."""
+    return t.replace(tzinfo=dt.UTC) if t.tzinfo is None else t.astimezone(dt.UTC)
 
 
 @router.get("/production", summary="Length, mass, runs, trips by cause, running/idle/tripped time and OEE "
@@ -31,7 +31,7 @@ def get_production(_: Viewer, session: SessionDep, settings: SettingsDep,
                                                               "UTC if no zone; default: 8 h before `to`)")] = None,
                    to: Annotated[dt.datetime | None, Query(description="window end, excluded (default: now)")] = None,
                    ) -> ProductionOut:
-    end = _utc(to) if to is not None else _utc(utcnow())
+    end = _utc(to) if to is not None else utcnow()
     start = _utc(from_) if from_ is not None else end - dt.timedelta(hours=8)
     if end <= start:
         raise FieldError("to", f"{end.isoformat()} must be after from = {start.isoformat()}", str(to))

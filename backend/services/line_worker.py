@@ -441,10 +441,10 @@ class WorkerLineService(WinderLineCommands):
             if run.ended_at is not None and run.started_at is not None:
                 summary["wall_duration_s"] = round((run.ended_at - run.started_at).total_seconds(), 3)
             run.summary = summary
-            session.commit()
             counters = self.recorder.winder.production(run_id, production.grams_per_m(run.recipe_snapshot))
             if counters is not None:
-                production.record_run(session, run, counters)
+                production.record_run(session, run, counters)  # summary.production and the rolls, one commit
+            session.commit()
         self._publish_run(run_id, "ended")
 
     def _publish_run(self, run_id: int, action: str) -> None:

@@ -141,5 +141,4 @@ def report(session: Session, line_id: str, t_from: dt.datetime, t_to: dt.datetim
             "mass_g": r(mass), "scrap_length_m": r(scrap_len), "planned_length_m": r(planned),
             "trips": {"total": sum(trips.values()), "by_cause": trips},
             "time_s": {"running": r(running_s), "tripped": r(tripped_s), "idle": r(idle_s), "window": r(window_s)},
-            "oee": {"availability": r(availability), "performance": r(performance), "quality": r(quality),
-                    "oee": r(oee)}}
+            "oee": {"availability": availability, "performance": performance, "quality": quality, "oee": oee}}

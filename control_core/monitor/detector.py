@@ -50,7 +50,9 @@ Rules beside the model, each with its own persistence (ticks):
   grows as soon as the position loop sees the first count of error — which is what bounds how fast
   any detector can see a power loss (the evidence tick).
 
-The first detector to fire latches the trip (first-out); on a tie the order of ``Cause`` decides.
+``DET_CONFIG.taut`` = 0 (thread and jog: a new or slack yarn) switches off the rules that assume a taut
+web — web break, load-cell drift, torque plausibility, and wrong way (taking up slack may turn a roll
+against the line direction); the encoder and frozen-load-cell rules stay. The first detector to fire latches the trip (first-out); on a tie the order of ``Cause`` decides.
 Isolation maps the cause — for a GPR channel, the signs of the three residuals — to a fault kind of
 DESIGN.md §3.1. The speed models of the ``paper`` preset take the measured tension as input, so a
 yarn break corrupts them too (PAPER-NOTES): a tension residual with the load cell near zero is a
@@ -179,8 +181,8 @@ previous inputs, the first-out latch (``tripped``, ``cause``, ``trip_tick``), th
 thresholds of the last tick and at the trip, and the torque-plausibility observer per axis."""
 
 DET_CONFIG = np.dtype(
-    [(n, _f8) for n in ("z", "consecutive", "web_n", "web_ticks", "gpr", "rules", "nominal", "dt", "lam", "kb",
-                        "material", "core4")]
+    [(n, _f8) for n in ("z", "consecutive", "web_n", "web_ticks", "gpr", "rules", "taut", "nominal", "dt", "lam",
+                        "kb", "material", "core4")]
     + [("floors", _f8, (3,)), ("j_core", _f8, (2,)), ("b", _f8, (2,)), ("coulomb", _f8, (2,))], align=True)
 """Settings: band ``z``, persistence ``N``, floors, web-break level and ticks, switches, ``dt``, the drive
 observer's window factor ``λ`` and baseline gain, and the nominal axes (unwinder, rewinder)."""
@@ -190,7 +192,7 @@ def init_detector(cfg: Record, st: Record, s: DetectorSettings, dt_s: float) -> 
     """Fill a ``DET_CONFIG`` and a fresh ``DET_STATE`` record."""
     cfg["z"], cfg["consecutive"], cfg["floors"] = s.z, s.consecutive, s.floors
     cfg["web_n"], cfg["web_ticks"] = s.web_break_tension_n, s.web_break_ticks
-    cfg["gpr"], cfg["rules"] = float(s.gpr_enabled), float(s.rules)
+    cfg["gpr"], cfg["rules"], cfg["taut"] = float(s.gpr_enabled), float(s.rules), 1.0
     cfg["dt"], cfg["lam"], cfg["kb"] = dt_s, float(np.exp(-dt_s / TORQUE_WINDOW_S)), dt_s / TORQUE_BASELINE_S
     n = s.nominal
     cfg["nominal"] = 0.0 if n is None else 1.0
@@ -259,7 +261,8 @@ def detect(k: int, st: Record, cfg: Record, y_n: float, counts_u: float, counts_
             st.web_cusum = pymax(0.0, st.web_cusum + mu0 * (0.5 * mu0 - y_n) * inv_var)
         else:
             st.web_cusum = 0.0
-        first = _fire(first, Cause.WEB_BREAK, st.n_web >= cfg.web_ticks or st.web_cusum >= WEB_BREAK_CUSUM_H)
+        taut = cfg.taut > 0.5  # the web is taut (a run); 0 in thread/jog: a new or slack yarn
+        first = _fire(first, Cause.WEB_BREAK, taut and (st.n_web >= cfg.web_ticks or st.web_cusum >= WEB_BREAK_CUSUM_H))
         if counts_u == st.prev_counts_u and (st.n_enc_u > 0 or abs(omega_u) > ENCODER_MIN_SPEED_RAD_S):
             st.n_enc_u += 1.0
         else:
@@ -277,16 +280,16 @@ def detect(k: int, st: Record, cfg: Record, y_n: float, counts_u: float, counts_
         same = t_ref == st.prev_ref_t and v_ref == st.prev_ref_v
         st.steady_s = st.steady_s + cfg.dt if same else 0.0
         st.prev_ref_t, st.prev_ref_v = t_ref, v_ref
-        if has_rate:
+        if has_rate and taut:
             first = _fire(first, Cause.LOADCELL_DRIFT, _drift(st, cfg, rate_est_n_s, transport_a * t_ref))
         w_min = WRONG_WAY_MIN_RAD_S
         wrong_u = omega_u * omega_ref_u < 0 and abs(omega_u) > w_min and abs(omega_ref_u) > w_min
         wrong_r = omega_r * omega_ref_r < 0 and abs(omega_r) > w_min and abs(omega_ref_r) > w_min
         st.n_wrong_u = st.n_wrong_u + 1.0 if wrong_u else 0.0
         st.n_wrong_r = st.n_wrong_r + 1.0 if wrong_r else 0.0
-        first = _fire(first, Cause.WRONG_WAY_U, st.n_wrong_u >= WRONG_WAY_TICKS)
-        first = _fire(first, Cause.WRONG_WAY_R, st.n_wrong_r >= WRONG_WAY_TICKS)
-        if cfg.nominal > 0.5:
+        first = _fire(first, Cause.WRONG_WAY_U, taut and st.n_wrong_u >= WRONG_WAY_TICKS)
+        first = _fire(first, Cause.WRONG_WAY_R, taut and st.n_wrong_r >= WRONG_WAY_TICKS)
+        if cfg.nominal > 0.5 and taut:
             first = _torque_rule(st, cfg, omega_u, omega_r, tau_u, tau_r, r_u, r_r, t_hat, first)
     if st.tripped != 0.0 or first == 0 or k * cfg.dt < ARM_AFTER_S:
         return st.tripped

@@ -16,8 +16,8 @@ Per tick ``k`` (DESIGN.md §1)::
 
 The line's *mode* (``line.mode``): 0 a run, 1 thread, 2 jog (docs/WINDER.md). Thread and jog are the
 RUNNING/STOPPING states with run id 0, no profile, the operator-override program, the reduced torque
-limit and the GPR models off (the rules stay); their dead-man stops them when the command is not
-repeated. Leaving the mode (IDLE) restores the run's torque limit and models.
+limit, the GPR models and the taut-web rules off (web break, drift, torque plausibility, wrong way:
+threading starts from a slack or new yarn; the encoder and frozen-load-cell rules stay); their dead-man stops them when the command is not repeated. Leaving the mode (IDLE) restores the run's torque limit and models.
 
 The line state machine's *tick-driven* transitions (a trip, the end of the profile, the end of a
 stop) are here so that one session and a batch of them take them identically; the *command-driven*
@@ -59,12 +59,14 @@ LINE = np.dtype(
                              "simulated", "has_profile", "mode", "deadman_tick", "estop_ramp", "mismatch",
                              "gpr_saved")]
     + [(n, np.float64) for n in ("dt", "duration_s", "post_trip_ticks", "trip_y", "trip_t_ref", "last_t",
-                                 "last_v", "last_a", "mismatch_frac", "full_torque")], align=True)
+                                 "last_v", "last_a", "mismatch_frac", "full_torque", "corr_saved",
+                                 "dob_saved")], align=True)
 """The line: state code, tick counter, run id and start tick, the latched trip (first-out code,
 tick, load cell and set point then), how the last run ended, whether the plant is simulated (the
 kernel steps it) and the profile's duration [s]; the set points of the last tick; the mode (run,
 thread, jog), the jog's dead-man tick, a category-1 e-stop ramping, the radius-mismatch latch and its
-threshold (fraction), the run's torque limit and GPR switch saved while jogging."""
+threshold (fraction), the run's torque limit, tension-correction limit and GPR switch saved while
+jogging."""
 
 SESSION = np.dtype([("line", LINE), ("sp", SETPOINTS), ("ccfg", CTL_CONFIG), ("ctl", CTL_STATE),
                     ("dcfg", DET_CONFIG), ("det", DET_STATE), ("mon", MONITOR)], align=True)
@@ -80,9 +82,12 @@ def begin_stop(line: Record, sp: Record, t0_s: float, end_code: int) -> None:
 
 @kernel
 def end_mode(line: Record, ccfg: Record, dcfg: Record) -> None:
-    """Leave thread/jog: the run's torque limit and GPR switch back, mode 0."""
+    """Leave thread/jog: the run's torque and correction limits, GPR and taut-web switches back, mode 0."""
     ccfg.torque_lim = line.full_torque
+    ccfg.corr_lim = line.corr_saved
+    ccfg.omega_dob = line.dob_saved
     dcfg.gpr = line.gpr_saved
+    dcfg.taut = 1.0
     line.mode = MODE_RUN
 
 

@@ -36,6 +36,10 @@ ROLLS = ("unwinder", "rewinder")
 DIRECTIONS = {"forward": 1.0, "reverse": -1.0}
 JOG_TENSION_RAMP_S = 0.5
 """Shortest ramp of thread/jog from the web's tension at rest to the mode's tension [s]."""
+JOG_CORRECTION_LIMIT_RAD_S = 2.0
+"""Limit of the tension loop's rewinder speed correction in thread/jog [rad/s] (40 in a run): from a
+slack yarn the loop would wind the correction up and snap the yarn taut; at 2 rad/s the slack is
+taken up at ≤ 2·R_r m/s (6 cm/s at R = 0.03 m) and the tension builds without overshoot."""
 
 
 def _direction(payload: dict[str, Any]) -> float:
@@ -125,8 +129,11 @@ class WinderCommands:
         t_from = min(max(float(self.S["ctl"]["tension_est"][0]), 0.0), tension_n)  # from the web's tension now
         self._override(0.0, t_from, tension_n, 0.0, v, max(abs(v) / w.jog_accel_m_s2, JOG_TENSION_RAMP_S))
         line["gpr_saved"] = int(self.S["dcfg"]["gpr"][0] > 0.5)
-        self.S["dcfg"]["gpr"][0] = 0.0
+        self.S["dcfg"]["gpr"][0] = self.S["dcfg"]["taut"][0] = 0.0  # new or slack yarn: no break test
         self.S["ccfg"]["torque_lim"][0] = w.jog_torque_limit_n_m
+        line["corr_saved"], line["dob_saved"] = self.S["ccfg"]["corr_lim"][0], self.S["ccfg"]["omega_dob"][0]
+        self.S["ccfg"]["corr_lim"][0] = JOG_CORRECTION_LIMIT_RAD_S  # slack is taken up slowly, not snapped
+        self.S["ccfg"]["omega_dob"][0] = 0.0  # no disturbance observer: slack is not a disturbance to cancel
         line["mode"], line["deadman_tick"], line["state"] = mode, deadline, K.RUNNING
         self._set_state(K.RUNNING)
 
