@@ -52,7 +52,9 @@ Rules beside the model, each with its own persistence (ticks):
 
 ``DET_CONFIG.taut`` = 0 (thread and jog: a new or slack yarn) switches off the rules that assume a taut
 web — web break, load-cell drift, torque plausibility, and wrong way (taking up slack may turn a roll
-against the line direction); the encoder and frozen-load-cell rules stay. The first detector to fire latches the trip (first-out); on a tie the order of ``Cause`` decides.
+against the line direction); the encoder and frozen-load-cell rules stay.
+
+The first detector to fire latches the trip (first-out); on a tie the order of ``Cause`` decides.
 Isolation maps the cause — for a GPR channel, the signs of the three residuals — to a fault kind of
 DESIGN.md §3.1. The speed models of the ``paper`` preset take the measured tension as input, so a
 yarn break corrupts them too (PAPER-NOTES): a tension residual with the load cell near zero is a

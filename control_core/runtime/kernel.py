@@ -16,8 +16,10 @@ Per tick ``k`` (DESIGN.md §1)::
 
 The line's *mode* (``line.mode``): 0 a run, 1 thread, 2 jog (docs/WINDER.md). Thread and jog are the
 RUNNING/STOPPING states with run id 0, no profile, the operator-override program, the reduced torque
-limit, the GPR models and the taut-web rules off (web break, drift, torque plausibility, wrong way:
-threading starts from a slack or new yarn; the encoder and frozen-load-cell rules stay); their dead-man stops them when the command is not repeated. Leaving the mode (IDLE) restores the run's torque limit and models.
+limit, a 2 rad/s tension-correction limit, no disturbance observer, the GPR models and the taut-web
+rules off (web break, drift, torque plausibility, wrong way: threading starts from a slack or new
+yarn; the encoder and frozen-load-cell rules stay); the dead-man stops them when the command is not
+repeated. Leaving the mode (IDLE, :func:`end_mode`) restores the run's settings.
 
 The line state machine's *tick-driven* transitions (a trip, the end of the profile, the end of a
 stop) are here so that one session and a batch of them take them identically; the *command-driven*
