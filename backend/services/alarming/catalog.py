@@ -70,6 +70,10 @@ def _kinds() -> dict[str, AlarmKind]:
     add("rewinder_near_full", "medium", "process",
         "the rewinder will reach the maximum roll radius soon at the current speed")
 
+    add("radius_mismatch", "medium", "process",
+        "the rewinder's wound-length and speed-ratio radius estimates disagree past radius_mismatch_pct "
+        "(a slipping roll or a wrong initial radius; docs/WINDER.md)")
+
     add("recorder_lag", "medium", "system", "telemetry samples were lost to a ring overrun")
     add("recorder_backlog", "medium", "system", "the recorder is seconds behind the worker's ring")
     add("db_error", "high", "system", "telemetry cannot be written to the database")
