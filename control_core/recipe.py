@@ -312,7 +312,10 @@ def _taper_outside_limits(r: Recipe, i: int, s: Segment, rr_from: float, rr_to: 
     """The first rewinder diameter of segment ``i`` (radius ``rr_from`` → ``rr_to``) where the tapered
     tension leaves the load cell's range or ``limits.tension_high_n`` — an error naming it, or None.
 
-    The linear and hyperbolic curves are monotone in R, so the ends decide; a table adds its points."""
+    The linear and hyperbolic curves are monotone in R, so the ends decide; a table adds its points. A
+    segment without a taper (``linear`` at 0 %) is not checked here: its set point is the field's."""
+    if s.rewind_taper_curve != "table" and s.rewind_taper_pct == 0.0:
+        return None
     core = r.rolls.core_radius_m
     lo_n, hi_n = P.LOADCELL_MIN_N, min(P.LOADCELL_MAX_N, r.limits.tension_high_n)
     lo_r, hi_r = min(rr_from, rr_to), max(rr_from, rr_to)

@@ -24,6 +24,10 @@ Commands by state (✓ accepted, ✗ ``InterlockError``)::
     STOPPING       ✗     ✗     ✓      ✗       ✗          ✓             ✗
     TRIPPED        ✗     ✗     ✓ (no-op)  ✓    ✗          ✓             ✗
 
+The winder's commands (thread, jog, roll change, the held stop's release, the category-1 e-stop) and
+the live set-point change are :class:`~control_core.runtime.winder.WinderCommands`' (its docstring has
+their table; docs/WINDER.md).
+
 The slow part of a start or a model load (recipe check, plant, controller design, the session
 record) is :meth:`LineTick.prepare_start` / :meth:`LineTick.prepare_idle`, which touch nothing of the
 running line and may run on another thread; :meth:`LineTick.install` swaps the result in between

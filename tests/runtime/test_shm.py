@@ -592,9 +592,10 @@ def test_commands_round_trip_with_a_worker_process(names: SegmentNames) -> None:
 
 
 def test_telemetry_fields_are_the_float_columns() -> None:
-    assert TELEMETRY_DTYPE.itemsize == 200
+    assert TELEMETRY_DTYPE.itemsize == 224  # 200 + the winder's fields, appended after run_id
+    assert TELEMETRY_DTYPE.names[-4:] == ("run_id", "radius_r_ratio_m", "wound_length_m", "winder_flags")
     assert FIELDS[-2:] == ("compute_us", "lateness_us")
     assert all(TELEMETRY_DTYPE[name].kind == "f" for name in FIELDS)
     assert {n for n in TELEMETRY_DTYPE.names or () if TELEMETRY_DTYPE[n].kind != "f"} == {
-        "tick", "state", "fault_bits", "run_id"
+        "tick", "state", "fault_bits", "run_id", "winder_flags"
     }  # fmt: skip

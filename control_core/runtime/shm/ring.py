@@ -73,7 +73,7 @@ class TelemetryRing(_RingBase):
     """The writer end of the telemetry ring; it creates (and on close unlinks) the segment.
 
     Memory layout: the 64-byte header (magic, version, capacity, slot size, dtype fingerprint,
-    write index, writer pid), then ``capacity`` slots of :data:`SLOT_DTYPE` (200 bytes): a uint64
+    write index, writer pid), then ``capacity`` slots of :data:`SLOT_DTYPE` (232 bytes): a uint64
     sequence word followed by one :data:`TELEMETRY_DTYPE` record.
 
     Seqlock protocol for record ``n`` (global index; slot ``n % capacity``), in this order:
