@@ -96,6 +96,10 @@ class LineValuesOut(Public):
     radius_r_m: float | None = Field(description="rewinder roll radius (estimate) [m]")
     tau_u_n_m: float | None = Field(description="unwinder torque command [N·m]")
     tau_r_n_m: float | None = Field(description="rewinder torque command [N·m]")
+    radius_r_ratio_m: float | None = Field(None, description="rewinder radius from the speed ratio, the cross-check "
+                                           "of radius_r_m [m] (docs/WINDER.md)")
+    wound_length_m: float | None = Field(None, description="length wound onto the rewinder since the run's start "
+                                         "or the roll change [m]")
     tick: int | None = Field(description="the worker's tick of these values")
     t_s: float | None = Field(description="the worker's clock at that tick [s since the worker started]")
     fault_bits: int | None = Field(description="the fault monitor's bit set at that tick")

@@ -31,7 +31,7 @@ STALE_AFTER_S: Final = 0.5
 VALUE_FIELDS: Final[tuple[str, ...]] = (
     "tension_est_n", "tension_meas_n", "tension_ref_n", "line_speed_ref_m_s",
     "omega_u_rad_s", "omega_r_rad_s", "omega_u_ref_rad_s", "omega_r_ref_rad_s",
-    "radius_u_m", "radius_r_m", "tau_u_n_m", "tau_r_n_m")
+    "radius_u_m", "radius_r_m", "tau_u_n_m", "tau_r_n_m", "radius_r_ratio_m", "wound_length_m")
 """The telemetry columns a snapshot carries (names and units as in the telemetry record)."""
 
 HubFn = Callable[[], StreamHub | None]
