@@ -289,6 +289,9 @@ class Worker:
         self._background.shutdown(wait=True, cancel_futures=True)
         try:
             self.tick.plant.zero_outputs()
+            # the fault-injection verifier (tests/reliability) reads this line: when, and in which state
+            print(f"r2r worker: drives at zero torque at {time.time():.3f} (tick {self.tick.tick}, line "
+                  f"{self.tick.state.name}), exiting", file=sys.stderr, flush=True)
             self.tick.plant.close()
         finally:
             self.status.update(state=LineState.IDLE if self.tick.state is not LineState.TRIPPED else LineState.TRIPPED)
