@@ -100,6 +100,15 @@ def startup(ctx: AppContext) -> None:
         log.warning("jobs left running by an earlier stop, now failed: %s", failed_jobs)
 
 
+ERROR = "ErrorDetail"
+ERROR_SCHEMA: dict[str, Any] = {
+    "title": ERROR, "type": "object", "required": ["detail"],
+    "properties": {"detail": {"title": "Detail", "type": "string", "description": "what was wrong, in words"}}}
+AUTH_RESPONSES = {"401": "no valid credential (bearer token, X-API-Key or session cookie)",
+                  "403": "the caller's role is too low, or a cookie session's CSRF check failed"}
+"""Declared on every operation that needs credentials: the service answers them before any handler."""
+
+
 class R2RApp(FastAPI):
     """FastAPI whose OpenAPI document states each operation's minimum role (``x-min-role``)."""
 
@@ -121,6 +130,12 @@ class R2RApp(FastAPI):
                     op["x-min-role"] = str(access)
                     who = "no authentication" if access == "public" else f"role `{access}` or higher"
                     op["description"] = f"{op.get('description', '')}\n\nRequires {who}.".strip()
+                    if access != "public":
+                        for code, text in AUTH_RESPONSES.items():
+                            op.setdefault("responses", {}).setdefault(code, {
+                                "description": text,
+                                "content": {"application/json": {"schema": {"$ref": f"#/components/schemas/{ERROR}"}}}})
+            schema.setdefault("components", {}).setdefault("schemas", {})[ERROR] = ERROR_SCHEMA
             self.openapi_schema = schema
         return self.openapi_schema
 

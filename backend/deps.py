@@ -17,7 +17,7 @@ from collections.abc import Iterator
 from functools import cache
 from typing import Annotated, Literal
 
-from fastapi import Depends, HTTPException, Request, status
+from fastapi import Depends, HTTPException, Path, Query, Request, status
 from fastapi.dependencies.models import Dependant
 from fastapi.routing import APIRoute
 from fastapi.security import APIKeyCookie, APIKeyHeader, OAuth2PasswordBearer
@@ -25,6 +25,7 @@ from sqlalchemy.orm import Session
 
 from backend.context import AppContext
 from backend.roles import Role
+from backend.schemas.common import INT64_MAX
 from backend.services.audit import AuditContext
 from backend.services.auth import Authenticator, Principal
 from backend.services.line import LineService
@@ -75,6 +76,12 @@ def get_audit(request: Request) -> AuditContext:
         audit = request.scope[AUDIT_SCOPE_KEY] = AuditContext()
     return audit
 
+
+RowId = Annotated[int, Path(ge=1, le=INT64_MAX, description="a stored row's id (1 … 2⁶³−1)")]
+"""Every integer id in a path: a value the database cannot hold is a 422 naming the limit, never a 500
+(schemathesis sent ``/runs/9223372036854775808/telemetry``; SQLite raised OverflowError)."""
+Offset = Annotated[int, Query(ge=0, le=INT64_MAX, description="rows to skip (0 … 2⁶³−1)")]
+RowVersion = Annotated[int, Path(ge=1, le=INT64_MAX, description="a recipe version number (1 … 2⁶³−1)")]
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[Session, Depends(get_db)]

@@ -15,7 +15,7 @@ from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
 
 from backend.api import API_PREFIX
-from backend.deps import AuditDep, Ctx, Engineer, Operator, SessionDep, Viewer
+from backend.deps import AuditDep, Ctx, Engineer, Offset, Operator, SessionDep, Viewer
 from backend.schemas.alarms import AckRequest, AlarmKpi, AlarmPublic, ShelveRequest, SuppressRequest
 from backend.services.alarming import LimitError, kpi, records
 from backend.services.alarming.catalog import KINDS, Priority
@@ -69,7 +69,7 @@ def list_alarms(_: Viewer, session: SessionDep, response: Response, state: State
                 from_: Annotated[dt.datetime | None, Query(alias="from", description="raised at or after")] = None,
                 to: Annotated[dt.datetime | None, Query(description="raised before")] = None,
                 limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                offset: Annotated[int, Query(ge=0)] = 0) -> list[AlarmPublic]:
+                offset: Offset = 0) -> list[AlarmPublic]:
     if kind is not None and kind not in KINDS:
         raise _invalid("kind", f"unknown alarm kind; the kinds are {', '.join(sorted(KINDS))}", kind,
                        {"expected": sorted(KINDS)})

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, status
 
 from backend.api import API_PREFIX
-from backend.deps import Admin, AuditDep, SessionDep
+from backend.deps import Admin, AuditDep, RowId, SessionDep
 from backend.roles import Role
 from backend.schemas.api_keys import ApiKeyCreate, ApiKeyCreated, ApiKeyPublic
 from backend.services import api_keys
@@ -27,8 +27,9 @@ def create_key(body: ApiKeyCreate, admin: Admin, session: SessionDep, audit: Aud
     return ApiKeyCreated.model_validate({**ApiKeyPublic.model_validate(row).model_dump(), "key": secret})
 
 
-@router.delete("/{key_id}", summary="Revoke a key (kept, marked revoked, for the audit trail)")
-def revoke_key(key_id: int, _: Admin, session: SessionDep, audit: AuditDep) -> ApiKeyPublic:
+@router.delete("/{key_id}", responses={404: {"description": "no such key"}, 409: {"description": "already revoked"}},
+                summary="Revoke a key (kept, marked revoked, for the audit trail)")
+def revoke_key(key_id: RowId, _: Admin, session: SessionDep, audit: AuditDep) -> ApiKeyPublic:
     row = api_keys.revoke_key(session, key_id)
     audit.changed("api_key.revoke", {"id": row.id, "revoked": False}, {"id": row.id, "revoked": True})
     return ApiKeyPublic.model_validate(row)

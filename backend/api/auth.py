@@ -25,6 +25,9 @@ from backend.schemas.auth import Me, SessionInfo, Token
 
 router = APIRouter(prefix=f"{API_PREFIX}/auth", tags=["auth"])
 LoginForm = Annotated[OAuth2PasswordRequestForm, Depends()]
+LOGIN_RESPONSES: dict[int | str, dict[str, object]] = {
+    401: {"description": "incorrect username or password (or the user is disabled)"},
+    429: {"description": "too many failed logins for this user, or from this address: wait Retry-After seconds"}}
 
 
 def _client(request: Request) -> str:
@@ -52,13 +55,15 @@ def _login(request: Request, form: OAuth2PasswordRequestForm, ctx: Ctx, session:
     return user
 
 
-@router.post("/token", dependencies=[PUBLIC], summary="Password → bearer token (OAuth2 password flow)")
+@router.post("/token", dependencies=[PUBLIC], responses=LOGIN_RESPONSES,
+             summary="Password → bearer token (OAuth2 password flow)")
 def token(request: Request, form: LoginForm, ctx: Ctx, session: SessionDep, audit: AuditDep) -> Token:
     user = _login(request, form, ctx, session, audit)
     return Token(access_token=ctx.auth.access_token(user), expires_in_s=ctx.settings.token_ttl_s)
 
 
-@router.post("/login", dependencies=[PUBLIC], summary="Password → browser session cookie + CSRF token")
+@router.post("/login", dependencies=[PUBLIC], responses=LOGIN_RESPONSES,
+             summary="Password → browser session cookie + CSRF token")
 def login(request: Request, response: Response, form: LoginForm, ctx: Ctx, session: SessionDep,
           audit: AuditDep) -> SessionInfo:
     user = _login(request, form, ctx, session, audit)

@@ -18,8 +18,10 @@ from typing import Any
 
 from fastapi import FastAPI, Request, status
 from fastapi.encoders import jsonable_encoder
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.db.models import ImmutableRowError
 from backend.errors import ConflictError, FieldError, NotFoundError
@@ -68,6 +70,21 @@ async def _field(request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": [item]}, status.HTTP_422_UNPROCESSABLE_CONTENT)
 
 
+BODY_PARSE_ERROR = "There was an error parsing the body"
+"""FastAPI's 400 for a body it cannot decode at all (not UTF-8, or a form it cannot parse)."""
+
+
+async def _http(request: Request, exc: Exception) -> Any:
+    """FastAPI's own handler, except that an undecodable body is invalid input like any other: 422
+    naming the body (found by schemathesis: bytes that are not UTF-8 under ``application/json``)."""
+    if isinstance(exc, StarletteHTTPException) and exc.status_code == 400 and exc.detail == BODY_PARSE_ERROR:
+        item = field_error(("body",), "the request body could not be decoded: send UTF-8 JSON (or the form "
+                           "the operation documents)", "body_undecodable")
+        return JSONResponse({"detail": [item]}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+    assert isinstance(exc, StarletteHTTPException)
+    return await http_exception_handler(request, exc)
+
+
 Handler = Callable[[Request, Exception], Awaitable[JSONResponse]]
 
 
@@ -85,6 +102,7 @@ async def _internal(request: Request, exc: Exception) -> JSONResponse:
 
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation)
+    app.add_exception_handler(StarletteHTTPException, _http)
     app.add_exception_handler(FieldError, _field)
     app.add_exception_handler(NotFoundError, _plain(status.HTTP_404_NOT_FOUND))
     app.add_exception_handler(ConflictError, _plain(status.HTTP_409_CONFLICT))

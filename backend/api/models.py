@@ -21,7 +21,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from backend.api import API_PREFIX
 from backend.db.models import Model
-from backend.deps import AuditDep, Ctx, Engineer, LineDep, SessionDep, Viewer
+from backend.deps import AuditDep, Ctx, Engineer, LineDep, Offset, RowId, SessionDep, Viewer
 from backend.errors import ConflictError, FieldError
 from backend.schemas.catalog import Activated, Comparison, ModelPublic, ModelStage, ModelSummary
 from backend.services import model_files, models
@@ -36,20 +36,20 @@ MAX_UPLOAD_BYTES: Final = 64 * 1024 * 1024
 @router.get("", summary="Model versions, newest first (total count in X-Total-Count)")
 def list_models(_: Viewer, session: SessionDep, response: Response, stage: ModelStage | None = None,
                 limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                offset: Annotated[int, Query(ge=0)] = 0) -> list[ModelSummary]:
+                offset: Offset = 0) -> list[ModelSummary]:
     rows, total = models.list_models(session, stage=stage, limit=limit, offset=offset)
     response.headers["X-Total-Count"] = str(total)
     return [ModelSummary.model_validate(m) for m in rows]
 
 
 @router.get("/{model_id}", responses=NOT_FOUND)
-def get_model(model_id: int, _: Viewer, session: SessionDep) -> ModelPublic:
+def get_model(model_id: RowId, _: Viewer, session: SessionDep) -> ModelPublic:
     return ModelPublic.model_validate(models.get_model(session, model_id))
 
 
 @router.post("/{model_id}/activate", summary="Make this the active monitor model (line idle only)",
              responses={**NOT_FOUND, 409: {"description": "the line is not idle, or the model's file is unusable"}})
-def activate(model_id: int, _: Engineer, ctx: Ctx, session: SessionDep, line: LineDep,
+def activate(model_id: RowId, _: Engineer, ctx: Ctx, session: SessionDep, line: LineDep,
              audit: AuditDep) -> Activated:
     model = models.get_model(session, model_id)
     before = models.active_model(session)
@@ -71,7 +71,7 @@ def activate(model_id: int, _: Engineer, ctx: Ctx, session: SessionDep, line: Li
 @router.get("/{model_id}/compare/{other_id}", summary="Champion/challenger on the same held-out data",
             responses={**NOT_FOUND, 409: {"description": "the two were never measured on the same data (start a "
                                                          "compare job)"}})
-def compare(model_id: int, other_id: int, _: Viewer, session: SessionDep) -> Comparison:
+def compare(model_id: RowId, other_id: RowId, _: Viewer, session: SessionDep) -> Comparison:
     model, other = models.get_model(session, model_id), models.get_model(session, other_id)
     return Comparison.model_validate(models.comparison(session, model, other))
 

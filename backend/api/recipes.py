@@ -9,7 +9,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Response, status
 
 from backend.api import API_PREFIX
-from backend.deps import AuditDep, Engineer, SessionDep, Viewer
+from backend.deps import AuditDep, Engineer, RowVersion, SessionDep, Viewer
 from backend.schemas.recipes import RecipeIn, RecipePublic, VersionSummary
 from backend.services import recipes
 
@@ -49,11 +49,11 @@ def update_recipe(name: str, body: RecipeIn, who: Engineer, session: SessionDep,
     return RecipePublic.of(stored)
 
 
-@router.get("/{name}/versions")
+@router.get("/{name}/versions", responses={404: {"description": "no such recipe"}})
 def list_versions(name: str, _: Viewer, session: SessionDep) -> list[VersionSummary]:
     return [VersionSummary.model_validate(v) for v in recipes.list_versions(session, name)]
 
 
-@router.get("/{name}/versions/{version}")
-def get_version(name: str, version: int, _: Viewer, session: SessionDep) -> RecipePublic:
+@router.get("/{name}/versions/{version}", responses={404: {"description": "no such recipe or version"}})
+def get_version(name: str, version: RowVersion, _: Viewer, session: SessionDep) -> RecipePublic:
     return RecipePublic.of(recipes.get_version(session, name, version))

@@ -5,11 +5,14 @@ from __future__ import annotations
 from fastapi import APIRouter, Response, status
 
 from backend.api import API_PREFIX
-from backend.deps import Admin, AuditDep, Ctx, SessionDep
+from backend.deps import Admin, AuditDep, Ctx, RowId, SessionDep
 from backend.schemas.users import UserCreate, UserPublic, UserUpdate
 from backend.services import users
 
 router = APIRouter(prefix=f"{API_PREFIX}/users", tags=["users"])
+LAST_ADMIN: dict[int | str, dict[str, object]] = {
+    404: {"description": "no such user"},
+    409: {"description": "it would leave no active admin"}}
 
 
 @router.get("")
@@ -17,20 +20,20 @@ def list_users(_: Admin, session: SessionDep) -> list[UserPublic]:
     return [UserPublic.model_validate(u) for u in users.list_users(session)]
 
 
-@router.post("", status_code=status.HTTP_201_CREATED)
+@router.post("", status_code=status.HTTP_201_CREATED, responses={409: {"description": "that username is taken"}})
 def create_user(body: UserCreate, _: Admin, ctx: Ctx, session: SessionDep, audit: AuditDep) -> UserPublic:
     user = users.create_user(session, ctx.passwords, body.username, body.password, body.role)
     audit.changed("user.create", None, {"id": user.id, "username": user.username, "role": user.role})
     return UserPublic.model_validate(user)
 
 
-@router.get("/{user_id}")
-def get_user(user_id: int, _: Admin, session: SessionDep) -> UserPublic:
+@router.get("/{user_id}", responses={404: {"description": "no such user"}})
+def get_user(user_id: RowId, _: Admin, session: SessionDep) -> UserPublic:
     return UserPublic.model_validate(users.get_user(session, user_id))
 
 
-@router.patch("/{user_id}")
-def update_user(user_id: int, body: UserUpdate, _: Admin, ctx: Ctx, session: SessionDep,
+@router.patch("/{user_id}", responses=LAST_ADMIN)
+def update_user(user_id: RowId, body: UserUpdate, _: Admin, ctx: Ctx, session: SessionDep,
                 audit: AuditDep) -> UserPublic:
     user = users.get_user(session, user_id)
     old = {"role": user.role, "active": user.active}
@@ -40,8 +43,8 @@ def update_user(user_id: int, body: UserUpdate, _: Admin, ctx: Ctx, session: Ses
     return UserPublic.model_validate(user)
 
 
-@router.delete("/{user_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_user(user_id: int, _: Admin, session: SessionDep, audit: AuditDep) -> Response:
+@router.delete("/{user_id}", status_code=status.HTTP_204_NO_CONTENT, responses=LAST_ADMIN)
+def delete_user(user_id: RowId, _: Admin, session: SessionDep, audit: AuditDep) -> Response:
     user = users.get_user(session, user_id)
     old = {"id": user.id, "username": user.username, "role": user.role}
     users.delete_user(session, user)

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
-from backend.schemas.common import Public, Strict
+from backend.schemas.common import INT64_MAX, Public, Strict
 from control_core.plant.faults import FAULT_KINDS, FaultKind
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
@@ -36,7 +36,7 @@ class FaultSuite(Strict):
 
 class TrainJob(Strict):
     kind: Literal["train"]
-    runs: list[int] = Field(min_length=1, max_length=200,
+    runs: list[Annotated[int, Field(ge=1, le=INT64_MAX)]] = Field(min_length=1, max_length=200,
                             description="recorded runs to learn from (completed or stopped, not tripped or aborted)")
     preset: Literal["rich", "paper"] = Field("rich", description="feature sets of the three models")
     synthetic: SyntheticData | None = Field(None, description="mix in simulated healthy sessions")
@@ -66,8 +66,8 @@ class SysidJob(Strict):
 
 class CompareJob(Strict):
     kind: Literal["compare"]
-    model: int = Field(ge=1, description="model id")
-    other: int = Field(ge=1, description="the model id to compare it with")
+    model: int = Field(ge=1, le=INT64_MAX, description="model id")
+    other: int = Field(ge=1, le=INT64_MAX, description="the model id to compare it with")
     suite: FaultSuite = Field(default_factory=FaultSuite)
 
     @model_validator(mode="after")

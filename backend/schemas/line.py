@@ -5,7 +5,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from backend.schemas.common import Public, Strict
+from backend.schemas.common import INT64_MAX, Public, Strict
 from control_core import params as P
 from control_core.plant.faults import FaultKind
 
@@ -46,7 +46,7 @@ class LineStatus(Public):
 
 class StartRequest(Strict):
     recipe: str = Field(min_length=1, max_length=80, description="recipe name")
-    version: int | None = Field(None, ge=1, description="recipe version; default the latest")
+    version: int | None = Field(None, ge=1, le=INT64_MAX, description="recipe version; default the latest")
 
 
 class StartAccepted(Public):

@@ -7,12 +7,12 @@ from typing import Any
 
 from pydantic import Field, model_validator
 
-from backend.schemas.common import Public, Strict
+from backend.schemas.common import INT64_MAX, Public, Strict
 
 
 class AdoptRequest(Strict):
-    sysid_job_id: int | None = Field(None, ge=1, description="a succeeded identification job to adopt")
-    from_version: int | None = Field(None, ge=1, description="re-adopt an earlier version (a rollback)")
+    sysid_job_id: int | None = Field(None, ge=1, le=INT64_MAX, description="a succeeded identification job to adopt")
+    from_version: int | None = Field(None, ge=1, le=INT64_MAX, description="re-adopt an earlier version (a rollback)")
     note: str | None = Field(None, max_length=500, description="why (kept with the version and in the audit log)")
 
     @model_validator(mode="after")
