@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import anyio.to_thread
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
@@ -39,7 +40,9 @@ from backend.db.migrate import head_revision, upgrade_head
 from backend.db.session import make_engine, make_sessionmaker, url_kind
 from backend.deps import declared_access
 from backend.middleware.audit import AuditMiddleware
+from backend.middleware.limits import BodyLimitMiddleware
 from backend.middleware.metrics import MetricsMiddleware
+from backend.middleware.security import SecurityHeadersMiddleware
 from backend.services import bootstrap, datadir, machine
 from backend.services import models as model_registry
 from backend.services.alarming import AlarmManager
@@ -234,6 +237,22 @@ def stop_twin(ctx: AppContext) -> None:
         ctx.twin.stop()
 
 
+def twin_frame_origins(ctx: AppContext) -> Callable[[str], list[str]]:
+    """The origins the HMI may frame (CSP frame-src): the twin's port on the host the browser used, and
+    the twin's own URL (viser may have moved to another port than the one asked for)."""
+    def origins(host: str) -> list[str]:
+        twin = ctx.twin
+        if twin is None or twin.port is None:
+            return []
+        name = host.rsplit(":", 1)[0] if host and not host.endswith("]") else host
+        out = [f"http://{name}:{twin.port}"] if name else []
+        if twin.url:
+            out.append(twin.url.rstrip("/"))
+        return out
+
+    return origins
+
+
 def _release_after_sysid(line: LineService) -> Callable[[int, str], None]:
     """The job runner's ``on_finished``: an identification job's end lifts its interlock on the line."""
     def on_finished(job_id: int, kind: str) -> None:
@@ -344,6 +363,17 @@ def create_app(settings: Settings, *, line: LineService | None = None,
     app.add_middleware(AuditMiddleware, sessions=ctx.sessions,
                        on_failure=lambda: ctx.http_metrics.audit_failures.inc())
     app.add_middleware(MetricsMiddleware, metrics=ctx.http_metrics)
+    if settings.cors_allowed_origins:  # closed by default: no Access-Control-Allow-* header at all
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_allowed_origins, allow_credentials=False,
+                           allow_methods=["GET", "POST", "PUT", "PATCH", "DELETE"],
+                           allow_headers=["Authorization", "X-API-Key", "Content-Type", "If-Match",
+                                          "Idempotency-Key"],
+                           expose_headers=["ETag", "X-Total-Count", "X-Samples", "X-Resolution"])
+    app.add_middleware(SecurityHeadersMiddleware, frame_origins=twin_frame_origins(ctx))
+    from backend.api.models import MAX_UPLOAD_BYTES
+
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes, timeout_s=settings.body_timeout_s,
+                       overrides={f"{API_PREFIX}/models": MAX_UPLOAD_BYTES})
     if (FRONTEND_DIR / "index.html").is_file():
         app.mount("/", StaticFiles(directory=FRONTEND_DIR, html=True), name="frontend")
     return app

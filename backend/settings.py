@@ -50,6 +50,27 @@ class Settings(BaseSettings):
 
     login_rate_limit: int = Field(5, ge=1, le=1000, description="failed logins allowed per window")
     login_rate_window_s: float = Field(60.0, gt=0, le=86400)
+    login_rate_limit_user: int = Field(20, ge=1, le=100_000, description="failed logins allowed per window for one "
+                                       "username, from any address")
+    login_rate_limit_address: int = Field(50, ge=1, le=100_000, description="failed logins allowed per window from "
+                                          "one client address, for any username")
+
+    max_body_bytes: int = Field(1_048_576, ge=1024, le=1 << 30, description="largest request body accepted [bytes] "
+                                "(a model upload has its own limit); larger is 413")
+    body_timeout_s: float = Field(10.0, ge=0.5, le=600.0, description="a request body must arrive within this long "
+                                  "of its first byte [s]; slower is 408 (slow-loris bodies)")
+    header_timeout_s: float = Field(10.0, ge=0.5, le=600.0, description="a connection's request line and headers "
+                                    "must arrive within this long of connecting (or of its previous response) [s]; "
+                                    "else it is closed (slow-loris headers)")
+    keep_alive_timeout_s: float = Field(5.0, ge=1.0, le=300.0, description="idle keep-alive HTTP connections are "
+                                        "closed after this long [s] (uvicorn timeout_keep_alive)")
+    http_max_connections: int = Field(200, ge=1, le=100_000, description="concurrent HTTP connections and tasks; "
+                                      "beyond it uvicorn answers 503 (uvicorn limit_concurrency)")
+    ws_max_clients: int = Field(50, ge=1, le=10_000, description="live-stream WebSocket connections at once "
+                                "(authenticated or not); one more is closed with 1013 and the reason")
+    cors_allowed_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="Origins allowed cross-origin REST calls (comma-separated); empty = CORS "
+        "closed, the default")
 
     job_workers: int = Field(1, ge=1, le=2, description="engineering jobs run at once, each in its own process")
     job_nice: int = Field(10, ge=0, le=19, description="nice value of a job process (the 1 kHz worker keeps 0)")
@@ -130,7 +151,7 @@ class Settings(BaseSettings):
     twin_tension_scale_n: float = Field(2.0, gt=0.0, le=50.0,
                                         description="top of the twin's yarn colour scale [N]")
 
-    @field_validator("ws_allowed_origins", mode="before")
+    @field_validator("ws_allowed_origins", "cors_allowed_origins", mode="before")
     @classmethod
     def _split_origins(cls, v: object) -> object:
         if isinstance(v, str):

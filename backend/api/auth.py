@@ -38,19 +38,27 @@ def _login(request: Request, form: OAuth2PasswordRequestForm, ctx: Ctx, session:
            audit: AuditDep) -> User:
     """Check a password under the per-(username, client) limit of failed attempts."""
     audit.actor, audit.action = form.username[:80], "login"
-    key = f"{form.username}|{_client(request)}"
-    retry = ctx.login_limiter.retry_after_s(key)
-    if retry is not None:
-        raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
-                            f"too many failed logins for {form.username!r} from this address: "
-                            f"try again in {math.ceil(retry)} s",
-                            headers={"Retry-After": str(max(1, math.ceil(retry)))})
+    settings, limiter, client = ctx.settings, ctx.login_limiter, _client(request)
+    key = f"{form.username}|{client}"
+    # three windows: this user from this address, this user from anywhere (a distributed guess at one
+    # account), this address for anyone (one host guessing many accounts)
+    windows = ((key, settings.login_rate_limit, f"for {form.username!r} from this address"),
+               (f"user:{form.username}", settings.login_rate_limit_user, f"for {form.username!r}"),
+               (f"address:{client}", settings.login_rate_limit_address, "from this address"))
+    for k, limit, whose in windows:
+        retry = limiter.retry_after_s(k, limit)
+        if retry is not None:
+            raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
+                                f"too many failed logins {whose}: try again in {math.ceil(retry)} s",
+                                headers={"Retry-After": str(max(1, math.ceil(retry)))})
     user = ctx.auth.check_password(session, form.username, form.password)
     if user is None:
-        ctx.login_limiter.hit(key)
+        for k, _, _ in windows:
+            limiter.hit(k)
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "incorrect username or password",
                             headers={"WWW-Authenticate": "Bearer"})
-    ctx.login_limiter.reset(key)
+    limiter.reset(key)  # the address window is not reset by a success: one good account must not
+    limiter.reset(f"user:{form.username}")  # wash out a host's guesses at the others
     audit.actor_kind, audit.role = "user", user.role
     return user
 
@@ -68,7 +76,7 @@ def login(request: Request, response: Response, form: LoginForm, ctx: Ctx, sessi
           audit: AuditDep) -> SessionInfo:
     user = _login(request, form, ctx, session, audit)
     new = ctx.auth.new_session(user)
-    secure = ctx.settings.cookie_secure
+    secure = ctx.settings.cookie_secure or request.url.scheme == "https"  # behind TLS (X-Forwarded-Proto too)
     response.set_cookie(SESSION_COOKIE, new.token, max_age=new.expires_in_s, httponly=True,
                         samesite="strict", secure=secure, path="/")
     response.set_cookie(CSRF_COOKIE, new.csrf, max_age=new.expires_in_s, httponly=False,

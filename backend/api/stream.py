@@ -17,7 +17,9 @@ Then the server sends ``{"type": "hello", ...}``, the snapshot (one ``state`` ev
 event per standing alarm) and, on the same socket, ``frame`` and ``event`` messages (shapes in
 ``backend.services.stream`` and docs/API.md). After the first, a client may send
 ``{"subscribe": [topics]}`` (answered ``{"type": "subscribed", "topics"}``; anything else it sends is
-answered ``{"type": "error", "detail"}`` and changes nothing). Frames may be dropped for a slow client,
+answered ``{"type": "error", "detail"}`` and changes nothing). More than ``R2R_WS_MAX_CLIENTS`` sockets
+at once (counted from the accept, so idle unauthenticated ones count) and the newest is closed with
+**1013** and the limit in the reason. Frames may be dropped for a slow client,
 events never: a client too slow for events is closed with **1013** (try again later); on shutdown the
 server closes with 1001 or 1012.
 """
@@ -54,6 +56,7 @@ STREAM_PATH = f"{API_PREFIX}/stream"
 MIN_ROLE = Role.VIEWER
 CLOSE_POLICY = 1008
 CLOSE_UNAVAILABLE = 1011
+CLOSE_TRY_LATER = 1013
 AUTH_TIMEOUT_S = 5.0
 REVALIDATE_S = 60.0
 CLOSE_TIMEOUT_S = 10.0
@@ -219,7 +222,21 @@ async def stream(websocket: WebSocket) -> None:
     """Live frames and events; the protocol is in the module docstring and docs/API.md "Stream"."""
     ctx: AppContext = websocket.app.state.ctx
     hub: StreamHub | None = getattr(websocket.app.state, "stream_hub", None)
+    state = websocket.app.state
     await websocket.accept()
+    limit = ctx.settings.ws_max_clients
+    if getattr(state, "ws_open", 0) >= limit:  # counted from accept: idle unauthenticated sockets count too
+        await _close(websocket, CLOSE_TRY_LATER, f"too many live-stream connections (limit {limit}, "
+                                                 "R2R_WS_MAX_CLIENTS): try again later")
+        return
+    state.ws_open = getattr(state, "ws_open", 0) + 1
+    try:
+        await _serve(websocket, ctx, hub)
+    finally:
+        state.ws_open -= 1
+
+
+async def _serve(websocket: WebSocket, ctx: AppContext, hub: StreamHub | None) -> None:
     in_url = sorted(k for k in websocket.query_params if k.lower() in URL_CREDENTIALS)
     if in_url:
         await _close(websocket, CLOSE_POLICY, f"credentials in the URL ({', '.join(in_url)}) are refused; "

@@ -63,5 +63,13 @@ def run(args: argparse.Namespace) -> int:
     shown = f"[{host}]" if ":" in host else ("127.0.0.1" if host in ("0.0.0.0", "") else host)
     print(f"R2R Supervisor ({settings.plant} plant, {settings.env}) on http://{shown}:{settings.port}/ "
           f"— API docs at http://{shown}:{settings.port}/docs", flush=True)
-    uvicorn.run(app, host=host, port=settings.port, log_config=_log_config(), proxy_headers=True)
+    # hostile-client limits (docs/SECURITY.md): idle keep-alive connections closed, concurrency capped (503
+    # beyond it), a deadline on each request head (backend/services/http_guard.py), h11's incomplete-request
+    # buffer (request line + headers) kept at 16 KiB
+    from backend.services.http_guard import protocol_with
+
+    uvicorn.run(app, host=host, port=settings.port, log_config=_log_config(), proxy_headers=True,
+                http=protocol_with(settings.header_timeout_s),
+                timeout_keep_alive=int(settings.keep_alive_timeout_s), limit_concurrency=settings.http_max_connections,
+                h11_max_incomplete_event_size=16 * 1024, ws_max_size=64 * 1024)
     return 0

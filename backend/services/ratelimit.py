@@ -38,12 +38,13 @@ class SlidingWindowLimiter:
         while len(self._hits) >= self._max_keys:  # still full of live keys: drop the oldest
             del self._hits[next(iter(self._hits))]
 
-    def retry_after_s(self, key: str) -> float | None:
-        """Seconds until ``key`` may try again, or ``None`` if it may try now."""
+    def retry_after_s(self, key: str, limit: int | None = None) -> float | None:
+        """Seconds until ``key`` may try again, or ``None`` if it may try now (``limit``: this key's own
+        limit instead of the limiter's, e.g. a per-address key beside per-user ones)."""
         with self._lock:
             now = self._clock()
             hits = self._window(key, now)
-            if len(hits) < self.limit:
+            if len(hits) < (limit or self.limit):
                 return None
             return max(hits[0] + self.window_s - now, 0.0)
 

@@ -1,0 +1,73 @@
+"""Request-body limits (pure ASGI, outermost): a body larger than its limit is **413**, one that does not
+arrive within ``timeout_s`` of the request's start is **408** (a slow-loris body holds a connection and a
+task for as long as the client likes otherwise). Both are answered before any route runs, so a refused
+request changes nothing.
+
+The body is read here, under the deadline, and handed to the app in one piece; afterwards the app's
+``receive`` is the server's again (so a streaming response still sees the client disconnect).
+``overrides`` gives single paths their own limit (the model upload, ``POST /api/v1/models``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import Mapping
+
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+
+async def _refuse(send: Send, status: int, detail: str) -> None:
+    body = json.dumps({"detail": detail}).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                            (b"connection", b"close")]})
+    await send({"type": "http.response.body", "body": body})
+
+
+class BodyLimitMiddleware:
+    def __init__(self, app: ASGIApp, *, max_bytes: int, timeout_s: float,
+                 overrides: Mapping[str, int] | None = None) -> None:
+        self.app, self.max_bytes, self.timeout_s = app, max_bytes, timeout_s
+        self.overrides = dict(overrides or {})
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        limit = self.overrides.get(scope["path"], self.max_bytes)
+        declared = next((v for k, v in scope["headers"] if k == b"content-length"), None)
+        if declared is not None and (not declared.isdigit() or int(declared) > limit):
+            await _refuse(send, 413, f"request body of {declared.decode(errors='replace')[:20]} bytes: the limit "
+                                     f"is {limit} bytes (R2R_MAX_BODY_BYTES)")
+            return
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.timeout_s
+        chunks: list[bytes] = []
+        size, more = 0, True
+        while more:
+            try:
+                message = await asyncio.wait_for(receive(), max(deadline - loop.time(), 0.0))
+            except TimeoutError:
+                await _refuse(send, 408, f"the request body did not arrive within {self.timeout_s:g} s "
+                                         "(R2R_BODY_TIMEOUT_S)")
+                return
+            if message["type"] == "http.disconnect":
+                return  # the client went away before sending its body: nothing to answer
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > limit:
+                await _refuse(send, 413, f"request body larger than the limit of {limit} bytes (R2R_MAX_BODY_BYTES)")
+                return
+            chunks.append(chunk)
+            more = bool(message.get("more_body", False))
+        whole: Message | None = {"type": "http.request", "body": b"".join(chunks), "more_body": False}
+
+        async def replay() -> Message:
+            nonlocal whole
+            if whole is not None:
+                message, whole = whole, None
+                return message
+            return await receive()
+
+        await self.app(scope, replay, send)
