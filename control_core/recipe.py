@@ -413,6 +413,10 @@ def builtin_recipe(name: str) -> Recipe:
     return parse_recipe(json.loads(text))
 
 
+MAX_RECIPE_FILE_BYTES = 1 << 20
+"""A recipe is a few kB; a bigger file is refused before it is read."""
+
+
 def load_recipe(name_or_path: str) -> Recipe:
     """A built-in recipe by name, or a recipe JSON file (as written by ``r2r recipe show --json``)."""
     if name_or_path in BUILTIN_NAMES:
@@ -420,11 +424,20 @@ def load_recipe(name_or_path: str) -> Recipe:
     path = Path(name_or_path)
     if path.suffix.lower() == ".json" or path.exists():
         try:
-            data = json.loads(path.read_text())
+            size = path.stat().st_size
+            if size > MAX_RECIPE_FILE_BYTES:
+                raise ConfigError(f"recipe file {name_or_path!r} is {size} bytes: the limit is "
+                                  f"{MAX_RECIPE_FILE_BYTES} bytes")
+            data = json.loads(path.read_bytes().decode("utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"recipe file {name_or_path!r} does not exist") from None
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError) as exc:  # unreadable, not UTF-8, not JSON
             raise ConfigError(f"recipe file {name_or_path!r} is not readable JSON: {exc}") from exc
+        except RecursionError:
+            raise ConfigError(f"recipe file {name_or_path!r} is not a recipe: JSON nested too deeply") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"recipe file {name_or_path!r} is not a recipe: a JSON object is expected, "
+                              f"not {type(data).__name__}")
         return parse_recipe(data)
     raise ConfigError(f"unknown recipe {name_or_path!r}: built-in recipes are {', '.join(BUILTIN_NAMES)}, "
                       "or give a path to a .json file")
