@@ -210,4 +210,5 @@ def test_malformed_recipe_files_are_refused_by_simulate_with_a_clear_error(tmp_p
 def test_a_recipe_path_that_is_not_a_file_is_refused(tmp_path: Path, where: str) -> None:
     out = subprocess.run([*r2r_command(), "simulate", "--recipe", str(tmp_path / where), "--duration", "1"],
                          capture_output=True, text=True, timeout=120, check=False)
-    assert out.returncode != 0 and "Traceback" not in out.stderr and out.stderr.startswith("r2r simulate: error:"), out.stderr
+    assert out.returncode != 0 and "Traceback" not in out.stderr, out.stderr
+    assert out.stderr.startswith("r2r simulate: error:"), out.stderr
