@@ -75,6 +75,8 @@ class ApiKey(Base):
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     last_used_at: Mapped[dt.datetime | None]
     revoked_at: Mapped[dt.datetime | None]
+    expires_at: Mapped[dt.datetime | None] = mapped_column(doc="refused after this (NULL: never expires)")
+    replaced_by_id: Mapped[int | None] = mapped_column(doc="the key a rotation issued in its place")
 
 
 class Recipe(Base):

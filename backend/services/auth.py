@@ -106,6 +106,8 @@ class Authenticator:
         if row is None or row.revoked_at is not None or not hmac.compare_digest(row.key_hash, hash_api_key(key)):
             return None
         now = utcnow()
+        if row.expires_at is not None and row.expires_at <= now:
+            return None
         if row.last_used_at is None or (now - row.last_used_at).total_seconds() > LAST_USED_RESOLUTION_S:
             row.last_used_at = now  # not on every request: a 10 Hz MES poll must not mean 10 writes/s
             session.commit()
