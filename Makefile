@@ -5,7 +5,7 @@ BIN     = $(VENV)/bin
 R2R_PORT ?= 8000
 STAMP   = $(VENV)/.installed
 
-.PHONY: run test test-slow test-e2e test-postgres compose-check lint typecheck install clean bench models chromium
+.PHONY: run test test-slow test-e2e test-postgres compose-check lint typecheck install clean bench models chromium audit
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,11 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
+# Dependency audit (pip-audit, PyPI's advisory data) with the exception list .ci/audit-exceptions.txt
+# (docs/SECURITY.md); says NOT AUDITED, without failing, where the advisory data is unreachable.
+audit: $(STAMP)
+	$(BIN)/python .ci/audit.py
+
 # The HMI's browser tests drive Debian's Chromium (`playwright install` cannot download browsers here).
 CHROMIUM = /usr/bin/chromium
 chromium:
@@ -33,7 +38,7 @@ chromium:
 
 # `make test` also runs the database tests on a real PostgreSQL when its server binaries are installed
 # (Debian's postgresql package; tests/pg_server.py starts a throw-away cluster), else says it skipped them.
-test: $(STAMP) lint typecheck chromium compose-check
+test: $(STAMP) lint typecheck audit chromium compose-check
 	$(BIN)/pytest -m "not slow"
 	@if ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || command -v pg_ctl >/dev/null; then \
 		$(MAKE) --no-print-directory test-postgres; \

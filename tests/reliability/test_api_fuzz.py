@@ -35,7 +35,7 @@ def schemathesis(s: Server, token: str, examples: int, phases: str, report: Path
            "--request-timeout", "30", "--report", "junit", "--report-junit-path", str(report)]
     for path in exclude:
         cmd += ["--exclude-path", path]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, check=False)
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, check=False, cwd=report.parent)
     text = out.stdout + out.stderr
     m = re.search(r"(\d+) generated", text)
     return out.returncode, int(m[1]) if m else 0, text[-6000:]
