@@ -74,7 +74,8 @@ def _alarms(ctx: Ctx) -> AlarmsStatus | None:
 
 
 @router.get("/health", dependencies=[PUBLIC],
-            summary="ok: all well; degraded: serving, but the control worker is not running; error: no DB")
+            summary="ok: all well; degraded: serving, but the control worker is not running or telemetry cannot be "
+                    "written; error: no DB")
 def health(ctx: Ctx, request: Request, response: Response) -> Health:
     db = _db(ctx)
     worker = WorkerStatus.model_validate(ctx.line.worker_health())
@@ -85,7 +86,8 @@ def health(ctx: Ctx, request: Request, response: Response) -> Health:
             database = DatabaseStatus.model_validate(ctx.retention.stats())
         except SQLAlchemyError as exc:
             log.warning("health: database sizes unavailable: %s", exc)
-    state = "error" if not db.ok else ("ok" if worker.alive else "degraded")
+    failing = recorder is not None and recorder.db_failing  # telemetry held in memory, not on disk
+    state = "error" if not db.ok else ("ok" if worker.alive and not failing else "degraded")
     if state == "error":
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
     jobs = JobsStatus.model_validate(ctx.jobs.counts()) if ctx.jobs is not None else None

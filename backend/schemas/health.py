@@ -30,6 +30,8 @@ class RecorderStatus(Public):
     dropped_records: int
     db_errors: int
     last_error: str | None
+    db_failing: bool = Field(False, description="writes are failing now (disk full, read-only, locked): samples "
+                             "are held in memory and retried; the service is degraded until one succeeds")
     throughput_records_s: float
     last_write_ms: float
     last_flush_age_s: float | None

@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any, Final, Literal
 
 from sqlalchemy import select
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.db.base import utcnow
@@ -130,6 +131,8 @@ class WorkerLineService(WinderLineCommands):
         self._trip: LatchedTrip | None = None
         self._setpoints: dict[str, float] = {}
         self._seen: tuple[int, LineState] | None = None  # (generation, state) last handled
+        self._deferred: list[tuple[str, Callable[[], None]]] = []  # writes the database refused, to retry
+        self._deferred_lock = threading.Lock()
         supervisor.subscribe(self._on_event)
         recorder.on_alarm = self._recorder_alarm
         recorder.on_clear = self._recorder_clear
@@ -337,6 +340,7 @@ class WorkerLineService(WinderLineCommands):
 
     def _on_status(self, generation: int, snap: StatusSnapshot) -> None:
         ended: tuple[int, str] | None = None
+        idle_run: int | None = None
         with self._lock:
             previous = self._seen
             self._seen = (generation, snap.state)
@@ -352,12 +356,37 @@ class WorkerLineService(WinderLineCommands):
             elif snap.state is LineState.IDLE and active is not None and active.seen_running:
                 state = "completed" if snap.cause_text == "completed" else "stopped"
                 self._active = None
-                ended = (active.run_id, state)
-                with self.sessions() as session:
-                    self._end_run(session, active.run_id, state)
-            self._announce(snap.cause_text or None, run_id=ended[0] if ended else None)
+                run_id = idle_run = active.run_id
+
+                def end() -> None:
+                    with self.sessions() as session:
+                        self._end_run(session, run_id, state)
+
+                self._write_or_defer(f"the end of run {run_id} ({state})", end)
+            self._announce(snap.cause_text or None, run_id=ended[0] if ended else idle_run)
+        if idle_run is not None:
+            ended_run = idle_run
+            self._write_or_defer(f"the summary of run {ended_run}", lambda: self._summarize(ended_run))
         if ended is not None:
             self._summarize(ended[0])
+
+    def _write_or_defer(self, what: str, write: Callable[[], None]) -> None:
+        """Run a database write of the line's bookkeeping (a run's end, an alarm); when the database
+        refuses it (disk full, read-only, locked) keep it and retry after the recorder's next successful
+        write, so a full disk never loses a run's end or an alarm. ``write`` must be idempotent."""
+        try:
+            write()
+        except SQLAlchemyError as exc:
+            log.error("database write failed (%s): %s kept, retried when the database takes writes again",
+                      str(exc).splitlines()[0][:200], what)
+            with self._deferred_lock:
+                self._deferred.append((what, write))
+
+    def _retry_deferred(self) -> None:
+        with self._deferred_lock:
+            pending, self._deferred = self._deferred, []
+        for what, write in pending:
+            self._write_or_defer(what, write)
 
     def _latch_worker_trip(self, snap: StatusSnapshot) -> tuple[int, str] | None:
         self.recorder.flush(FLUSH_TIMEOUT_S)  # so the trip tick's record is read
@@ -483,10 +512,26 @@ class WorkerLineService(WinderLineCommands):
         self._summarize(active.run_id)
 
     def _recorder_alarm(self, kind: str, message: str, priority: str, values: dict[str, Any]) -> None:
-        """The recorder's alarms (its priority is the catalog's); lost samples are an event, raised cleared."""
+        """The recorder's alarms (its priority is the catalog's); lost samples are an event, raised cleared.
+        An alarm the database refuses (it is full, read-only) is kept and raised when it takes writes again."""
         active = self._active
-        self.alarms.raise_alarm(kind, message, values=values, run_id=active.run_id if active else None,
-                                momentary=kind == "recorder_lag", unique=kind != "recorder_lag")
+        run_id = active.run_id if active else None
+        done: list[bool] = []
+
+        def write() -> None:
+            if done:
+                return
+            self.alarms.raise_alarm(kind, message, values=values, run_id=run_id,
+                                    momentary=kind == "recorder_lag", unique=kind != "recorder_lag")
+            done.append(True)
+
+        self._write_or_defer(f"alarm {kind}", write)
 
     def _recorder_clear(self, kind: str) -> None:
+        """The recorder wrote again: the writes kept meanwhile first (an alarm raised before it is cleared),
+        on a thread of their own — a run's summary waits for the recorder, whose thread calls this."""
+        threading.Thread(target=self._clear_after_retry, args=(kind,), name="r2r-db-retry", daemon=True).start()
+
+    def _clear_after_retry(self, kind: str) -> None:
+        self._retry_deferred()
         self.alarms.clear_kind(kind)

@@ -105,6 +105,8 @@ class RecorderStats:
     """Records read but discarded because the database refused writes for too long."""
     db_errors: int
     last_error: str | None
+    db_failing: bool
+    """The last write failed and none has succeeded since (the ``db_error`` alarm is up)."""
     throughput_records_s: float
     last_write_ms: float
     last_flush_age_s: float | None
@@ -212,6 +214,7 @@ class Recorder:
                              stored_blocks=self._stored_blocks, stored_bytes=self._stored_bytes,
                              skipped_records=self._skipped, dropped_records=self._dropped,
                              db_errors=self._db_errors, last_error=self._last_error,
+                             db_failing=self._db_alarm_raised,
                              throughput_records_s=round(self._rate, 1), last_write_ms=round(self._last_write_ms, 3),
                              last_flush_age_s=None if last is None else round(time.monotonic() - last, 3))
 

@@ -148,3 +148,17 @@ def ack_all(s: Server) -> None:
 
 def monotonic_ms() -> float:
     return time.monotonic() * 1e3
+
+
+TOKEN_RE = re.compile(r"eyJ[\w-]{10,}\.[\w-]{10,}\.[\w-]{10,}|r2r_[0-9a-f]{12}_[\w-]{20,}")
+
+
+def secrets_in_logs(root: Path, secrets: list[str]) -> list[str]:
+    """Every log under ``root`` (service and worker logs) that holds one of ``secrets``, a bearer token or
+    an API key secret: ``["<file>: <what>"]``."""
+    found = []
+    for log in [*root.rglob("*.log")]:
+        text = log.read_text(errors="replace")
+        found += [f"{log.name}: a configured secret" for s in secrets if s and s in text]
+        found += [f"{log.name}: {m[:12]}…" for m in TOKEN_RE.findall(text)]
+    return found

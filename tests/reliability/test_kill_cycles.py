@@ -25,11 +25,12 @@ from reliability_helpers import (
     committed,
     integrity_ok,
     pid_gone,
+    secrets_in_logs,
     start_run,
     wait_stored,
     zero_torque_after,
 )
-from worker_helpers import Server, wait_for
+from worker_helpers import ADMIN_PW, Server, wait_for
 
 from backend.services.supervisor import WORKER_SUPERVISOR_TIMEOUT_S
 
@@ -139,6 +140,8 @@ class Cycler:
         assert code in (0, -signal.SIGTERM), s.output()
         assert_nothing_left(pid)
         assert integrity_ok(s.db) == "ok"
+        secret = (self.data / "secret_key").read_text().strip()
+        assert secrets_in_logs(self.data.parent, [ADMIN_PW, secret]) == [], "no secret in the logs"
 
 
 def run_cycles(root: Path, n: int) -> Tally:
