@@ -70,25 +70,36 @@ def cpu_s(pid: int) -> float:
 
 
 async def one_client(url: str, token: str, start_at: float, end_at: float) -> dict[str, Any]:
+    from datetime import datetime
+
     from websockets.asyncio.client import connect
+    from websockets.exceptions import ConnectionClosed
 
     arrivals: list[float] = []
+    event_latency_ms: list[float] = []
     live = 0
-    async with connect(url, proxy=None, max_size=2**20) as ws:
-        await ws.send(json.dumps({"token": token}))
-        hello = json.loads(await asyncio.wait_for(ws.recv(), 10))
-        if hello.get("type") != "hello":
-            raise RuntimeError(f"not accepted: {hello}")
-        while (left := end_at - time.monotonic()) > 0:
-            try:
-                raw = await asyncio.wait_for(ws.recv(), left)
-            except TimeoutError:
-                break
-            now = time.monotonic()
-            msg = json.loads(raw)
-            if msg["type"] == "frame" and now >= start_at:
-                arrivals.append(now)
-                live += msg["n"] > 0
+    closed: tuple[int | None, str] | None = None
+    try:
+        async with connect(url, proxy=None, max_size=2**20) as ws:
+            await ws.send(json.dumps({"token": token}))
+            hello = json.loads(await asyncio.wait_for(ws.recv(), 10))
+            if hello.get("type") != "hello":
+                raise RuntimeError(f"not accepted: {hello}")
+            while (left := end_at - time.monotonic()) > 0:
+                try:
+                    raw = await asyncio.wait_for(ws.recv(), left)
+                except TimeoutError:
+                    break
+                now = time.monotonic()
+                msg = json.loads(raw)
+                if msg["type"] == "frame" and now >= start_at:
+                    arrivals.append(now)
+                    live += msg["n"] > 0
+                elif msg["type"] == "event" and now >= start_at and "at" in msg:
+                    sent = datetime.fromisoformat(msg["at"].replace("Z", "+00:00")).timestamp()
+                    event_latency_ms.append(1e3 * (time.time() - sent))
+    except ConnectionClosed as exc:  # shed by the server (too many connections, or too slow)
+        closed = (exc.rcvd.code if exc.rcvd else None, exc.rcvd.reason if exc.rcvd else "")
     window = end_at - start_at
     per_second = [0] * max(1, int(window))
     for t in arrivals:
@@ -96,7 +107,8 @@ async def one_client(url: str, token: str, start_at: float, end_at: float) -> di
     gaps = [(b - a, a - start_at) for a, b in itertools.pairwise(arrivals)] or [(window, 0.0)]
     worst_gap = max(gaps)
     return {"frames": len(arrivals), "frames_with_data": live, "frames_per_s": len(arrivals) / window,
-            "worst_1s_window": min(per_second), "max_gap_ms": 1e3 * worst_gap[0], "max_gap_at_s": worst_gap[1]}
+            "worst_1s_window": min(per_second), "max_gap_ms": 1e3 * worst_gap[0], "max_gap_at_s": worst_gap[1],
+            "event_latency_ms": event_latency_ms, "closed": closed}
 
 
 async def run_clients(url: str, token: str, clients: int, duration_s: float) -> list[dict[str, Any]]:
@@ -149,35 +161,53 @@ def poll(base: str, headers: dict[str, str], path: str, hz: float, start_at: flo
             t0 = time.perf_counter()
             r = http.get(path)
             dt = time.perf_counter() - t0
-            if r.status_code != 200:
-                raise RuntimeError(f"GET {path} → {r.status_code}: {r.text[:200]}")
+            if r.status_code != 200:  # shed (503 past R2R_HTTP_MAX_CONNECTIONS) or broken: counted as NaN
+                dt = math.nan
             if (sent_at := time.monotonic() - dt - start_at) >= 0:
                 latencies.append((dt, sent_at))
             next_t += 1.0 / hz
     return latencies
 
 
+def toggle_models(base: str, headers: dict[str, str], hz: float, end_at: float) -> None:
+    """Activate the registered models in turn (each activation is a ``model`` event to every client)."""
+    with httpx.Client(base_url=base, headers=headers, timeout=10.0) as http:
+        ids = [m["id"] for m in http.get("/api/v1/models").json()]
+        for k in itertools.count():
+            if time.monotonic() >= end_at or len(ids) < 2:
+                return
+            http.post(f"/api/v1/models/{ids[k % len(ids)]}/activate")
+            time.sleep(1.0 / hz)
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--clients", type=int, default=20)
     p.add_argument("--duration", type=float, default=60.0, help="measured seconds (max 600)")
+    p.add_argument("--recipe", default="paper-fig9", help="the run's recipe (unless --idle)")
     p.add_argument("--poll-hz", type=float, default=10.0)
     p.add_argument("--poll-path", default="/api/v1/line")
     p.add_argument("--idle", action="store_true", help="do not start a run (the line stays idle)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--env", action="append", default=[], metavar="R2R_X=V", help="a setting for the service")
+    p.add_argument("--events-hz", type=float, default=0.0,
+                   help="idle line only: activate the two shipped models in turn at this rate, so every client "
+                        "gets model events (their latency is measured)")
     p.add_argument("--role", choices=("main", "clients"), default="main", help=argparse.SUPPRESS)
     p.add_argument("--url", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.role == "clients":
         return clients_main(args)
-    if not (1 <= args.clients <= 200 and 1 <= args.duration <= 600 and 0.1 <= args.poll_hz <= 100):
-        p.error("need 1 <= --clients <= 200, 1 <= --duration <= 600, 0.1 <= --poll-hz <= 100")
+    if not (1 <= args.clients <= 1000 and 1 <= args.duration <= 600 and 0.1 <= args.poll_hz <= 100):
+        p.error("need 1 <= --clients <= 1000, 1 <= --duration <= 600, 0.1 <= --poll-hz <= 100")
 
     port, password = free_port(), secrets.token_urlsafe(16)
     base, ws_url = f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}/api/v1/stream"
     with tempfile.TemporaryDirectory(prefix="r2r-load-") as tmp:
         env = {k: v for k, v in os.environ.items() if not k.startswith("R2R_")}
-        env.update(R2R_DATA_DIR=str(Path(tmp) / "data"), R2R_ADMIN_PASSWORD=password)
+        env.update(R2R_DATA_DIR=str(Path(tmp) / "data"), R2R_ADMIN_PASSWORD=password, R2R_OPCUA_ENABLED="false",
+                   R2R_TWIN_ENABLED="false")
+        env.update(dict(item.split("=", 1) for item in args.env))
         log = (Path(tmp) / "serve.log").open("w")
         server = subprocess.Popen([*r2r_command(), "serve", "--host", "127.0.0.1", "--port", str(port)], cwd=REPO,
                                   env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
@@ -189,8 +219,8 @@ def main() -> int:
             headers = {"Authorization": f"Bearer {token}"}
             run_note = "idle line"
             if not args.idle:
-                r = httpx.post(base + "/api/v1/line/start", json={"recipe": "paper-fig9"}, headers=headers)
-                run_note = f"run {r.json().get('run_id')} of paper-fig9" if r.status_code == 202 else \
+                r = httpx.post(base + "/api/v1/line/start", json={"recipe": args.recipe}, headers=headers)
+                run_note = f"run {r.json().get('run_id')} of {args.recipe}" if r.status_code == 202 else \
                     f"start refused ({r.status_code} {r.text[:120]}); idle line"
             before = metric_values(httpx.get(base + "/metrics").text)
             worker_pid = int(health["worker"]["pid"])
@@ -202,7 +232,16 @@ def main() -> int:
                 clients.stdin.write(token.encode() + b"\n")
                 clients.stdin.close()
             start_at = time.monotonic() + 2.5  # the children measure from ~2 s after they start
+            toggler = None
+            if args.events_hz > 0 and args.idle:
+                import threading
+
+                toggler = threading.Thread(target=toggle_models, args=(base, headers, args.events_hz,
+                                                                       start_at + args.duration), daemon=True)
+                toggler.start()
             timed = poll(base, headers, args.poll_path, args.poll_hz, start_at, start_at + args.duration)
+            if toggler is not None:
+                toggler.join(10)
             out = clients.stdout.read() if clients.stdout is not None else b""
             clients.wait(60)
             if clients.returncode != 0:
@@ -222,19 +261,28 @@ def main() -> int:
             log.close()
 
     per_client: list[dict[str, Any]] = json.loads(out)
+    failed = sum(1 for dt, _ in timed if math.isnan(dt))
+    timed = [(dt, at) for dt, at in timed if not math.isnan(dt)] or [(math.nan, 0.0)]
     latencies = [dt for dt, _ in timed]
     slowest = max(timed)
-    rates = [c["frames_per_s"] for c in per_client]
+    shed = [c["closed"] for c in per_client if c["closed"] is not None]
+    kept = [c for c in per_client if c["closed"] is None] or per_client
+    rates = [c["frames_per_s"] for c in kept]
+    events = [x for c in per_client for x in c["event_latency_ms"]]
     route = f'{{method="GET",route="{args.poll_path}"}}'
     result = {
         "clients": args.clients, "duration_s": args.duration, "poll_hz": args.poll_hz, "poll_path": args.poll_path,
         "line": run_note, "line_state_at_end": line_state,
         "frames_per_s": {"min": min(rates), "median": statistics.median(rates), "max": max(rates)},
-        "worst_1s_window_frames": min(c["worst_1s_window"] for c in per_client),
+        "clients_refused_or_dropped": len(shed), "close_reasons": sorted({f"{c} {r}" for c, r in shed}),
+        "event_latency_ms": {"n": len(events), "p50": percentile(events, 0.5) if events else None,
+                             "p99": percentile(events, 0.99) if events else None},
+        "worst_1s_window_frames": min(c["worst_1s_window"] for c in kept),
         "max_frame_gap_ms": max(c["max_gap_ms"] for c in per_client),
         "max_frame_gap_at_s": sorted({round(c["max_gap_at_s"], 1) for c in per_client}),
         "frames_with_data_pct": 100.0 * sum(c["frames_with_data"] for c in per_client)
         / max(1, sum(c["frames"] for c in per_client)),
+        "api_failed_requests": failed,
         "api_latency_ms": {"n": len(latencies), "p50": 1e3 * percentile(latencies, 0.5),
                            "p99": 1e3 * percentile(latencies, 0.99), "max": 1e3 * slowest[0],
                            "max_at_s": round(slowest[1], 1)},
