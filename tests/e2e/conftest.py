@@ -13,7 +13,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).parents[1] / "service"))
 
-from e2e_helpers import CHROMIUM, CHROMIUM_ARGS, PageWatch
+from e2e_helpers import BYPASS_CSP, CHROMIUM, CHROMIUM_ARGS, PageWatch
 from playwright.sync_api import Browser, Page, sync_playwright
 from worker_helpers import Server
 
@@ -52,7 +52,7 @@ def browser() -> Iterator[Browser]:
 @pytest.fixture
 def watched(browser: Browser) -> Iterator[tuple[Page, PageWatch]]:
     """A fresh browser context (no cookies) at the panel size, 1280×800, with its problems recorded."""
-    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    context = browser.new_context(viewport={"width": 1280, "height": 800}, bypass_csp=BYPASS_CSP)
     page = context.new_page()
     watch = PageWatch().attach(page)
     try:

@@ -20,6 +20,10 @@ VIEWPORTS = ((1280, 800), (1920, 1080))
 SCREENS = ("overview", "alarms", "recipes", "recipes/paper-fig9", "runs", "runs/1", "models", "twin", "diagnostics",
            "admin")
 USER_PW = "e2e-user-password"
+BYPASS_CSP = True
+"""Playwright evaluates ``wait_for_function`` predicates with ``eval`` in the page, which the HMI's CSP
+(``script-src 'self'``) forbids, so the behaviour tests bypass it; ``test_hmi_csp.py`` runs every screen
+under the CSP itself and fails on any violation."""
 
 
 @dataclass
@@ -162,5 +166,6 @@ def open_screen(page: Page, base: str, screen: str) -> None:
         page.wait_for_function(f"window.r2rHmi.stats.liveDraws >= {draws + 4}", timeout=10_000)
 
 
-__all__ = ["CHROMIUM", "CHROMIUM_ARGS", "SCREENS", "SHOTS", "USER_PW", "VIEWPORTS", "PageWatch", "ack_all",
-           "create_user", "ensure_idle", "has_route", "login", "open_screen", "shoot", "start_run", "wait_for"]
+__all__ = ["BYPASS_CSP", "CHROMIUM", "CHROMIUM_ARGS", "READY", "SCREENS", "SHOTS", "USER_PW", "VIEWPORTS",
+           "PageWatch", "ack_all", "create_user", "ensure_idle", "has_route", "login", "open_screen", "shoot",
+           "start_run", "wait_for"]

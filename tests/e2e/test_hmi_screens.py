@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from e2e_helpers import (
+    BYPASS_CSP,
     SCREENS,
     SHOTS,
     VIEWPORTS,
@@ -119,7 +120,7 @@ def test_streaming_overview_has_no_long_task_over_200_ms_and_20_chart_updates_pe
 @pytest.mark.parametrize("viewport", VIEWPORTS, ids=[f"{w}x{h}" for w, h in VIEWPORTS])
 def test_every_screen_loads_clean_and_is_captured(server: Server, live_run: int, browser: Browser,
                                                  viewport: tuple[int, int]) -> None:
-    context = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]})
+    context = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}, bypass_csp=BYPASS_CSP)
     page = context.new_page()
     watch = PageWatch().attach(page)
     try:
@@ -161,7 +162,7 @@ def test_twin_frame_loads_the_viser_scene_from_its_real_port(server: Server, twi
 
 def test_twin_off_is_said_clearly(tmp_path: Path, browser: Browser) -> None:
     off = Server(tmp_path / "data", env={"R2R_TWIN_ENABLED": "false"})
-    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    context = browser.new_context(viewport={"width": 1280, "height": 800}, bypass_csp=BYPASS_CSP)
     try:
         off.wait_ready()
         twin = off.health()["twin"]
