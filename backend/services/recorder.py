@@ -105,11 +105,11 @@ class RecorderStats:
     """Records read but discarded because the database refused writes for too long."""
     db_errors: int
     last_error: str | None
-    db_failing: bool
-    """The last write failed and none has succeeded since (the ``db_error`` alarm is up)."""
     throughput_records_s: float
     last_write_ms: float
     last_flush_age_s: float | None
+    db_failing: bool = False
+    """The last write failed and none has succeeded since (the ``db_error`` alarm is up)."""
 
 
 @dataclass

@@ -118,8 +118,9 @@ def check_fault_then_recovery(s: Server, run_id: int, clear: object) -> None:
     data = committed(s, run_id)
     assert data.n == run["summary"]["records_stored"], "every sample of the run stored"
     assert np.all(np.diff(data.columns["tick"]) == 1), "gap-free"
-    (alarm,) = [a for a in s.get("/api/v1/alarms").json() if a["kind"] == "db_error"]
-    assert "Telemetry cannot be written" in alarm["message"]
+    raised = s.get("/api/v1/alarms", params={"state": "history", "kind": "db_error"}).json()
+    assert raised and all("Telemetry cannot be written" in a["message"] for a in raised), raised
+    assert all(a["cleared_at"] is not None for a in raised), "cleared once the writes succeeded"
     assert integrity_ok(s.db) == "ok"
     ack_all(s)
 
