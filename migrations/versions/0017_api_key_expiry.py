@@ -4,7 +4,7 @@
 * ``api_keys.replaced_by_id`` — the key that a rotation issued in its place (NULL: not rotated).
 
 Revision ID: 0017
-Revises: 0006
+Revises: 0008
 Create Date: 2026-12-15
 """
 
@@ -16,7 +16,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "0017"
-down_revision: str | None = "0006"
+down_revision: str | None = "0008"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
