@@ -11,7 +11,7 @@ from fastapi import APIRouter, Query
 from backend.api import API_PREFIX
 from backend.db.base import utcnow
 from backend.db.models import Roll, Run
-from backend.deps import AuditDep, Operator, SessionDep, SettingsDep, Viewer
+from backend.deps import AuditDep, Operator, RowId, SessionDep, SettingsDep, Viewer
 from backend.errors import FieldError, NotFoundError
 from backend.schemas.production import ProductionOut, RollOut, ScrapRequest
 from backend.services import production
@@ -47,8 +47,10 @@ def list_rolls(_: Viewer, session: SessionDep, settings: SettingsDep,
     return [RollOut.model_validate(r) for r in rows]
 
 
-@router.post("/runs/{run_id}/scrap", summary="Mark a run scrap (or not): the OEE quality factor")
-def mark_scrap(run_id: int, body: ScrapRequest, _: Operator, session: SessionDep, audit: AuditDep) -> dict[str, object]:
+@router.post("/runs/{run_id}/scrap", responses={404: {"description": "no such run"}},
+             summary="Mark a run scrap (or not): the OEE quality factor")
+def mark_scrap(run_id: RowId, body: ScrapRequest, _: Operator, session: SessionDep,
+               audit: AuditDep) -> dict[str, object]:
     run = session.get(Run, run_id)
     if run is None:
         raise NotFoundError(f"no run with id {run_id}")

@@ -56,3 +56,9 @@ async def test_the_openapi_document_declares_401_403_and_the_login_limits(client
                 assert {"401", "403"} <= set(op["responses"]), f"{method} {path}"
     for path in ("/api/v1/auth/token", "/api/v1/auth/login"):
         assert {"401", "429"} <= set(doc["paths"][path]["post"]["responses"])
+
+
+async def test_scrap_of_a_run_past_int64_is_a_422(client: httpx.AsyncClient,
+                                                  headers: dict[Role, dict[str, str]]) -> None:
+    r = await client.post(f"/api/v1/runs/{TOO_BIG}/scrap", json={"scrap": True}, headers=headers[Role.ADMIN])
+    assert r.status_code == 422 and r.json()["detail"][0]["limit"] == {"le": 2**63 - 1}, r.text
