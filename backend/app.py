@@ -24,13 +24,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import anyio.to_thread
-from fastapi import FastAPI
+from fastapi import APIRouter, Depends, FastAPI
+from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend import __version__
-from backend.api import API_PREFIX
+from backend.api import API_PREFIX, contract
 from backend.api.errors import install_error_handlers
 from backend.api.router import api_routes, include_routers
 from backend.api.stream import start_stream_hub
@@ -109,9 +110,21 @@ class R2RApp(FastAPI):
         if missing:
             raise RuntimeError(f"routes without a declared minimum role: {', '.join(missing)}")
 
+    def include_router(self, router: APIRouter, *args: Any, **kwargs: Any) -> None:
+        """Every included router's routes declare the error answers they can give (``backend.api.contract``)."""
+        contract.declare_errors(r for r in router.routes if isinstance(r, APIRoute))
+        super().include_router(router, *args, **kwargs)
+
+    def check_contract(self) -> None:
+        """Refuse unbounded integer parameters and clashing operationIds (``backend.api.contract``)."""
+        routes = list(api_routes(self))
+        contract.check_bounded_ints(routes)
+        contract.check_operation_ids(routes)
+
     def openapi(self) -> dict[str, Any]:
         if self.openapi_schema is None:
             schema = super().openapi()
+            contract.finish_document(self, schema, api_routes(self))
             for route in api_routes(self):
                 access = declared_access(route)
                 for method in route.methods or ():
@@ -123,6 +136,35 @@ class R2RApp(FastAPI):
                     op["description"] = f"{op.get('description', '')}\n\nRequires {who}.".strip()
             self.openapi_schema = schema
         return self.openapi_schema
+
+
+API_DESCRIPTION = (
+    "Supervisory control and HMI service for a roll-to-roll yarn line. See docs/API.md.\n\n"
+    "Every error answer is a `Problem` (`detail`; a 422 also `errors`, one item per bad field with its "
+    "`limit`). Commands accept an `Idempotency-Key` header; recipes carry an `ETag` and honour `If-Match`; "
+    "runs, alarms and audit can be read incrementally with `after_id`. Unknown query parameters are a 422.")
+TAGS = [
+    {"name": "health", "description": "Liveness and the state of every part of the service (public)."},
+    {"name": "auth", "description": "Bearer tokens, browser sessions, who am I."},
+    {"name": "users", "description": "User accounts and roles (admin)."},
+    {"name": "api-keys", "description": "API keys for machine clients such as an MES (admin)."},
+    {"name": "recipes", "description": "Master recipes and their immutable versions; `ETag` / `If-Match` for "
+     "optimistic concurrency."},
+    {"name": "line", "description": "The line's state, latest values and commands (start with a production order, "
+     "stop, e-stop, reset, set points, simulated faults); commands accept `Idempotency-Key`."},
+    {"name": "runs", "description": "Stored runs with their order, production and per-segment results, the run "
+     "report, telemetry windows and CSV; incremental sync with `after_id`."},
+    {"name": "history", "description": "The line's telemetry over wall-clock time, across runs."},
+    {"name": "alarms", "description": "Standing alarms, history and acknowledgement; incremental sync with "
+     "`after_id`."},
+    {"name": "audit", "description": "The append-only record of state-changing requests (engineer); incremental "
+     "sync with `after_id`."},
+    {"name": "models", "description": "Fault-monitor models: registry, activation, comparison, upload."},
+    {"name": "jobs", "description": "Engineering jobs (training, identification) run off the control loop."},
+    {"name": "machine settings", "description": "Identified machine parameters, versioned."},
+    {"name": "metrics", "description": "Prometheus metrics."},
+    {"name": "stream", "description": "The live-data WebSocket (frames and events)."},
+]
 
 
 def register_recorder_gauges(registry: Registry, recorder: Recorder) -> None:
@@ -318,12 +360,16 @@ def create_app(settings: Settings, *, line: LineService | None = None,
 
     app = R2RApp(title="R2R Supervisor", version=__version__, lifespan=lifespan,
                   openapi_url=f"{API_PREFIX}/openapi.json", docs_url="/docs", redoc_url=None,
-                  description="Supervisory control and HMI service for a roll-to-roll yarn line. "
-                              "See docs/API.md.")
+                  description=API_DESCRIPTION, openapi_tags=TAGS,
+                  servers=[{"url": f"http://{settings.host}:{settings.port}",
+                            "description": "this service as configured (R2R_HOST, R2R_PORT); paths start /api/v1"}],
+                  generate_unique_id_function=contract.operation_id,
+                  dependencies=[Depends(contract.strict_query)])
     app.state.ctx = ctx
     app.state.line_values = LineValuesReader(line, lambda: getattr(app.state, "stream_hub", None))
     include_routers(app)
     app.check_access_declared()
+    app.check_contract()
     install_error_handlers(app)
     app.add_middleware(AuditMiddleware, sessions=ctx.sessions,
                        on_failure=lambda: ctx.http_metrics.audit_failures.inc())

@@ -21,7 +21,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+import types
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -31,7 +32,51 @@ from control_core.errors import ConfigError
 Positive = Annotated[float, Field(gt=0)]
 
 
-class _Strict(BaseModel):
+def _is_number(annotation: Any) -> bool:
+    """``float``, ``int`` or an Optional/Annotated/union of them (``bool`` is not a number here)."""
+    if annotation in (float, int):
+        return True
+    origin = get_origin(annotation)
+    if origin is Annotated:
+        return _is_number(get_args(annotation)[0])
+    if origin in (Union, types.UnionType):
+        args = [a for a in get_args(annotation) if a is not type(None)]
+        return bool(args) and all(_is_number(a) for a in args)
+    return False
+
+
+class NotANumber:
+    """A bool or a string given for a number field, as the number validator sees it: it is no number, so the
+    field fails with pydantic's own ``float_type``/``int_type`` error, at the field's location."""
+
+    def __init__(self, value: bool | str) -> None:
+        self.value = value
+
+    def __repr__(self) -> str:
+        return repr(self.value)
+
+
+class StrictNumbers(BaseModel):
+    """Input models: a JSON bool or a string is refused for a number field (pydantic's lax mode would read
+    ``true`` as 1 and ``"2.5"`` as 2.5); an int is still a float. Unlike pydantic's ``strict=True`` this
+    keeps enums and datetimes readable from JSON strings, in Python and JSON validation alike."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_bool_or_string_for_number(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        out = None
+        for name, field in cls.model_fields.items():
+            key = field.alias or name
+            value = data.get(key)
+            if isinstance(value, bool | str) and _is_number(field.annotation):
+                out = dict(data) if out is None else out
+                out[key] = NotANumber(value)
+        return data if out is None else out
+
+
+class _Strict(StrictNumbers):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 

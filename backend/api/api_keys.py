@@ -8,6 +8,7 @@ from backend.api import API_PREFIX
 from backend.deps import Admin, AuditDep, SessionDep
 from backend.roles import Role
 from backend.schemas.api_keys import ApiKeyCreate, ApiKeyCreated, ApiKeyPublic
+from backend.schemas.common import IdPath
 from backend.services import api_keys
 
 router = APIRouter(prefix=f"{API_PREFIX}/api-keys", tags=["api-keys"])
@@ -28,7 +29,7 @@ def create_key(body: ApiKeyCreate, admin: Admin, session: SessionDep, audit: Aud
 
 
 @router.delete("/{key_id}", summary="Revoke a key (kept, marked revoked, for the audit trail)")
-def revoke_key(key_id: int, _: Admin, session: SessionDep, audit: AuditDep) -> ApiKeyPublic:
+def revoke_key(key_id: IdPath, _: Admin, session: SessionDep, audit: AuditDep) -> ApiKeyPublic:
     row = api_keys.revoke_key(session, key_id)
     audit.changed("api_key.revoke", {"id": row.id, "revoked": False}, {"id": row.id, "revoked": True})
     return ApiKeyPublic.model_validate(row)

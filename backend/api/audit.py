@@ -10,6 +10,7 @@ from fastapi import APIRouter, Query, Response
 from backend.api import API_PREFIX
 from backend.deps import Engineer, SessionDep
 from backend.schemas.audit import AuditPublic
+from backend.schemas.common import Offset
 from backend.services import audit
 
 router = APIRouter(prefix=f"{API_PREFIX}/audit", tags=["audit"])
@@ -24,7 +25,7 @@ def _utc(t: dt.datetime | None) -> dt.datetime | None:
 def list_audit(_: Engineer, session: SessionDep, response: Response, since: dt.datetime | None = None,
                until: dt.datetime | None = None, actor: str | None = None,
                limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-               offset: Annotated[int, Query(ge=0)] = 0) -> list[AuditPublic]:
+               offset: Offset = 0) -> list[AuditPublic]:
     rows, total = audit.query(session, since=_utc(since), until=_utc(until), actor=actor, limit=limit,
                               offset=offset)
     response.headers["X-Total-Count"] = str(total)

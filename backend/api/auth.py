@@ -53,7 +53,7 @@ def _login(request: Request, form: OAuth2PasswordRequestForm, ctx: Ctx, session:
 
 
 @router.post("/token", dependencies=[PUBLIC], summary="Password → bearer token (OAuth2 password flow)")
-def token(request: Request, form: LoginForm, ctx: Ctx, session: SessionDep, audit: AuditDep) -> Token:
+def create_token(request: Request, form: LoginForm, ctx: Ctx, session: SessionDep, audit: AuditDep) -> Token:
     user = _login(request, form, ctx, session, audit)
     return Token(access_token=ctx.auth.access_token(user), expires_in_s=ctx.settings.token_ttl_s)
 
@@ -87,6 +87,6 @@ def logout(request: Request, auth: AuthDep, session: SessionDep, audit: AuditDep
 
 
 @router.get("/me", summary="The caller's identity and role")
-def me(principal: Viewer) -> Me:
+def get_me(principal: Viewer) -> Me:
     return Me(kind=principal.kind, id=principal.id, name=principal.name, role=principal.role,
               via=principal.via)

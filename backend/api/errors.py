@@ -1,13 +1,14 @@
-"""Errors → HTTP, in one place: ``{"detail": ...}`` bodies with stable wording.
+"""Errors → HTTP, in one place: every error body is ``backend.schemas.common.Problem`` — a stable
+``detail`` string; a 422 also lists every bad field in ``errors``, named as the client wrote it
+(``profile[0].tension_n``), with the limit it broke::
 
-422 bodies list every bad field, named as the client wrote it (``profile[0].tension_n``), with
-the limit it broke::
-
-    {"detail": [{"field": "profile[0].tension_n", "message": "profile[0].tension_n = 60.0: Input should
+    {"detail": "profile[0].tension_n = 60.0: Input should be less than or equal to 50",
+     "errors": [{"field": "profile[0].tension_n", "message": "profile[0].tension_n = 60.0: Input should
       be less than or equal to 50", "limit": {"le": 50.0}, "loc": ["body", "profile", 0, "tension_n"],
       "msg": "...", "type": "less_than_equal"}]}
 
-(``loc``/``msg``/``type`` keep FastAPI's documented shape for generic clients.)
+(``loc``/``msg``/``type`` keep FastAPI's item shape for generic clients.) A bad value is quoted as a
+short excerpt only (:data:`EXCERPT_CHARS`): a 1 MB field is never echoed back.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from fastapi import FastAPI, Request, status
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.db.models import ImmutableRowError
 from backend.errors import ConflictError, FieldError, NotFoundError
@@ -28,6 +30,8 @@ from control_core.errors import InterlockError
 log = logging.getLogger(__name__)
 
 _LOCATIONS = frozenset({"body", "query", "path", "header", "cookie"})
+EXCERPT_CHARS = 40
+"""Longest quoted value in a 422 message (longer ones are cut, with their length)."""
 _LIMIT_KEYS = frozenset({"gt", "ge", "lt", "le", "min_length", "max_length", "pattern", "expected",
                          "multiple_of", "max_digits", "decimal_places"})
 
@@ -42,12 +46,20 @@ def field_name(loc: Sequence[str | int]) -> str:
     return name or where
 
 
+def excerpt(value: Any) -> str:
+    """``repr(value)``, cut to :data:`EXCERPT_CHARS` characters (saying how long it was)."""
+    text = repr(value)
+    if len(text) <= EXCERPT_CHARS:
+        return text
+    return f"{text[:EXCERPT_CHARS]}… ({len(text)} characters)"
+
+
 def field_error(loc: Sequence[str | int], msg: str, err_type: str, value: Any = None,
                 ctx: Mapping[str, Any] | None = None) -> dict[str, Any]:
     field = field_name(loc)
     msg = msg.removeprefix("Value error, ")
-    shown = "" if isinstance(value, dict | list) or value is None else f" = {value!r}"
-    limit = {k: v for k, v in (ctx or {}).items() if k in _LIMIT_KEYS}
+    shown = "" if isinstance(value, dict | list) or value is None else f" = {excerpt(value)}"
+    limit = {k: _short(v) for k, v in (ctx or {}).items() if k in _LIMIT_KEYS}
     item: dict[str, Any] = {"field": field, "message": f"{field}{shown}: {msg}", "loc": list(loc),
                             "msg": msg, "type": err_type}
     if limit:
@@ -55,17 +67,35 @@ def field_error(loc: Sequence[str | int], msg: str, err_type: str, value: Any = 
     return item
 
 
+def _short(value: Any) -> Any:
+    """A limit as JSON; a long one (e.g. a list of every allowed value) cut like a value."""
+    value = jsonable_encoder(value)
+    return value if len(repr(value)) <= 4 * EXCERPT_CHARS else excerpt(value)
+
+
+def problem_422(items: list[dict[str, Any]]) -> JSONResponse:
+    """The 422 body: ``detail`` joins the messages, ``errors`` lists them."""
+    detail = "; ".join(i["message"] for i in items) or "invalid request"
+    return JSONResponse({"detail": detail, "errors": items}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+
 async def _validation(request: Request, exc: Exception) -> JSONResponse:
     errors = exc.errors() if isinstance(exc, RequestValidationError) else []
-    detail = [field_error(e["loc"], e["msg"], e["type"], e.get("input"), e.get("ctx")) for e in errors]
-    return JSONResponse({"detail": detail}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+    return problem_422([field_error(e["loc"], e["msg"], e["type"], e.get("input"), e.get("ctx")) for e in errors])
 
 
 async def _field(request: Request, exc: Exception) -> JSONResponse:
     field, message, value = (exc.field, exc.message, exc.value) if isinstance(exc, FieldError) \
         else ("body", str(exc), None)
-    item = field_error(("body", *field.split(".")), message, "value_error", value)
-    return JSONResponse({"detail": [item]}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+    return problem_422([field_error(("body", *field.split(".")), message, "value_error", value)])
+
+
+async def _http(request: Request, exc: Exception) -> JSONResponse:
+    """HTTPException (401, 403, 404, 412, 413, 428, 429...): ``{"detail": str}`` with its headers."""
+    if not isinstance(exc, StarletteHTTPException):
+        return await _internal(request, exc)
+    detail = exc.detail if isinstance(exc.detail, str) else str(jsonable_encoder(exc.detail))
+    return JSONResponse({"detail": detail}, exc.status_code, headers=exc.headers)
 
 
 Handler = Callable[[Request, Exception], Awaitable[JSONResponse]]
@@ -85,6 +115,7 @@ async def _internal(request: Request, exc: Exception) -> JSONResponse:
 
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation)
+    app.add_exception_handler(StarletteHTTPException, _http)
     app.add_exception_handler(FieldError, _field)
     app.add_exception_handler(NotFoundError, _plain(status.HTTP_404_NOT_FOUND))
     app.add_exception_handler(ConflictError, _plain(status.HTTP_409_CONFLICT))

@@ -75,7 +75,7 @@ def _alarms(ctx: Ctx) -> AlarmsStatus | None:
 
 @router.get("/health", dependencies=[PUBLIC],
             summary="ok: all well; degraded: serving, but the control worker is not running; error: no DB")
-def health(ctx: Ctx, request: Request, response: Response) -> Health:
+def get_health(ctx: Ctx, request: Request, response: Response) -> Health:
     db = _db(ctx)
     worker = WorkerStatus.model_validate(ctx.line.worker_health())
     recorder = RecorderStatus.model_validate(ctx.recorder.stats()) if ctx.recorder is not None else None

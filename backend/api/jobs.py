@@ -18,6 +18,7 @@ from backend.db.models import Job
 from backend.deps import AuditDep, Ctx, Engineer, LineDep, SessionDep, Viewer
 from backend.errors import ConflictError, NotFoundError
 from backend.schemas.catalog import CompareJob, JobKind, JobPublic, JobState, SysidJob, TrainJob
+from backend.schemas.common import IdPath, Offset
 from backend.services.jobs import requests
 from backend.services.jobs.runner import JobRunner
 
@@ -32,7 +33,7 @@ def _runner(ctx: Ctx) -> JobRunner:
     return ctx.jobs
 
 
-def _job(session: SessionDep, job_id: int) -> Job:
+def _job(session: SessionDep, job_id: IdPath) -> Job:
     job = session.get(Job, job_id)
     if job is None:
         raise NotFoundError(f"no job with id {job_id}")
@@ -42,7 +43,7 @@ def _job(session: SessionDep, job_id: int) -> Job:
 @router.get("", summary="Jobs, newest first (total count in X-Total-Count)")
 def list_jobs(_: Viewer, session: SessionDep, response: Response, kind: JobKind | None = None,
               state: JobState | None = None, limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-              offset: Annotated[int, Query(ge=0)] = 0) -> list[JobPublic]:
+              offset: Offset = 0) -> list[JobPublic]:
     q = select(Job)
     if kind is not None:
         q = q.where(Job.kind == kind)
@@ -79,13 +80,13 @@ def create_job(body: JobBody, who: Engineer, ctx: Ctx, session: SessionDep, line
 
 
 @router.get("/{job_id}", responses=NOT_FOUND)
-def get_job(job_id: int, _: Viewer, session: SessionDep) -> JobPublic:
+def get_job(job_id: IdPath, _: Viewer, session: SessionDep) -> JobPublic:
     return JobPublic.model_validate(_job(session, job_id))
 
 
 @router.post("/{job_id}/cancel", status_code=status.HTTP_202_ACCEPTED, summary="Cancel a queued or running job",
              responses={**NOT_FOUND, 409: {"description": "the job has already ended"}})
-def cancel_job(job_id: int, _: Engineer, ctx: Ctx, session: SessionDep, audit: AuditDep) -> JobPublic:
+def cancel_job(job_id: IdPath, _: Engineer, ctx: Ctx, session: SessionDep, audit: AuditDep) -> JobPublic:
     before = _job(session, job_id).state
     job = _runner(ctx).cancel(job_id)
     audit.changed("job.cancel", {"job_id": job_id, "state": before}, {"job_id": job_id, "state": job.state,

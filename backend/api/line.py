@@ -44,7 +44,7 @@ def get_line(_: Viewer, line: LineDep) -> LineStatus:
 
 
 @router.get("/values", summary="The line's current tags in one call (for systems that poll)")
-def get_values(_: Viewer, request: Request) -> LineValuesOut:
+def get_line_values(_: Viewer, request: Request) -> LineValuesOut:
     """Tension (estimated and measured), set points, speeds and references, radii, torques, state,
     the active run, recipe and monitor model, with the tick and source timestamp of the values."""
     reader: LineValuesReader = request.app.state.line_values
@@ -57,7 +57,7 @@ def get_values(_: Viewer, request: Request) -> LineValuesOut:
 
 @router.post("/start", status_code=status.HTTP_202_ACCEPTED,
              responses={**CONFLICT, 404: {"description": "no such recipe or version"}})
-def start(body: StartRequest, who: Operator, line: LineDep, session: SessionDep,
+def start_line(body: StartRequest, who: Operator, line: LineDep, session: SessionDep,
           audit: AuditDep) -> StartAccepted:
     resolved = recipes.resolve(session, body.recipe, body.version)
     audit.changed("line.start", {"state": line.state().state},
@@ -68,7 +68,7 @@ def start(body: StartRequest, who: Operator, line: LineDep, session: SessionDep,
 
 
 @router.post("/stop", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT)
-def stop(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
+def stop_line(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
     audit.changed("line.stop", {"state": line.state().state})
     line.stop()
     return _accepted(line)
@@ -76,7 +76,7 @@ def stop(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
 
 @router.post("/estop", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
              summary="Emergency stop (any role)")
-def estop(_: Viewer, line: LineDep, audit: AuditDep) -> CommandAccepted:
+def estop_line(_: Viewer, line: LineDep, audit: AuditDep) -> CommandAccepted:
     audit.changed("line.estop", {"state": line.state().state})
     line.estop()
     return _accepted(line)
@@ -84,14 +84,14 @@ def estop(_: Viewer, line: LineDep, audit: AuditDep) -> CommandAccepted:
 
 @router.post("/reset", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
              summary="Clear a latched trip (its alarms must be acknowledged first)")
-def reset(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
+def reset_line(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
     audit.changed("line.reset", {"state": line.state().state})
     line.reset()
     return _accepted(line)
 
 
 @router.post("/setpoint", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT)
-def setpoint(body: SetpointRequest, _: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
+def change_setpoints(body: SetpointRequest, _: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
     audit.changed("line.setpoint", {"setpoints": line.state().setpoints},
                   {"setpoints": body.model_dump(exclude_none=True)})
     line.set_setpoint(Setpoint(tension_n=body.tension_n, line_speed_m_s=body.line_speed_m_s))

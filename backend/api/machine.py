@@ -20,12 +20,12 @@ router = APIRouter(prefix=f"{API_PREFIX}/machine-settings", tags=["machine setti
 
 
 @router.get("", summary="Machine-settings versions, newest (in force) first")
-def list_versions(_: Viewer, session: SessionDep) -> list[MachineSettingsPublic]:
+def list_machine_settings(_: Viewer, session: SessionDep) -> list[MachineSettingsPublic]:
     return [MachineSettingsPublic.model_validate(v) for v in machine.list_versions(session)]
 
 
 @router.get("/current", responses={404: {"description": "nothing adopted yet (the recipe's nominal model is used)"}})
-def current(_: Viewer, session: SessionDep) -> MachineSettingsPublic:
+def get_current_machine_settings(_: Viewer, session: SessionDep) -> MachineSettingsPublic:
     row = machine.current(session)
     if row is None:
         raise NotFoundError("no machine settings adopted yet: the controller uses the recipe's nominal model")
@@ -34,7 +34,7 @@ def current(_: Viewer, session: SessionDep) -> MachineSettingsPublic:
 
 @router.post("", status_code=status.HTTP_201_CREATED, summary="Adopt an identification result (a new version)",
              responses={409: {"description": "the job has not succeeded"}})
-def adopt(body: AdoptRequest, who: Engineer, session: SessionDep, audit: AuditDep) -> MachineSettingsPublic:
+def adopt_machine_settings(body: AdoptRequest, who: Engineer, session: SessionDep, audit: AuditDep) -> MachineSettingsPublic:
     before = machine.current(session)
     if body.sysid_job_id is not None:
         row = machine.adopt_job(session, body.sysid_job_id, who.name, body.note)

@@ -13,5 +13,5 @@ CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 
 @router.get("/metrics", dependencies=[PUBLIC], response_class=PlainTextResponse,
             summary="Prometheus metrics (text format 0.0.4)")
-def metrics(ctx: Ctx) -> PlainTextResponse:
+def get_metrics(ctx: Ctx) -> PlainTextResponse:
     return PlainTextResponse(ctx.registry.render(), media_type=CONTENT_TYPE)

@@ -24,6 +24,7 @@ from backend.db.models import Model
 from backend.deps import AuditDep, Ctx, Engineer, LineDep, SessionDep, Viewer
 from backend.errors import ConflictError, FieldError
 from backend.schemas.catalog import Activated, Comparison, ModelPublic, ModelStage, ModelSummary
+from backend.schemas.common import IdPath, Offset
 from backend.services import model_files, models
 from backend.services.jobs.requests import code_version
 from control_core.errors import ArtifactError, InterlockError
@@ -36,20 +37,20 @@ MAX_UPLOAD_BYTES: Final = 64 * 1024 * 1024
 @router.get("", summary="Model versions, newest first (total count in X-Total-Count)")
 def list_models(_: Viewer, session: SessionDep, response: Response, stage: ModelStage | None = None,
                 limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                offset: Annotated[int, Query(ge=0)] = 0) -> list[ModelSummary]:
+                offset: Offset = 0) -> list[ModelSummary]:
     rows, total = models.list_models(session, stage=stage, limit=limit, offset=offset)
     response.headers["X-Total-Count"] = str(total)
     return [ModelSummary.model_validate(m) for m in rows]
 
 
 @router.get("/{model_id}", responses=NOT_FOUND)
-def get_model(model_id: int, _: Viewer, session: SessionDep) -> ModelPublic:
+def get_model(model_id: IdPath, _: Viewer, session: SessionDep) -> ModelPublic:
     return ModelPublic.model_validate(models.get_model(session, model_id))
 
 
 @router.post("/{model_id}/activate", summary="Make this the active monitor model (line idle only)",
              responses={**NOT_FOUND, 409: {"description": "the line is not idle, or the model's file is unusable"}})
-def activate(model_id: int, _: Engineer, ctx: Ctx, session: SessionDep, line: LineDep,
+def activate_model(model_id: IdPath, _: Engineer, ctx: Ctx, session: SessionDep, line: LineDep,
              audit: AuditDep) -> Activated:
     model = models.get_model(session, model_id)
     before = models.active_model(session)
@@ -71,7 +72,7 @@ def activate(model_id: int, _: Engineer, ctx: Ctx, session: SessionDep, line: Li
 @router.get("/{model_id}/compare/{other_id}", summary="Champion/challenger on the same held-out data",
             responses={**NOT_FOUND, 409: {"description": "the two were never measured on the same data (start a "
                                                          "compare job)"}})
-def compare(model_id: int, other_id: int, _: Viewer, session: SessionDep) -> Comparison:
+def compare_models(model_id: IdPath, other_id: IdPath, _: Viewer, session: SessionDep) -> Comparison:
     model, other = models.get_model(session, model_id), models.get_model(session, other_id)
     return Comparison.model_validate(models.comparison(session, model, other))
 
@@ -82,7 +83,7 @@ def compare(model_id: int, other_id: int, _: Viewer, session: SessionDep) -> Com
              openapi_extra={"requestBody": {"required": True, "description": "the .npz monitor file's bytes",
                                             "content": {"application/octet-stream": {"schema": {
                                                 "type": "string", "format": "binary"}}}}})
-async def upload(request: Request, who: Engineer, ctx: Ctx, audit: AuditDep,
+async def upload_model(request: Request, who: Engineer, ctx: Ctx, audit: AuditDep,
                  name: Annotated[str | None, Query(pattern=r"^[a-z0-9][a-z0-9._-]{0,63}$",
                                                    description="model name (default monitor-<preset>)")] = None,
                  ) -> ModelPublic:

@@ -10,6 +10,7 @@ from fastapi import APIRouter, Response, status
 
 from backend.api import API_PREFIX
 from backend.deps import AuditDep, Engineer, SessionDep, Viewer
+from backend.schemas.common import IdPath
 from backend.schemas.recipes import RecipeIn, RecipePublic, VersionSummary
 from backend.services import recipes
 
@@ -50,10 +51,10 @@ def update_recipe(name: str, body: RecipeIn, who: Engineer, session: SessionDep,
 
 
 @router.get("/{name}/versions")
-def list_versions(name: str, _: Viewer, session: SessionDep) -> list[VersionSummary]:
+def list_recipe_versions(name: str, _: Viewer, session: SessionDep) -> list[VersionSummary]:
     return [VersionSummary.model_validate(v) for v in recipes.list_versions(session, name)]
 
 
 @router.get("/{name}/versions/{version}")
-def get_version(name: str, version: int, _: Viewer, session: SessionDep) -> RecipePublic:
+def get_recipe_version(name: str, version: IdPath, _: Viewer, session: SessionDep) -> RecipePublic:
     return RecipePublic.of(recipes.get_version(session, name, version))

@@ -10,6 +10,7 @@ from fastapi.responses import StreamingResponse
 
 from backend.api import API_PREFIX
 from backend.deps import Ctx, SessionDep, Viewer
+from backend.schemas.common import IdPath, Offset
 from backend.schemas.runs import RunPublic, RunState, RunSummary
 from backend.services import history, runs
 
@@ -30,14 +31,14 @@ def query_error(exc: history.WindowError) -> RequestValidationError:
 @router.get("", summary="Runs, newest first (total count in X-Total-Count)")
 def list_runs(_: Viewer, ctx: Ctx, session: SessionDep, response: Response, state: RunState | None = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-              offset: Annotated[int, Query(ge=0)] = 0) -> list[RunSummary]:
+              offset: Offset = 0) -> list[RunSummary]:
     rows, total = runs.list_runs(session, state=state, limit=limit, offset=offset, line_id=ctx.settings.line_id)
     response.headers["X-Total-Count"] = str(total)
     return [RunSummary.model_validate(r) for r in rows]
 
 
 @router.get("/{run_id}", responses={404: {"description": "no such run"}})
-def get_run(run_id: int, _: Viewer, session: SessionDep) -> RunPublic:
+def get_run(run_id: IdPath, _: Viewer, session: SessionDep) -> RunPublic:
     return RunPublic.model_validate(runs.get_run(session, run_id))
 
 
@@ -48,7 +49,7 @@ def get_run(run_id: int, _: Viewer, session: SessionDep) -> RunPublic:
                                             "coarsest level read) headers describe the answer",
                              "content": {"application/json": {"example": TELEMETRY_EXAMPLE}}},
                        404: {"description": "no such run"}})
-def telemetry(run_id: int, _: Viewer, session: SessionDep, from_s: FromS = 0.0, to_s: ToS = None,
+def get_telemetry(run_id: IdPath, _: Viewer, session: SessionDep, from_s: FromS = 0.0, to_s: ToS = None,
               max_points: Annotated[int, Query(ge=history.MAX_POINTS_MIN, le=history.MAX_POINTS_MAX)] = 2000,
               resolution: Literal["auto", "raw"] = "auto", columns: Columns = None) -> Response:
     runs.get_run(session, run_id)
@@ -66,7 +67,7 @@ def telemetry(run_id: int, _: Viewer, session: SessionDep, from_s: FromS = 0.0, 
 @router.get("/{run_id}/telemetry.csv", response_class=StreamingResponse,
             summary="Every sample of a telemetry window as CSV (streamed)",
             responses={200: {"content": {"text/csv": {}}}, 404: {"description": "no such run"}})
-def telemetry_csv(run_id: int, _: Viewer, ctx: Ctx, session: SessionDep, from_s: FromS = 0.0, to_s: ToS = None,
+def get_telemetry_csv(run_id: IdPath, _: Viewer, ctx: Ctx, session: SessionDep, from_s: FromS = 0.0, to_s: ToS = None,
                   columns: Columns = None) -> StreamingResponse:
     runs.get_run(session, run_id)
     try:

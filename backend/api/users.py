@@ -6,6 +6,7 @@ from fastapi import APIRouter, Response, status
 
 from backend.api import API_PREFIX
 from backend.deps import Admin, AuditDep, Ctx, SessionDep
+from backend.schemas.common import IdPath
 from backend.schemas.users import UserCreate, UserPublic, UserUpdate
 from backend.services import users
 
@@ -25,12 +26,12 @@ def create_user(body: UserCreate, _: Admin, ctx: Ctx, session: SessionDep, audit
 
 
 @router.get("/{user_id}")
-def get_user(user_id: int, _: Admin, session: SessionDep) -> UserPublic:
+def get_user(user_id: IdPath, _: Admin, session: SessionDep) -> UserPublic:
     return UserPublic.model_validate(users.get_user(session, user_id))
 
 
 @router.patch("/{user_id}")
-def update_user(user_id: int, body: UserUpdate, _: Admin, ctx: Ctx, session: SessionDep,
+def update_user(user_id: IdPath, body: UserUpdate, _: Admin, ctx: Ctx, session: SessionDep,
                 audit: AuditDep) -> UserPublic:
     user = users.get_user(session, user_id)
     old = {"role": user.role, "active": user.active}
@@ -41,7 +42,7 @@ def update_user(user_id: int, body: UserUpdate, _: Admin, ctx: Ctx, session: Ses
 
 
 @router.delete("/{user_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_user(user_id: int, _: Admin, session: SessionDep, audit: AuditDep) -> Response:
+def delete_user(user_id: IdPath, _: Admin, session: SessionDep, audit: AuditDep) -> Response:
     user = users.get_user(session, user_id)
     old = {"id": user.id, "username": user.username, "role": user.role}
     users.delete_user(session, user)

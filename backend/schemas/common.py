@@ -1,10 +1,26 @@
+"""Shared schema pieces: request/response bases, the one error model, bounded ids and pagination.
+
+Request bodies are :class:`Strict`: unknown fields are an error and numbers are strict — a JSON bool
+or a numeric string for a number is a 422, never coerced (an int is still taken for a float); the
+recipe schema (``control_core.recipe``) is strict the same way.
+"""
+
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict
+from typing import Annotated, Any, Final
+
+from fastapi import Path, Query
+from pydantic import BaseModel, ConfigDict, Field
+
+from control_core.recipe import StrictNumbers
+
+MAX_INT64: Final = 2**63 - 1
+"""Largest id or count the database stores (SQL BIGINT); integer parameters are bounded by it, so an id
+past 64 bits is a 404/422, never an overflow inside the database driver."""
 
 
-class Strict(BaseModel):
-    """Request bodies: unknown fields are an error, not silently dropped."""
+class Strict(StrictNumbers):
+    """Request bodies: unknown fields are an error, not silently dropped; no bool or string for a number."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -13,3 +29,37 @@ class Public(BaseModel):
     """Response bodies, built from ORM rows."""
 
     model_config = ConfigDict(from_attributes=True)
+
+
+class FieldProblem(BaseModel):
+    """One bad input field of a 422."""
+
+    field: str = Field(description="the field as the client wrote it, e.g. `profile[0].tension_n` or a query "
+                       "parameter's name")
+    message: str = Field(description="what is wrong, naming the field and (a short excerpt of) the value")
+    limit: dict[str, Any] | None = Field(None, description="the limit it broke, e.g. `{\"le\": 50.0}` or "
+                                         "`{\"max_length\": 80}`")
+    loc: list[str | int] = Field(description="FastAPI's location of the field, e.g. `[\"body\", \"profile\", 0]`")
+    msg: str = Field(description="the message without the field (FastAPI's shape)")
+    type: str = Field(description="pydantic's error type, e.g. `less_than_equal`, `extra_forbidden`")
+
+
+class Problem(BaseModel):
+    """Every error answer (4xx and 5xx): a stable `detail`; a 422 also lists each bad field in `errors`."""
+
+    detail: str = Field(description="what went wrong, in words")
+    errors: list[FieldProblem] | None = Field(None, description="422 only: every bad field with its limit")
+
+
+def header(description: str, schema_type: str = "string") -> dict[str, Any]:
+    """An OpenAPI response-header declaration."""
+    return {"description": description, "schema": {"type": schema_type}}
+
+
+TOTAL_COUNT: Final = {"X-Total-Count": header("how many records match the filters (all pages)", "integer")}
+
+IdPath = Annotated[int, Path(ge=1, le=MAX_INT64, description="record id")]
+Limit = Annotated[int, Query(ge=1, le=1000, description="page size")]
+Offset = Annotated[int, Query(ge=0, le=MAX_INT64, description="records to skip (prefer `after_id` for sync)")]
+AfterId = Annotated[int | None, Query(ge=0, le=MAX_INT64, description="incremental sync: only records with an id "
+                                      "greater than this, oldest first (see docs/API.md, Incremental sync)")]

@@ -147,7 +147,7 @@ async def test_api_key_create_use_revoke(client: httpx.AsyncClient, ctx: AppCont
     assert r.status_code == 401 and r.json()["detail"] == "invalid or revoked API key"
     assert (await client.delete(f"/api/v1/api-keys/{created['id']}", headers=admin)).status_code == 409
     r = await client.post("/api/v1/api-keys", json={"name": "root", "role": "admin"}, headers=admin)
-    assert r.status_code == 422 and r.json()["detail"][0]["field"] == "role"
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "role"
 
 
 async def test_users_crud_and_last_admin(client: httpx.AsyncClient, headers: dict[Role, dict[str, str]]) -> None:
@@ -162,7 +162,7 @@ async def test_users_crud_and_last_admin(client: httpx.AsyncClient, headers: dic
     r = await client.post("/api/v1/users", json={"username": "x", "password": "short", "role": "boss"},
                           headers=admin)
     assert r.status_code == 422
-    assert {e["field"] for e in r.json()["detail"]} == {"password", "role"}
+    assert {e["field"] for e in r.json()["errors"]} == {"password", "role"}
 
     token = await login_token(client, "olga", "pw-olga-123")
     r = await client.patch(f"/api/v1/users/{olga['id']}", json={"role": "engineer"}, headers=admin)

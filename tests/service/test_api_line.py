@@ -72,7 +72,7 @@ async def test_start_of_unknown_recipe_or_version_is_404(client: httpx.AsyncClie
 async def test_unknown_fault_kind_is_422_naming_the_field(client: httpx.AsyncClient, headers: Headers) -> None:
     r = await client.post("/api/v1/line/faults", json={"kind": "gremlins"}, headers=headers[Role.ENGINEER])
     assert r.status_code == 422
-    (err,) = r.json()["detail"]
+    (err,) = r.json()["errors"]
     assert err["field"] == "kind" and err["message"].startswith("kind = 'gremlins': ")
     assert all(k in err["message"] for k in FAULT_KINDS)
 
@@ -81,10 +81,10 @@ async def test_setpoint_validation(client: httpx.AsyncClient, headers: Headers) 
     op = headers[Role.OPERATOR]
     r = await client.post("/api/v1/line/setpoint", json={"tension_n": 80.0, "line_speed_m_s": -9.0}, headers=op)
     assert r.status_code == 422
-    assert {e["field"]: e["limit"] for e in r.json()["detail"]} == {"tension_n": {"le": 50.0},
+    assert {e["field"]: e["limit"] for e in r.json()["errors"]} == {"tension_n": {"le": 50.0},
                                                                   "line_speed_m_s": {"ge": -5.0}}
     r = await client.post("/api/v1/line/setpoint", json={}, headers=op)
-    assert r.status_code == 422 and "tension_n and/or line_speed_m_s" in r.json()["detail"][0]["message"]
+    assert r.status_code == 422 and "tension_n and/or line_speed_m_s" in r.json()["errors"][0]["message"]
 
 
 def test_fault_injection_on_real_hardware_is_refused() -> None:

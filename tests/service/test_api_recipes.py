@@ -79,7 +79,7 @@ async def test_422_names_every_bad_field_with_its_limit_and_stores_nothing(
     before = counts(ctx)
     r = await client.post("/api/v1/recipes", json=bad, headers=headers[Role.ENGINEER])
     assert r.status_code == 422
-    detail = r.json()["detail"]
+    detail = r.json()["errors"]
     by_field = {e["field"]: e for e in detail}
     assert set(by_field) == {"profile[0].tension_n", "profile[2]", "yarn.thickness_m", "monitor.confidence",
                              "colour"}
@@ -117,9 +117,9 @@ async def test_put_makes_a_new_version_and_keeps_the_old(client: httpx.AsyncClie
     before = counts(ctx)
     edited["profile"][0]["line_speed_m_s"] = 9.0
     r = await client.put("/api/v1/recipes/trial", json=edited, headers=eng)
-    assert r.status_code == 422 and r.json()["detail"][0]["field"] == "profile[0].line_speed_m_s"
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "profile[0].line_speed_m_s"
     r = await client.put("/api/v1/recipes/trial", json={**v1, "name": "renamed"}, headers=eng)
-    assert r.status_code == 422 and r.json()["detail"][0]["field"] == "name"
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "name"
     assert counts(ctx) == before
 
 

@@ -49,7 +49,7 @@ async def test_runs_list_and_get(client: httpx.AsyncClient, ctx: AppContext, hea
     r = await client.get("/api/v1/runs/999", headers=v)
     assert r.status_code == 404 and r.json() == {"detail": "no run with id 999"}
     r = await client.get("/api/v1/runs", params={"state": "exploded"}, headers=v)
-    assert r.status_code == 422 and r.json()["detail"][0]["field"] == "state"
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "state"
 
 
 async def test_restart_marks_runs_left_running_as_aborted_and_raises_an_alarm(

@@ -227,8 +227,8 @@ async def test_history_by_time_marks_runs_and_names_unknown_parameters(tmp_path:
                 if OFFSET_MS + 21_000 <= t < OFFSET_MS + 29_000} == {1}
         bad = await client.get("/api/v1/history", params={"from": start, "frm": "x", "limit": 3}, headers=headers)
         assert bad.status_code == 422
-        assert sorted(d["field"] for d in bad.json()["detail"]) == ["frm", "limit"]
+        assert sorted(d["field"] for d in bad.json()["errors"]) == ["frm", "limit"]
         back = await client.get("/api/v1/history", params={"from": start, "to": "2025-12-06T05:46:00Z"},
                                 headers=headers)
-        assert back.status_code == 422 and back.json()["detail"][0]["field"] == "to"
+        assert back.status_code == 422 and back.json()["errors"][0]["field"] == "to"
         assert (await client.get("/api/v1/history")).status_code == 401

@@ -82,7 +82,7 @@ async def test_train_requests_that_cannot_train_are_refused_naming_the_run(
     for extra, pattern in cases:
         r = await client.post("/api/v1/jobs", json={"kind": "train", **extra}, headers=eng)
         assert r.status_code == 422, (extra, r.text)
-        assert any(re.search(pattern, d["message"]) for d in r.json()["detail"]), (pattern, r.json())
+        assert any(re.search(pattern, d["message"]) for d in r.json()["errors"]), (pattern, r.json())
     r = await client.post("/api/v1/jobs", json={"kind": "train", "runs": [good, good + 1]},
                           headers=headers[Role.OPERATOR])
     assert r.status_code == 403

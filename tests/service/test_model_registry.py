@@ -107,7 +107,7 @@ async def test_upload_checks_the_file_and_keeps_nothing_it_refuses(client: httpx
         r = await client.post("/api/v1/models", content=body,
                               headers={**eng, "Content-Type": "application/octet-stream"})
         assert r.status_code == 422, r.text
-        assert re.search(pattern, r.json()["detail"][0]["message"]), r.text
+        assert re.search(pattern, r.json()["errors"][0]["message"]), r.text
     assert len(await _models(client, eng)) == n_before
     assert sorted(p.name for p in ctx.settings.models_dir.iterdir()) == files_before
 

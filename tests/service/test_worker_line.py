@@ -136,8 +136,8 @@ def test_a_run_to_completion_is_recorded_sample_for_sample(server: Server) -> No
     for params, field in (({"max_points": 1}, "max_points"), ({"from_s": 2, "to_s": 1}, "to_s"),
                           ({"columns": "tension_n"}, "columns"), ({"resolution": "fine"}, "resolution")):
         r = s.get(f"/api/v1/runs/{run_id}/telemetry", params=params)
-        assert r.status_code == 422 and r.json()["detail"][0]["field"] == field, (params, r.text)
-    assert s.get(f"/api/v1/runs/{run_id}/telemetry", params={"max_points": 1}).json()["detail"][0]["limit"] == {
+        assert r.status_code == 422 and r.json()["errors"][0]["field"] == field, (params, r.text)
+    assert s.get(f"/api/v1/runs/{run_id}/telemetry", params={"max_points": 1}).json()["errors"][0]["limit"] == {
         "ge": 2}
     assert s.get("/api/v1/runs/9999/telemetry").status_code == 404
     health = s.health()

@@ -1,0 +1,199 @@
+"""The API's contract, for every route at once (no per-route boilerplate; a router added later gets it).
+
+* **operationIds** — :func:`operation_id`: the route function's name in camelCase (``list_runs`` →
+  ``listRuns``); :func:`check_operation_ids` refuses to build an app where two routes share one.
+* **Declared errors** — :func:`declare_errors` adds to each route the answers it can give, all with the
+  one error model (``Problem``): 401/403 when it needs a role, 404 when its path has ids, 413 when it
+  takes a body, 422 when it takes any input, 500; and gives every error the route declared itself
+  (409, 412, 428, 429 …) that schema.
+* **Strict query strings** — :func:`strict_query`, an app-wide dependency: a query parameter the route
+  does not declare, or a single-valued one given twice, is a 422 naming it (never silently ignored).
+* **Bounded integers** — :func:`check_bounded_ints` refuses to build an app with an integer path or
+  query parameter that has no upper bound ≤ 2⁶³−1 (an id of 2⁷⁰ must be a 404/422, not a 500).
+* **Body limits** — :func:`body_limits`: a route may raise its own limit with
+  ``openapi_extra={"x-max-body-bytes": n}`` (e.g. the model upload); the body-limit middleware reads them.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterable, Sequence
+from typing import Annotated, Any, Final, Union, get_args, get_origin
+from weakref import WeakKeyDictionary
+
+from fastapi import FastAPI
+from fastapi.dependencies.models import Dependant
+from fastapi.exceptions import RequestValidationError
+from fastapi.routing import APIRoute
+from starlette.requests import HTTPConnection
+
+from backend.deps import declared_access
+from backend.schemas.common import MAX_INT64, Problem, header
+
+BODY_LIMIT_KEY: Final = "x-max-body-bytes"
+PROBLEM_CONTENT: Final = "application/json"
+
+
+def operation_id(route: APIRoute) -> str:
+    """``list_runs`` → ``listRuns``: readable, stable (the function's name), unique (checked at build)."""
+    first, *rest = route.name.split("_")
+    return first + "".join(part[:1].upper() + part[1:] for part in rest)
+
+
+def check_operation_ids(routes: Iterable[APIRoute]) -> None:
+    seen: dict[str, str] = {}
+    clashes = []
+    for route in routes:
+        for method in sorted(route.methods or ()):
+            op = route.operation_id or operation_id(route)
+            where = f"{method} {route.path}"
+            if op in seen:
+                clashes.append(f"{op} ({seen[op]} and {where})")
+            seen.setdefault(op, where)
+    if clashes:
+        raise RuntimeError(f"routes with the same operationId (rename a route function): {', '.join(clashes)}")
+
+
+class _Params:
+    """The path and query parameters of a route, through its whole dependency tree."""
+
+    def __init__(self, dependant: Dependant) -> None:
+        self.path_params: list[Any] = []
+        self.query_params: list[Any] = []
+        stack = [dependant]
+        while stack:
+            d = stack.pop()
+            self.path_params += d.path_params
+            self.query_params += d.query_params
+            stack += d.dependencies
+
+
+def get_flat_dependant(dependant: Dependant) -> _Params:
+    return _Params(dependant)
+
+
+# --- strict query strings -----------------------------------------------------------------------------
+_QUERY_CACHE: WeakKeyDictionary[APIRoute, tuple[frozenset[str], frozenset[str]]] = WeakKeyDictionary()
+_SEQUENCES = (list, tuple, set, frozenset, Sequence)
+
+
+def _is_sequence(annotation: Any) -> bool:
+    origin = get_origin(annotation)
+    if origin is Annotated:
+        return _is_sequence(get_args(annotation)[0])
+    if origin is Union or (origin is not None and str(origin) == "<class 'types.UnionType'>"):
+        return any(_is_sequence(a) for a in get_args(annotation))
+    return origin in _SEQUENCES or annotation in _SEQUENCES
+
+
+def query_params(route: APIRoute) -> tuple[frozenset[str], frozenset[str]]:
+    """(every query parameter the route declares, those that take a single value), by their wire names."""
+    known = _QUERY_CACHE.get(route)
+    if known is None:
+        fields = get_flat_dependant(route.dependant).query_params
+        names = frozenset(f.alias for f in fields)
+        single = frozenset(f.alias for f in fields if not _is_sequence(f.field_info.annotation))
+        known = _QUERY_CACHE[route] = (names, single)
+    return known
+
+
+def strict_query(connection: HTTPConnection) -> None:
+    """App-wide dependency: unknown or repeated query parameters → 422 naming each (HTTP routes only)."""
+    route = connection.scope.get("route")
+    if not isinstance(route, APIRoute) or not connection.query_params:
+        return
+    names, single = query_params(route)
+    errors: list[dict[str, Any]] = []
+    for name in sorted(set(connection.query_params)):
+        values = connection.query_params.getlist(name)
+        if name not in names:
+            known = ", ".join(sorted(names)) or "none"
+            errors.append({"loc": ("query", name), "msg": f"unknown query parameter {name!r}; known: {known}",
+                           "type": "extra_forbidden", "input": values[0]})
+        elif name in single and len(values) > 1:
+            errors.append({"loc": ("query", name), "msg": f"given {len(values)} times; give it once",
+                           "type": "repeated_parameter", "input": values[-1]})
+    if errors:
+        raise RequestValidationError(errors)
+
+
+# --- bounded integers ---------------------------------------------------------------------------------
+def _int_upper_bound(field: Any) -> tuple[bool, int | float | None]:
+    """(is an integer parameter, its upper bound or None)."""
+    annotation = field.field_info.annotation
+    args = [a for a in get_args(annotation) if a is not type(None)] if get_origin(annotation) is not None else []
+    is_int = annotation is int or (bool(args) and all(a is int for a in args))
+    bound: int | float | None = None
+    for meta in field.field_info.metadata:
+        for attr in ("le", "lt"):
+            value = getattr(meta, attr, None)
+            if value is not None:
+                bound = value if bound is None else min(bound, value)
+    return is_int, bound
+
+
+def check_bounded_ints(routes: Iterable[APIRoute]) -> None:
+    unbounded = []
+    for route in routes:
+        flat = get_flat_dependant(route.dependant)
+        for field in (*flat.path_params, *flat.query_params):
+            is_int, bound = _int_upper_bound(field)
+            if is_int and (bound is None or bound > MAX_INT64):
+                unbounded.append(f"{route.path} {field.alias}")
+    if unbounded:
+        raise RuntimeError("integer parameters without an upper bound ≤ 2**63-1 (use backend.schemas.common.IdPath "
+                           f"or Query(le=...)): {', '.join(unbounded)}")
+
+
+# --- declared errors ----------------------------------------------------------------------------------
+_DEFAULTS: Final[dict[int, str]] = {
+    401: "not authenticated (no, an invalid or an expired credential)",
+    403: "the caller's role is too low, or a cookie session's CSRF check failed",
+    404: "no such record",
+    413: "the request body is larger than the limit (R2R_MAX_BODY_BYTES; docs/API.md)",
+    422: "invalid input: `errors` names every bad field (or unknown query parameter) and its limit",
+    500: "internal error (see the service log)",
+}
+
+
+def declare_errors(routes: Iterable[APIRoute]) -> None:
+    """Add the error answers each route can give (before the OpenAPI document is first built)."""
+    for route in routes:
+        flat = get_flat_dependant(route.dependant)
+        codes: list[int] = [500]
+        if declared_access(route) not in (None, "public"):
+            codes += [401, 403]
+        if re.search(r"\{[^}]*_id\}|\{version\}", route.path_format) or flat.path_params:
+            codes.append(404)
+        if route.body_field is not None or (route.openapi_extra and "requestBody" in route.openapi_extra):
+            codes.append(413)
+        codes.append(422)
+        for code in codes:
+            route.responses.setdefault(code, {"description": _DEFAULTS[code]})
+        for code, response in list(route.responses.items()):
+            if str(code)[:1] in "45" and "model" not in response and "content" not in response:
+                response["model"] = Problem
+            if code == 429:
+                response.setdefault("headers", {}).setdefault(
+                    "Retry-After", header("seconds until a new attempt may succeed", "integer"))
+
+
+def body_limits(routes: Iterable[APIRoute]) -> list[tuple[re.Pattern[str], int]]:
+    """The routes that declare their own body limit (``openapi_extra={"x-max-body-bytes": n}``)."""
+    return [(route.path_regex, int(route.openapi_extra[BODY_LIMIT_KEY])) for route in routes
+            if route.openapi_extra and BODY_LIMIT_KEY in route.openapi_extra]
+
+
+def finish_document(app: FastAPI, schema: dict[str, Any], routes: Iterable[APIRoute]) -> None:
+    """operationIds as :func:`operation_id` has them (whatever FastAPI version included the routers)."""
+    for route in routes:
+        for method in route.methods or ():
+            op = schema["paths"].get(route.path_format, {}).get(method.lower())
+            if op is not None and not route.operation_id:
+                op["operationId"] = operation_id(route)
+    # FastAPI names its own 422 schema HTTPValidationError; every route here declares Problem instead
+    components = schema.get("components", {}).get("schemas", {})
+    for unused in ("HTTPValidationError", "ValidationError"):
+        if unused in components and f'"#/components/schemas/{unused}"' not in json.dumps(schema):
+            components.pop(unused)
