@@ -20,7 +20,6 @@ import json
 import re
 from collections.abc import Iterable, Sequence
 from typing import Annotated, Any, Final, Union, get_args, get_origin
-from weakref import WeakKeyDictionary
 
 from fastapi import FastAPI
 from fastapi.dependencies.models import Dependant
@@ -74,7 +73,8 @@ def get_flat_dependant(dependant: Dependant) -> _Params:
 
 
 # --- strict query strings -----------------------------------------------------------------------------
-_QUERY_CACHE: WeakKeyDictionary[APIRoute, tuple[frozenset[str], frozenset[str]]] = WeakKeyDictionary()
+_QUERY_CACHE: dict[int, tuple[APIRoute, frozenset[str], frozenset[str]]] = {}
+"""By ``id(route)`` (routes are not hashable); the route is kept with its entry so its id stays its own."""
 _SEQUENCES = (list, tuple, set, frozenset, Sequence)
 
 
@@ -89,16 +89,16 @@ def _is_sequence(annotation: Any) -> bool:
 
 def query_params(route: APIRoute) -> tuple[frozenset[str], frozenset[str]]:
     """(every query parameter the route declares, those that take a single value), by their wire names."""
-    known = _QUERY_CACHE.get(route)
-    if known is None:
+    known = _QUERY_CACHE.get(id(route))
+    if known is None or known[0] is not route:
         fields = get_flat_dependant(route.dependant).query_params
         names = frozenset(f.alias for f in fields)
         single = frozenset(f.alias for f in fields if not _is_sequence(f.field_info.annotation))
-        known = _QUERY_CACHE[route] = (names, single)
-    return known
+        known = _QUERY_CACHE[id(route)] = (route, names, single)
+    return known[1], known[2]
 
 
-def strict_query(connection: HTTPConnection) -> None:
+async def strict_query(connection: HTTPConnection) -> None:
     """App-wide dependency: unknown or repeated query parameters → 422 naming each (HTTP routes only)."""
     route = connection.scope.get("route")
     if not isinstance(route, APIRoute) or not connection.query_params:
