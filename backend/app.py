@@ -40,6 +40,7 @@ from backend.db.migrate import head_revision, upgrade_head
 from backend.db.session import make_engine, make_sessionmaker, url_kind
 from backend.deps import declared_access
 from backend.middleware.audit import AuditMiddleware
+from backend.middleware.body_limit import BodyLimitMiddleware
 from backend.middleware.metrics import MetricsMiddleware
 from backend.services import bootstrap, datadir, machine
 from backend.services import models as model_registry
@@ -374,6 +375,8 @@ def create_app(settings: Settings, *, line: LineService | None = None,
     app.add_middleware(AuditMiddleware, sessions=ctx.sessions,
                        on_failure=lambda: ctx.http_metrics.audit_failures.inc())
     app.add_middleware(MetricsMiddleware, metrics=ctx.http_metrics)
+    limits = contract.body_limits(api_routes(app))
+    app.add_middleware(BodyLimitMiddleware, limit_bytes=settings.max_body_bytes, route_limits=lambda: limits)
     if (FRONTEND_DIR / "index.html").is_file():
         app.mount("/", StaticFiles(directory=FRONTEND_DIR, html=True), name="frontend")
     return app

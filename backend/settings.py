@@ -45,6 +45,12 @@ class Settings(BaseSettings):
     session_ttl_s: int = Field(8 * 3600, ge=60, le=30 * 86400, description="browser session lifetime [s]")
     cookie_secure: bool = Field(False, description="mark session cookies Secure (needs HTTPS)")
 
+    max_body_bytes: int = Field(1024 * 1024, ge=1024, le=64 * 1024 * 1024,
+                                description="largest request body [bytes]; larger ones are a 413 before parsing (a "
+                                "route may declare its own, e.g. the model upload)")
+    idempotency_ttl_s: float = Field(24 * 3600.0, ge=60.0, le=30 * 86400.0,
+                                     description="how long an Idempotency-Key's first answer is kept [s]")
+
     login_rate_limit: int = Field(5, ge=1, le=1000, description="failed logins allowed per window")
     login_rate_window_s: float = Field(60.0, gt=0, le=86400)
 

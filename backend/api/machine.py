@@ -34,7 +34,8 @@ def get_current_machine_settings(_: Viewer, session: SessionDep) -> MachineSetti
 
 @router.post("", status_code=status.HTTP_201_CREATED, summary="Adopt an identification result (a new version)",
              responses={409: {"description": "the job has not succeeded"}})
-def adopt_machine_settings(body: AdoptRequest, who: Engineer, session: SessionDep, audit: AuditDep) -> MachineSettingsPublic:
+def adopt_machine_settings(body: AdoptRequest, who: Engineer, session: SessionDep,
+                           audit: AuditDep) -> MachineSettingsPublic:
     before = machine.current(session)
     if body.sysid_job_id is not None:
         row = machine.adopt_job(session, body.sysid_job_id, who.name, body.note)

@@ -80,7 +80,8 @@ def compare_models(model_id: IdPath, other_id: IdPath, _: Viewer, session: Sessi
 @router.post("", status_code=status.HTTP_201_CREATED, summary="Register a monitor model file (r2r train --out)",
              responses={409: {"description": "this file is already registered"},
                         413: {"description": f"larger than {MAX_UPLOAD_BYTES} bytes"}},
-             openapi_extra={"requestBody": {"required": True, "description": "the .npz monitor file's bytes",
+             openapi_extra={"x-max-body-bytes": MAX_UPLOAD_BYTES,
+                            "requestBody": {"required": True, "description": "the .npz monitor file's bytes",
                                             "content": {"application/octet-stream": {"schema": {
                                                 "type": "string", "format": "binary"}}}}})
 async def upload_model(request: Request, who: Engineer, ctx: Ctx, audit: AuditDep,
