@@ -109,7 +109,8 @@ class Run(Base):
     __tablename__ = "runs"
     __table_args__ = (CheckConstraint(_in("state", RUN_STATES), name="state"),
                       Index("ix_runs_started_at", "started_at"),
-                      Index("ix_runs_line_id_started_at", "line_id", "started_at"))
+                      Index("ix_runs_line_id_started_at", "line_id", "started_at"),
+                      Index("ix_runs_order_id", "order_id"), Index("ix_runs_lot_id", "lot_id"))
 
     id: Mapped[int] = mapped_column(primary_key=True)
     line_id: Mapped[str] = mapped_column(String(64), default=DEFAULT_LINE_ID, server_default=DEFAULT_LINE_ID,
@@ -131,6 +132,32 @@ class Run(Base):
         Integer, doc="id of the monitor model (models.id) loaded for this run; no foreign key: SQLite cannot add "
         "one to an existing table without recreating it, which would cascade-delete the telemetry, and model "
         "rows are never deleted")
+    order_id: Mapped[str | None] = mapped_column(String(64), doc="the MES production order the run made")
+    lot_id: Mapped[str | None] = mapped_column(String(64), doc="the lot (batch) of material it made")
+    material: Mapped[str | None] = mapped_column(String(64), doc="the material / article code")
+    operator: Mapped[str | None] = mapped_column(String(80), doc="the operator the MES names (started_by is "
+                                                 "the authenticated caller)")
+    production: Mapped[dict[str, Any] | None] = mapped_column(
+        doc="what the ended run produced and its per-segment results (backend.services.production), computed "
+        "once from the telemetry after the run ended")
+
+
+class IdempotencyKey(Base):
+    """The first answer to a command sent with an ``Idempotency-Key`` (``backend.services.idempotency``):
+    a retry with the same key, caller and request gets it back instead of running the command again."""
+
+    __tablename__ = "idempotency_keys"
+    __table_args__ = (UniqueConstraint("principal", "key"), Index("ix_idempotency_keys_expires_at", "expires_at"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    principal: Mapped[str] = mapped_column(String(120), doc="who sent it: kind:name (user or API key)")
+    key: Mapped[str] = mapped_column(String(255))
+    request_sha256: Mapped[str] = mapped_column(String(64), doc="method, path and body of the first request")
+    status_code: Mapped[int | None] = mapped_column(Integer, doc="None while the first request is being processed")
+    response_body: Mapped[bytes | None] = mapped_column(LargeBinary)
+    media_type: Mapped[str | None] = mapped_column(String(100))
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    expires_at: Mapped[dt.datetime]
 
 
 class TelemetryBlock(Base):

@@ -24,6 +24,7 @@ from backend.db.session import make_engine, make_sessionmaker
 REPO = Path(__file__).resolve().parents[2]
 TABLES = {"users", "api_keys", "recipes", "recipe_versions", "runs", "telemetry_blocks", "alarms", "audit",
           "models", "jobs", "model_evaluations", "machine_settings", "alarm_suppressions", "telemetry_tiers",
+          "idempotency_keys",
           "alembic_version"}
 
 
