@@ -41,6 +41,7 @@ from backend.db.session import make_engine, make_sessionmaker, url_kind
 from backend.deps import declared_access
 from backend.middleware.audit import AuditMiddleware
 from backend.middleware.body_limit import BodyLimitMiddleware
+from backend.middleware.idempotency import IdempotencyMiddleware
 from backend.middleware.metrics import MetricsMiddleware
 from backend.services import bootstrap, datadir, machine
 from backend.services import models as model_registry
@@ -372,6 +373,7 @@ def create_app(settings: Settings, *, line: LineService | None = None,
     app.check_access_declared()
     app.check_contract()
     install_error_handlers(app)
+    app.add_middleware(IdempotencyMiddleware, sessions=ctx.sessions)
     app.add_middleware(AuditMiddleware, sessions=ctx.sessions,
                        on_failure=lambda: ctx.http_metrics.audit_failures.inc())
     app.add_middleware(MetricsMiddleware, metrics=ctx.http_metrics)

@@ -20,11 +20,12 @@ from typing import Any
 from fastapi import FastAPI, Request, status
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.db.models import ImmutableRowError
 from backend.errors import ConflictError, FieldError, NotFoundError
+from backend.services.idempotency import REPLAYED_HEADER, Replay
 from control_core.errors import InterlockError
 
 log = logging.getLogger(__name__)
@@ -98,7 +99,7 @@ async def _http(request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": detail}, exc.status_code, headers=exc.headers)
 
 
-Handler = Callable[[Request, Exception], Awaitable[JSONResponse]]
+Handler = Callable[[Request, Exception], Awaitable[Response]]
 
 
 def _plain(code: int) -> Handler:
@@ -106,6 +107,14 @@ def _plain(code: int) -> Handler:
         return JSONResponse({"detail": str(exc)}, code)
 
     return handler
+
+
+async def _replay(request: Request, exc: Exception) -> Response:
+    """A command retried with its Idempotency-Key: the first answer, as it was."""
+    if not isinstance(exc, Replay):
+        return await _internal(request, exc)
+    s = exc.stored
+    return Response(s.body, s.status_code, media_type=s.media_type, headers={REPLAYED_HEADER: "true"})
 
 
 async def _internal(request: Request, exc: Exception) -> JSONResponse:
@@ -116,6 +125,7 @@ async def _internal(request: Request, exc: Exception) -> JSONResponse:
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation)
     app.add_exception_handler(StarletteHTTPException, _http)
+    app.add_exception_handler(Replay, _replay)
     app.add_exception_handler(FieldError, _field)
     app.add_exception_handler(NotFoundError, _plain(status.HTTP_404_NOT_FOUND))
     app.add_exception_handler(ConflictError, _plain(status.HTTP_409_CONFLICT))

@@ -12,6 +12,7 @@ from fastapi import APIRouter, Request, status
 
 from backend.api import API_PREFIX
 from backend.deps import AuditDep, Engineer, LineDep, Operator, SessionDep, Viewer
+from backend.middleware.idempotency import IDEMPOTENT
 from backend.schemas.line import (
     CommandAccepted,
     FaultRequest,
@@ -21,7 +22,7 @@ from backend.schemas.line import (
     StartAccepted,
     StartRequest,
 )
-from backend.services import recipes
+from backend.services import recipes, runs
 from backend.services.line import Setpoint
 from backend.services.line_values import LineValuesReader
 
@@ -55,26 +56,32 @@ def get_line_values(_: Viewer, request: Request) -> LineValuesOut:
                          **v.values)
 
 
-@router.post("/start", status_code=status.HTTP_202_ACCEPTED,
+@router.post("/start", status_code=status.HTTP_202_ACCEPTED, dependencies=[IDEMPOTENT],
+             summary="Start a run of a recipe, optionally for a production order",
              responses={**CONFLICT, 404: {"description": "no such recipe or version"}})
 def start_line(body: StartRequest, who: Operator, line: LineDep, session: SessionDep,
-          audit: AuditDep) -> StartAccepted:
+               audit: AuditDep) -> StartAccepted:
+    """Start a run of the recipe (its latest version unless `version` is given). `order_id`, `lot_id`,
+    `material` and `operator` are stored on the run (GET /runs filters by them; the run report carries
+    them). Answers when the worker has accepted the start; the run's state follows on GET /line."""
     resolved = recipes.resolve(session, body.recipe, body.version)
+    order = body.model_dump(include={"order_id", "lot_id", "material", "operator"}, exclude_none=True)
     audit.changed("line.start", {"state": line.state().state},
-                  {"recipe": resolved.name, "version": resolved.version})
+                  {"recipe": resolved.name, "version": resolved.version, **order})
     run_id = line.start(resolved, who.name)
+    runs.set_order(session, run_id, **order)
     audit.new = {**(audit.new or {}), "run_id": run_id}
-    return StartAccepted(run_id=run_id)
+    return StartAccepted(run_id=run_id, order_id=body.order_id)
 
 
-@router.post("/stop", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT)
+@router.post("/stop", status_code=status.HTTP_202_ACCEPTED, dependencies=[IDEMPOTENT], responses=CONFLICT)
 def stop_line(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
     audit.changed("line.stop", {"state": line.state().state})
     line.stop()
     return _accepted(line)
 
 
-@router.post("/estop", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
+@router.post("/estop", status_code=status.HTTP_202_ACCEPTED, dependencies=[IDEMPOTENT], responses=CONFLICT,
              summary="Emergency stop (any role)")
 def estop_line(_: Viewer, line: LineDep, audit: AuditDep) -> CommandAccepted:
     audit.changed("line.estop", {"state": line.state().state})
@@ -82,7 +89,7 @@ def estop_line(_: Viewer, line: LineDep, audit: AuditDep) -> CommandAccepted:
     return _accepted(line)
 
 
-@router.post("/reset", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
+@router.post("/reset", status_code=status.HTTP_202_ACCEPTED, dependencies=[IDEMPOTENT], responses=CONFLICT,
              summary="Clear a latched trip (its alarms must be acknowledged first)")
 def reset_line(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
     audit.changed("line.reset", {"state": line.state().state})
@@ -90,7 +97,7 @@ def reset_line(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
     return _accepted(line)
 
 
-@router.post("/setpoint", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT)
+@router.post("/setpoint", status_code=status.HTTP_202_ACCEPTED, dependencies=[IDEMPOTENT], responses=CONFLICT)
 def change_setpoints(body: SetpointRequest, _: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
     audit.changed("line.setpoint", {"setpoints": line.state().setpoints},
                   {"setpoints": body.model_dump(exclude_none=True)})

@@ -1,24 +1,37 @@
-"""``/api/v1/runs``: stored runs and their telemetry (window queries, min/max downsampling, CSV)."""
+"""``/api/v1/runs``: stored runs — their order, production and results, the run report — and their
+telemetry (window queries, min/max downsampling, CSV).
+
+Telemetry time: ``t_s`` is **run time**, seconds since the run's first recorded tick (the same meaning in
+every telemetry answer); the run's ``started_at`` (UTC) is in each answer as the ``X-Run-Started-At``
+header, and the absolute time of a sample is ``X-Run-Origin-Ms`` + 1000·``t_s`` [ms since the Unix epoch].
+"""
 
 from __future__ import annotations
 
+import datetime as dt
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import StreamingResponse
+from fastapi.responses import HTMLResponse, StreamingResponse
 
 from backend.api import API_PREFIX
+from backend.db.base import utcnow
+from backend.db.models import Run
 from backend.deps import Ctx, SessionDep, Viewer
-from backend.schemas.common import IdPath, Offset
-from backend.schemas.runs import RunPublic, RunState, RunSummary
-from backend.services import history, runs
+from backend.schemas.common import TOTAL_COUNT, AfterId, IdPath, Limit, Offset, header
+from backend.schemas.runs import Outcome, RunPublic, RunReport, RunState, RunSummary
+from backend.services import history, production, run_report, runs
 
 router = APIRouter(prefix=f"{API_PREFIX}/runs", tags=["runs"])
 
 FromS = Annotated[float, Query(ge=0.0, le=1e7, description="window start, run time [s]")]
 ToS = Annotated[float | None, Query(ge=0.0, le=1e7, description="window end, run time [s] (default: the end)")]
 Columns = Annotated[str | None, Query(max_length=2000, description="comma-separated columns (default: all)")]
+TELEMETRY_SCHEMA = {"title": "TelemetryColumns", "type": "object",
+                    "description": "column-major: each column an array of the same length; `t_s` is run time [s], "
+                    "`tick` the worker's tick; NaN is sent as null",
+                    "additionalProperties": {"type": "array", "items": {"type": "number", "nullable": True}}}
 TELEMETRY_EXAMPLE = {"tick": [5000, 5001], "t_s": [0.0, 0.001], "tension_meas_n": [1.002, 0.998]}
 
 
@@ -28,18 +41,77 @@ def query_error(exc: history.WindowError) -> RequestValidationError:
                                     "input": exc.value, "ctx": exc.limit}])
 
 
-@router.get("", summary="Runs, newest first (total count in X-Total-Count)")
+OrderText = Annotated[str | None, Query(min_length=1, max_length=64)]
+RUN_TIME_HEADERS = {"X-Run-Started-At": header("the run's started_at (UTC, ISO 8601)"),
+                    "X-Run-Origin-Ms": header("the run's first recorded tick, t_s = 0, on the timeline [ms since "
+                                              "the Unix epoch] (absent for runs recorded before revision 0005)",
+                                              "integer")}
+OUTCOME_TEXT = {"completed": "completed its profile", "stopped": "stopped by a command",
+                "tripped": "tripped", "aborted": "aborted"}
+
+
+def _utc(t: dt.datetime | None) -> dt.datetime | None:
+    return None if t is None else (t.replace(tzinfo=dt.UTC) if t.tzinfo is None else t.astimezone(dt.UTC))
+
+
+@router.get("", summary="Runs, newest first; with after_id, those after it oldest first (incremental sync)",
+            responses={200: {"headers": TOTAL_COUNT}})
 def list_runs(_: Viewer, ctx: Ctx, session: SessionDep, response: Response, state: RunState | None = None,
-              limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-              offset: Offset = 0) -> list[RunSummary]:
-    rows, total = runs.list_runs(session, state=state, limit=limit, offset=offset, line_id=ctx.settings.line_id)
+              order_id: OrderText = None, lot_id: OrderText = None,
+              recipe: Annotated[str | None, Query(min_length=1, max_length=80, description="recipe name")] = None,
+              from_: Annotated[dt.datetime | None, Query(alias="from", description="started at or after (UTC if "
+                                                         "no zone)")] = None,
+              to: Annotated[dt.datetime | None, Query(description="started before (UTC if no zone)")] = None,
+              after_id: AfterId = None, limit: Limit = 100, offset: Offset = 0) -> list[RunSummary]:
+    """Filters combine (AND). For incremental sync give `after_id` = the last id you have (0 at first):
+    the runs created since come oldest first, each exactly once across pages; a run's later changes
+    (state, end) are read with GET /runs/{id}."""
+    where = runs.RunFilter(state=state, order_id=order_id, lot_id=lot_id, recipe=recipe, started_from=_utc(from_),
+                           started_to=_utc(to))
+    rows, total = runs.list_runs(session, limit=limit, offset=offset, line_id=ctx.settings.line_id, where=where,
+                                 after_id=after_id)
     response.headers["X-Total-Count"] = str(total)
     return [RunSummary.model_validate(r) for r in rows]
 
 
-@router.get("/{run_id}", responses={404: {"description": "no such run"}})
+def run_time_headers(session: SessionDep, run: Run) -> dict[str, str]:
+    """X-Run-Started-At, and X-Run-Origin-Ms (t_s = 0 on the timeline) when the run has timeline blocks."""
+    out = {"X-Run-Started-At": run.started_at.isoformat()}
+    origin = runs.origin_ms(session, run.id)
+    if origin is not None:
+        out["X-Run-Origin-Ms"] = str(origin)
+    return out
+
+
+def run_public(session: SessionDep, run: Run) -> RunPublic:
+    """The full run record: its row, what it produced and per-segment results, how it ended."""
+    measured = production.of_run(session, run)
+    out = RunPublic.model_validate(run)
+    outcome = None
+    if run.state != "running":
+        text = OUTCOME_TEXT[run.state] + (f": {run.trip_cause}" if run.trip_cause else "")
+        outcome = Outcome(state=run.state, cause=run.trip_cause, text=text)  # type: ignore[arg-type]
+    return out.model_copy(update={"production": measured["production"], "segments": measured["segments"],
+                                  "outcome": outcome})
+
+
+@router.get("/{run_id}", summary="One run: order, recipe snapshot, production, per-segment results, outcome")
 def get_run(run_id: IdPath, _: Viewer, session: SessionDep) -> RunPublic:
-    return RunPublic.model_validate(runs.get_run(session, run_id))
+    return run_public(session, runs.get_run(session, run_id))
+
+
+@router.get("/{run_id}/report", summary="The run report: JSON for an MES, or a printable HTML page",
+            responses={200: {"content": {"text/html": {"schema": {"type": "string"}}},
+                             "description": "JSON (RunReport), or HTML with ?format=html or Accept: text/html"}})
+def get_run_report(run_id: IdPath, _: Viewer, session: SessionDep, request: Request,
+                   format: Annotated[Literal["json", "html"] | None, Query(
+                       description="json (default) or html; without it, Accept: text/html asks for HTML")] = None,
+                   ) -> RunReport:
+    report = RunReport(generated_at=utcnow(), run=run_public(session, runs.get_run(session, run_id)))
+    accept = request.headers.get("accept", "")
+    if format == "html" or (format is None and "text/html" in accept and "application/json" not in accept):
+        return HTMLResponse(run_report.html(report.model_dump(mode="json")))  # type: ignore[return-value]
+    return report
 
 
 @router.get("/{run_id}/telemetry", response_class=Response,
@@ -47,12 +119,19 @@ def get_run(run_id: IdPath, _: Viewer, session: SessionDep) -> RunPublic:
             responses={200: {"description": "column-major JSON; X-Samples, X-Points, X-Bucket-Samples and "
                                             "X-Resolution (raw | minmax) and X-Tier (raw | 100ms | 1s | 1min: the "
                                             "coarsest level read) headers describe the answer",
-                             "content": {"application/json": {"example": TELEMETRY_EXAMPLE}}},
+                             "headers": {**RUN_TIME_HEADERS,
+                                         "X-Samples": header("stored samples in the window", "integer"),
+                                         "X-Points": header("points in the answer", "integer"),
+                                         "X-Bucket-Samples": header("samples per bucket (1 = raw)", "integer"),
+                                         "X-Resolution": header("raw | minmax"),
+                                         "X-Tier": header("raw | 100ms | 1s | 1min: the coarsest level read")},
+                             "content": {"application/json": {"example": TELEMETRY_EXAMPLE,
+                                                              "schema": TELEMETRY_SCHEMA}}},
                        404: {"description": "no such run"}})
 def get_telemetry(run_id: IdPath, _: Viewer, session: SessionDep, from_s: FromS = 0.0, to_s: ToS = None,
               max_points: Annotated[int, Query(ge=history.MAX_POINTS_MIN, le=history.MAX_POINTS_MAX)] = 2000,
               resolution: Literal["auto", "raw"] = "auto", columns: Columns = None) -> Response:
-    runs.get_run(session, run_id)
+    run = runs.get_run(session, run_id)
     try:
         window = history.window(session, run_id, from_s=from_s, to_s=to_s, max_points=max_points,
                                 raw=resolution == "raw", columns=history.parse_columns(columns))
@@ -60,7 +139,8 @@ def get_telemetry(run_id: IdPath, _: Viewer, session: SessionDep, from_s: FromS 
         raise query_error(exc) from exc
     headers = {"X-Samples": str(window.samples), "X-Points": str(window.points),
                "X-Bucket-Samples": str(window.bucket_samples),
-               "X-Resolution": "raw" if window.bucket_samples == 1 else "minmax", "X-Tier": window.tier}
+               "X-Resolution": "raw" if window.bucket_samples == 1 else "minmax", "X-Tier": window.tier,
+               **run_time_headers(session, run)}
     return Response(history.to_json(window.columns), media_type="application/json", headers=headers)
 
 

@@ -31,7 +31,7 @@ class TripStatus(Public):
 
 
 class LineStatus(Public):
-    state: Literal["idle", "starting", "running", "stopping", "tripped", "estopped"]
+    state: LineStateName
     run_id: int | None
     plant: Literal["sim", "quanser"]
     recipe: str | None
@@ -44,13 +44,34 @@ class LineStatus(Public):
     model_id: int | None = Field(None, description="the monitor model the worker has loaded (GET /api/v1/models/{id})")
 
 
-class StartRequest(Strict):
+LineStateName = Literal["idle", "starting", "running", "stopping", "tripped", "estopped"]
+ORDER_TEXT = r"^[^\x00-\x1f\x7f]+$"
+"""Order fields: printable text (no control characters)."""
+
+
+class OrderFields(Strict):
+    """The production order a run makes (ISA-95 flavoured; all optional), stored on the run and filterable
+    (``GET /runs?order_id=…&lot_id=…``)."""
+
+    order_id: str | None = Field(None, min_length=1, max_length=64, pattern=ORDER_TEXT,
+                                 description="the MES production (work) order")
+    lot_id: str | None = Field(None, min_length=1, max_length=64, pattern=ORDER_TEXT,
+                               description="the lot / batch the produced material belongs to")
+    material: str | None = Field(None, min_length=1, max_length=64, pattern=ORDER_TEXT,
+                                 description="the material or article code produced")
+    operator: str | None = Field(None, min_length=1, max_length=80, pattern=ORDER_TEXT,
+                                 description="the operator the MES names (the run's `started_by` is the "
+                                 "authenticated caller)")
+
+
+class StartRequest(OrderFields):
     recipe: str = Field(min_length=1, max_length=80, description="recipe name")
-    version: int | None = Field(None, ge=1, description="recipe version; default the latest")
+    version: int | None = Field(None, ge=1, le=2**31 - 1, description="recipe version; default the latest")
 
 
 class StartAccepted(Public):
     run_id: int
+    order_id: str | None = Field(None, description="the order stored on the run, as sent")
 
 
 class SetpointRequest(Strict):
@@ -71,7 +92,7 @@ class FaultRequest(Strict):
 
 class CommandAccepted(Public):
     accepted: bool = True
-    state: str
+    state: LineStateName = Field(description="the line state right after the command was queued")
 
 
 class LineValuesOut(Public):

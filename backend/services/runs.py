@@ -2,28 +2,65 @@
 
 from __future__ import annotations
 
+import datetime as dt
+from dataclasses import dataclass
+
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from backend.db.base import utcnow
-from backend.db.models import DEFAULT_LINE_ID, RecipeVersion, Run
+from backend.db.models import DEFAULT_LINE_ID, RecipeVersion, Run, TelemetryBlock
 from backend.errors import NotFoundError
 from backend.services.line import ResolvedRecipe
 
 ABORTED_ON_RESTART = "service_restart"
 
 
-def list_runs(session: Session, *, state: str | None, limit: int, offset: int,
-              line_id: str | None = None) -> tuple[list[Run], int]:
-    """Runs newest first (of one line, when ``line_id`` is given: lines may share a database)."""
+@dataclass(frozen=True)
+class RunFilter:
+    """``GET /runs`` filters (all optional; ``started_from`` inclusive, ``started_to`` exclusive)."""
+
+    state: str | None = None
+    order_id: str | None = None
+    lot_id: str | None = None
+    recipe: str | None = None
+    started_from: dt.datetime | None = None
+    started_to: dt.datetime | None = None
+
+
+def list_runs(session: Session, *, state: str | None = None, limit: int, offset: int = 0,
+              line_id: str | None = None, where: RunFilter | None = None,
+              after_id: int | None = None) -> tuple[list[Run], int]:
+    """Runs newest first (of one line, when ``line_id`` is given: lines may share a database); with
+    ``after_id``, only runs with a greater id, **oldest first** (incremental sync: the next page starts after
+    the last id seen). The total counts every match of the filters (``after_id`` included)."""
+    f = where or RunFilter(state=state)
     q = select(Run)
     if line_id is not None:
         q = q.where(Run.line_id == line_id)
-    if state is not None:
-        q = q.where(Run.state == state)
+    for column, value in ((Run.state, f.state), (Run.order_id, f.order_id), (Run.lot_id, f.lot_id),
+                          (Run.recipe_name, f.recipe)):
+        if value is not None:
+            q = q.where(column == value)
+    if f.started_from is not None:
+        q = q.where(Run.started_at >= f.started_from)
+    if f.started_to is not None:
+        q = q.where(Run.started_at < f.started_to)
+    if after_id is not None:
+        q = q.where(Run.id > after_id)
     total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
-    rows = session.scalars(q.order_by(Run.id.desc()).limit(limit).offset(offset))
+    order = Run.id.asc() if after_id is not None else Run.id.desc()
+    rows = session.scalars(q.order_by(order).limit(limit).offset(offset))
     return list(rows), total
+
+
+def origin_ms(session: Session, run_id: int) -> int | None:
+    """Run time 0 (its first recorded tick) on the timeline [ms since the Unix epoch]; None without blocks
+    that carry timeline times (recorded before revision 0005, or nothing recorded)."""
+    q = (select(TelemetryBlock.first_tick, TelemetryBlock.t0_ms).where(TelemetryBlock.run_id == run_id)
+         .order_by(TelemetryBlock.first_tick).limit(1))
+    first = session.execute(q).first()
+    return None if first is None or first.t0_ms is None else int(first.t0_ms)
 
 
 def get_run(session: Session, run_id: int) -> Run:
@@ -31,6 +68,16 @@ def get_run(session: Session, run_id: int) -> Run:
     if run is None:
         raise NotFoundError(f"no run with id {run_id}")
     return run
+
+
+def set_order(session: Session, run_id: int, *, order_id: str | None = None, lot_id: str | None = None,
+              material: str | None = None, operator: str | None = None) -> None:
+    """Store the production order a run makes (given with its start)."""
+    if not any((order_id, lot_id, material, operator)):
+        return
+    run = get_run(session, run_id)
+    run.order_id, run.lot_id, run.material, run.operator = order_id, lot_id, material, operator
+    session.commit()
 
 
 def create_run(session: Session, recipe: ResolvedRecipe, *, started_by: str, plant: str,
