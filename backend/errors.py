@@ -16,6 +16,10 @@ class ConflictError(R2RError, RuntimeError):
     """The request clashes with the stored state, e.g. a name already taken (→ 409)."""
 
 
+class PreconditionFailedError(R2RError, RuntimeError):
+    """An ``If-Match`` precondition does not hold: the resource changed since the client read it (→ 412)."""
+
+
 class FieldError(ConfigError):
     """One input field is invalid for a reason only the service can see (→ 422 naming the field)."""
 

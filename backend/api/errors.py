@@ -24,7 +24,7 @@ from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.db.models import ImmutableRowError
-from backend.errors import ConflictError, FieldError, NotFoundError
+from backend.errors import ConflictError, FieldError, NotFoundError, PreconditionFailedError
 from backend.services.idempotency import REPLAYED_HEADER, Replay
 from control_core.errors import InterlockError
 
@@ -129,6 +129,7 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(FieldError, _field)
     app.add_exception_handler(NotFoundError, _plain(status.HTTP_404_NOT_FOUND))
     app.add_exception_handler(ConflictError, _plain(status.HTTP_409_CONFLICT))
+    app.add_exception_handler(PreconditionFailedError, _plain(status.HTTP_412_PRECONDITION_FAILED))
     app.add_exception_handler(InterlockError, _plain(status.HTTP_409_CONFLICT))
     app.add_exception_handler(ImmutableRowError, _plain(status.HTTP_409_CONFLICT))
     app.add_exception_handler(Exception, _internal)

@@ -50,8 +50,11 @@ def record(session: Session, ctx: AuditContext, *, method: str, path: str, clien
 
 
 def query(session: Session, *, since: dt.datetime | None, until: dt.datetime | None, actor: str | None,
-          limit: int, offset: int) -> tuple[list[AuditEntry], int]:
+          limit: int, offset: int, after_id: int | None = None) -> tuple[list[AuditEntry], int]:
+    """Newest first; with ``after_id`` only entries with a greater id, oldest first (incremental sync)."""
     q = select(AuditEntry)
+    if after_id is not None:
+        q = q.where(AuditEntry.id > after_id)
     if since is not None:
         q = q.where(AuditEntry.at >= since)
     if until is not None:
@@ -59,5 +62,6 @@ def query(session: Session, *, since: dt.datetime | None, until: dt.datetime | N
     if actor is not None:
         q = q.where(AuditEntry.actor == actor)
     total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
-    rows = session.scalars(q.order_by(AuditEntry.id.desc()).limit(limit).offset(offset))
+    order = AuditEntry.id.asc() if after_id is not None else AuditEntry.id.desc()
+    rows = session.scalars(q.order_by(order).limit(limit).offset(offset))
     return list(rows), total

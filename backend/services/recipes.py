@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 from backend.db.base import utcnow
 from backend.db.models import Recipe as RecipeRow
 from backend.db.models import RecipeVersion
-from backend.errors import ConflictError, FieldError, NotFoundError
+from backend.errors import ConflictError, FieldError, NotFoundError, PreconditionFailedError
 from backend.services.line import ResolvedRecipe
 from control_core.recipe import BUILTIN_NAMES, Recipe, builtin_recipe
 
@@ -27,14 +27,35 @@ SYSTEM_USER = "system"
 
 @dataclass(frozen=True)
 class StoredRecipe:
-    """One version of a recipe with its server-managed fields."""
+    """One version of a recipe with its server-managed fields; ``created``: a PUT stored it (False when the
+    body equalled the latest version, which is returned instead)."""
 
     row: RecipeRow
     version: RecipeVersion
+    created: bool = True
+
+    @property
+    def etag(self) -> str:
+        return etag(self.row.name, self.version.version)
 
     @property
     def recipe(self) -> Recipe:
         return Recipe.model_validate(self.version.body)
+
+
+def etag(name: str, version: int) -> str:
+    """A recipe version's entity tag: weak (the JSON may be re-serialised), from the immutable version."""
+    return f'W/"{name}-v{version}"'
+
+
+def if_match_holds(if_match: str, current: str) -> bool:
+    """RFC 9110 ``If-Match`` with weak comparison: ``*``, or any listed tag equal to ``current`` (W/ ignored)."""
+    def opaque(tag: str) -> str:
+        tag = tag.strip()
+        return tag[2:] if tag.startswith("W/") else tag
+
+    tags = [t for t in if_match.split(",") if t.strip()]
+    return any(t.strip() == "*" for t in tags) or any(opaque(t) == opaque(current) for t in tags)
 
 
 def _body(recipe: Recipe) -> dict[str, Any]:
@@ -110,8 +131,13 @@ def create(session: Session, recipe: Recipe, by: str, *, builtin: bool = False) 
     return StoredRecipe(row, version)
 
 
-def new_version(session: Session, name: str, recipe: Recipe, by: str) -> StoredRecipe:
-    """Store ``recipe`` as the next version of ``name`` (the body's name must be ``name``)."""
+def new_version(session: Session, name: str, recipe: Recipe, by: str, *,
+                if_match: str | None = None) -> StoredRecipe:
+    """Store ``recipe`` as the next version of ``name`` (the body's name must be ``name``).
+
+    ``if_match`` (the request's ``If-Match``): PreconditionFailedError (412, nothing stored) unless it names
+    the latest version's ETag (or is ``*``). A body equal to the latest version stores nothing and returns
+    that version (``created`` False)."""
     if recipe.name != name:
         raise FieldError("name", f"must be {name!r}, the recipe in the path (a PUT cannot rename; "
                          "POST a copy under the new name)", recipe.name)
@@ -120,15 +146,23 @@ def new_version(session: Session, name: str, recipe: Recipe, by: str) -> StoredR
         raise ConflictError(f"{name!r} is a built-in recipe and read-only: clone it under a new name "
                             "(GET it, change the name, POST it)")
     latest = _latest(session, row)
+    current = etag(name, latest.version)
+    if if_match is not None and not if_match_holds(if_match, current):
+        raise PreconditionFailedError(f"recipe {name!r} is at version {latest.version} (ETag {current}), not the "
+                                      f"one in If-Match ({if_match[:80]}): GET it again, then PUT your change")
+    body = _body(recipe)
+    if body == latest.body:
+        return StoredRecipe(row, latest, created=False)
     now = utcnow()
-    version = RecipeVersion(recipe_id=row.id, version=latest.version + 1, body=_body(recipe),
-                            created_by=by, created_at=now)
+    version = RecipeVersion(recipe_id=row.id, version=latest.version + 1, body=body, created_by=by, created_at=now)
     row.updated_at = now
     session.add(version)
     try:
         session.commit()
     except IntegrityError as exc:  # two PUTs raced for the same version number
         session.rollback()
+        if if_match is not None:
+            raise PreconditionFailedError(f"recipe {name!r} got a new version while saving: GET it again") from exc
         raise ConflictError(f"recipe {name!r} changed while saving; fetch it and try again") from exc
     return StoredRecipe(row, version)
 
