@@ -71,7 +71,7 @@ def start_line(body: StartRequest, who: Operator, line: LineDep, session: Sessio
     run_id = line.start(resolved, who.name)
     runs.set_order(session, run_id, **order)
     audit.new = {**(audit.new or {}), "run_id": run_id}
-    return StartAccepted(run_id=run_id, order_id=body.order_id)
+    return StartAccepted(run_id=run_id)
 
 
 @router.post("/stop", status_code=status.HTTP_202_ACCEPTED, dependencies=[IDEMPOTENT], responses=CONFLICT)

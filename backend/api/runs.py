@@ -87,12 +87,12 @@ def run_public(session: SessionDep, run: Run) -> RunPublic:
     """The full run record: its row, what it produced and per-segment results, how it ended."""
     measured = production.of_run(session, run)
     out = RunPublic.model_validate(run)
-    outcome = None
+    outcome: Outcome | None = None
     if run.state != "running":
         text = OUTCOME_TEXT[run.state] + (f": {run.trip_cause}" if run.trip_cause else "")
         outcome = Outcome(state=run.state, cause=run.trip_cause, text=text)  # type: ignore[arg-type]
-    return out.model_copy(update={"production": measured["production"], "segments": measured["segments"],
-                                  "outcome": outcome})
+    return RunPublic.model_validate({**out.model_dump(), "production": measured["production"],
+                                     "segments": measured["segments"], "outcome": outcome})
 
 
 @router.get("/{run_id}", summary="One run: order, recipe snapshot, production, per-segment results, outcome")

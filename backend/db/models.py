@@ -137,9 +137,17 @@ class Run(Base):
     material: Mapped[str | None] = mapped_column(String(64), doc="the material / article code")
     operator: Mapped[str | None] = mapped_column(String(80), doc="the operator the MES names (started_by is "
                                                  "the authenticated caller)")
-    production: Mapped[dict[str, Any] | None] = mapped_column(
-        doc="what the ended run produced and its per-segment results (backend.services.production), computed "
-        "once from the telemetry after the run ended")
+    results: Mapped[dict[str, Any] | None] = mapped_column(
+        doc="what the ended run produced and its per-segment results (``{\"production\": …, \"segments\": […]}``, "
+        "backend.services.production), computed once from the telemetry after the run ended")
+
+    @property
+    def production(self) -> dict[str, Any] | None:
+        return self.results.get("production") if self.results else None
+
+    @property
+    def segments(self) -> list[dict[str, Any]]:
+        return list(self.results.get("segments") or []) if self.results else []
 
 
 class IdempotencyKey(Base):

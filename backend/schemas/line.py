@@ -71,7 +71,6 @@ class StartRequest(OrderFields):
 
 class StartAccepted(Public):
     run_id: int
-    order_id: str | None = Field(None, description="the order stored on the run, as sent")
 
 
 class SetpointRequest(Strict):

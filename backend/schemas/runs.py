@@ -10,25 +10,6 @@ from backend.schemas.common import Public
 RunState = Literal["running", "completed", "stopped", "tripped", "aborted"]
 
 
-class RunSummary(Public):
-    id: int
-    recipe_name: str
-    recipe_version: int
-    state: RunState
-    plant: str
-    started_at: dt.datetime = Field(description="when the run started (UTC): run time `t_s` = 0 of its telemetry "
-                                    "is its first recorded tick, at or just after this")
-    ended_at: dt.datetime | None
-    started_by: str | None = Field(description="the authenticated caller that started it")
-    trip_cause: str | None
-    model_id: int | None = Field(None, description="the monitor model (GET /api/v1/models/{id}) that watched the run")
-    line_id: str = "line-1"
-    order_id: str | None = Field(None, description="the production order (POST /line/start)")
-    lot_id: str | None = Field(None, description="the lot")
-    material: str | None = Field(None, description="the material / article code")
-    operator: str | None = Field(None, description="the operator the MES named")
-
-
 class RollRadii(Public):
     radius_start_m: float | None = Field(description="first recorded radius estimate [m]")
     radius_end_m: float | None = Field(description="last recorded radius estimate [m]")
@@ -58,6 +39,27 @@ class SegmentResult(Public):
     tension_error_rms_n: float | None = Field(description="RMS of tension_meas − tension_ref in steady state [N]")
 
 
+class RunSummary(Public):
+    id: int
+    recipe_name: str
+    recipe_version: int
+    state: RunState
+    plant: str
+    started_at: dt.datetime = Field(description="when the run started (UTC): run time `t_s` = 0 of its telemetry "
+                                    "is its first recorded tick, at or just after this")
+    ended_at: dt.datetime | None
+    started_by: str | None = Field(description="the authenticated caller that started it")
+    trip_cause: str | None
+    model_id: int | None = Field(None, description="the monitor model (GET /api/v1/models/{id}) that watched the run")
+    line_id: str = "line-1"
+    order_id: str | None = Field(None, description="the production order (POST /line/start)")
+    lot_id: str | None = Field(None, description="the lot")
+    material: str | None = Field(None, description="the material / article code")
+    operator: str | None = Field(None, description="the operator the MES named")
+    production: Production | None = Field(None, description="what it produced (None until the ended run's results "
+                                          "are computed; GET /runs/{id} has it always)")
+
+
 class Outcome(Public):
     """How the run ended."""
 
@@ -70,7 +72,6 @@ class RunPublic(RunSummary):
     recipe_snapshot: dict[str, Any]
     trip_detail: dict[str, Any] | None
     summary: dict[str, Any] | None
-    production: Production | None = Field(None, description="what it produced (so far, while running)")
     segments: list[SegmentResult] = Field(default_factory=list, description="per-segment results")
     outcome: Outcome | None = Field(None, description="how it ended (None while running)")
 

@@ -43,7 +43,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from backend.db.base import utcnow
 from backend.db.models import DEFAULT_LINE_ID, Alarm, RecipeVersion, Run
-from backend.services import history, runs
+from backend.services import history, production, runs
 from backend.services.alarming import AlarmManager
 from backend.services.alarming.catalog import trip_alarm_kind
 from backend.services.alarming.evidence import trip_evidence
@@ -444,6 +444,7 @@ class WorkerLineService:
             if run.ended_at is not None and run.started_at is not None:
                 summary["wall_duration_s"] = round((run.ended_at - run.started_at).total_seconds(), 3)
             run.summary = summary
+            run.results = production.measure(session, run)  # what it produced, per-segment results (MES)
             session.commit()
         self._publish_run(run_id, "ended")
 

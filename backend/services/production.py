@@ -135,10 +135,10 @@ def _add(acc: _Acc, segs: list[_Segment], b: dict[str, np.ndarray], starts: np.n
 def of_run(session: Session, run: Run) -> dict[str, Any]:
     """The stored measurement of an ended run (computed and stored the first time, once the run's summary
     shows the recorder has written all of it), or a fresh one otherwise (not stored: it may still grow)."""
-    if run.production is not None:
-        return run.production
+    if run.results is not None:
+        return run.results
     measured = measure(session, run)
     if run.state != "running" and run.summary is not None:
-        run.production = measured
+        run.results = measured
         session.commit()
     return measured

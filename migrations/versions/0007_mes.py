@@ -1,7 +1,7 @@
 """MES integration: production orders and results on runs; Idempotency-Key answers.
 
 * ``runs.order_id``, ``lot_id``, ``material``, ``operator`` (all optional; existing runs: NULL), indexed
-  by order and lot; ``runs.production`` — what an ended run produced and its per-segment results
+  by order and lot; ``runs.results`` — what an ended run produced and its per-segment results
   (``backend.services.production``, computed once after the run ended);
 * ``idempotency_keys`` — the first answer to a command sent with an ``Idempotency-Key`` header, per caller
   and key, kept ``R2R_IDEMPOTENCY_TTL_S`` (``backend.services.idempotency``).
@@ -34,7 +34,7 @@ def upgrade() -> None:
         batch.add_column(sa.Column("lot_id", sa.String(length=64), nullable=True))
         batch.add_column(sa.Column("material", sa.String(length=64), nullable=True))
         batch.add_column(sa.Column("operator", sa.String(length=80), nullable=True))
-        batch.add_column(sa.Column("production", sa.JSON(), nullable=True))
+        batch.add_column(sa.Column("results", sa.JSON(), nullable=True))
         batch.create_index("ix_runs_order_id", ["order_id"], unique=False)
         batch.create_index("ix_runs_lot_id", ["lot_id"], unique=False)
     op.create_table(
@@ -60,5 +60,5 @@ def downgrade() -> None:
     with op.batch_alter_table("runs") as batch:
         batch.drop_index("ix_runs_lot_id")
         batch.drop_index("ix_runs_order_id")
-        for column in ("production", "operator", "material", "lot_id", "order_id"):
+        for column in ("results", "operator", "material", "lot_id", "order_id"):
             batch.drop_column(column)

@@ -13,7 +13,7 @@ from service_helpers import ADMIN_PASSWORD, asgi_client, cheap_passwords
 
 from backend.app import create_app
 from backend.context import AppContext
-from backend.db.models import AuditEntry, Run, RecipeVersion
+from backend.db.models import AuditEntry, RecipeVersion, Run
 from backend.roles import Role
 from backend.services import recipes, runs
 from backend.services.line import NoWorkerLineService
