@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import datetime as dt
+from enum import StrEnum
 from typing import Literal
 
 from pydantic import Field, model_validator
@@ -8,6 +9,17 @@ from pydantic import Field, model_validator
 from backend.schemas.common import Public, Strict
 from control_core import params as P
 from control_core.plant.faults import FaultKind
+
+
+class LineStateName(StrEnum):
+    """The line's state (docs/API.md): one enum in the OpenAPI document."""
+
+    IDLE = "idle"
+    STARTING = "starting"
+    RUNNING = "running"
+    STOPPING = "stopping"
+    TRIPPED = "tripped"
+    ESTOPPED = "estopped"
 
 
 class WorkerStatus(Public):
@@ -44,7 +56,6 @@ class LineStatus(Public):
     model_id: int | None = Field(None, description="the monitor model the worker has loaded (GET /api/v1/models/{id})")
 
 
-LineStateName = Literal["idle", "starting", "running", "stopping", "tripped", "estopped"]
 ORDER_TEXT = r"^[^\x00-\x1f\x7f]+$"
 """Order fields: printable text (no control characters)."""
 
@@ -97,7 +108,7 @@ class CommandAccepted(Public):
 class LineValuesOut(Public):
     """``GET /line/values``: the line's current tags in one call (``backend.services.line_values``)."""
 
-    state: Literal["idle", "starting", "running", "stopping", "tripped", "estopped"]
+    state: LineStateName
     run_id: int | None = Field(description="the active run (None: no run)")
     recipe: str | None = Field(description="the active run's recipe name")
     recipe_version: int | None = Field(description="the active run's recipe version")

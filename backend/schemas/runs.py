@@ -1,13 +1,22 @@
 from __future__ import annotations
 
 import datetime as dt
+from enum import StrEnum
 from typing import Any, Literal
 
 from pydantic import Field
 
 from backend.schemas.common import Public
 
-RunState = Literal["running", "completed", "stopped", "tripped", "aborted"]
+
+class RunState(StrEnum):
+    """A run's state (one enum in the OpenAPI document, shared by every schema that has it)."""
+
+    RUNNING = "running"
+    COMPLETED = "completed"
+    STOPPED = "stopped"
+    TRIPPED = "tripped"
+    ABORTED = "aborted"
 
 
 class RollRadii(Public):
