@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from fastapi.security import OAuth2PasswordRequestForm
@@ -52,13 +52,20 @@ def _login(request: Request, form: OAuth2PasswordRequestForm, ctx: Ctx, session:
     return user
 
 
-@router.post("/token", dependencies=[PUBLIC], summary="Password → bearer token (OAuth2 password flow)")
+LOGIN_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"description": "wrong username or password, or a disabled user"},
+    429: {"description": "too many failed logins for this username and client address: wait Retry-After seconds"}}
+
+
+@router.post("/token", dependencies=[PUBLIC], summary="Password → bearer token (OAuth2 password flow)",
+             responses=LOGIN_ERRORS)
 def create_token(request: Request, form: LoginForm, ctx: Ctx, session: SessionDep, audit: AuditDep) -> Token:
     user = _login(request, form, ctx, session, audit)
     return Token(access_token=ctx.auth.access_token(user), expires_in_s=ctx.settings.token_ttl_s)
 
 
-@router.post("/login", dependencies=[PUBLIC], summary="Password → browser session cookie + CSRF token")
+@router.post("/login", dependencies=[PUBLIC], summary="Password → browser session cookie + CSRF token",
+             responses=LOGIN_ERRORS)
 def login(request: Request, response: Response, form: LoginForm, ctx: Ctx, session: SessionDep,
           audit: AuditDep) -> SessionInfo:
     user = _login(request, form, ctx, session, audit)

@@ -28,7 +28,9 @@ from fastapi.routing import APIRoute
 from starlette.requests import HTTPConnection
 
 from backend.deps import declared_access
+from backend.middleware.idempotency import idempotency_key
 from backend.schemas.common import MAX_INT64, Problem, header
+from backend.services.idempotency import REPLAYED_HEADER
 
 BODY_LIMIT_KEY: Final = "x-max-body-bytes"
 PROBLEM_CONTENT: Final = "application/json"
@@ -70,6 +72,12 @@ class _Params:
 
 def get_flat_dependant(dependant: Dependant) -> _Params:
     return _Params(dependant)
+
+
+def _walk(dependant: Dependant) -> Iterable[Dependant]:
+    yield dependant
+    for sub in dependant.dependencies:
+        yield from _walk(sub)
 
 
 # --- strict query strings -----------------------------------------------------------------------------
@@ -169,6 +177,12 @@ def declare_errors(routes: Iterable[APIRoute]) -> None:
         if route.body_field is not None or (route.openapi_extra and "requestBody" in route.openapi_extra):
             codes.append(413)
         codes.append(422)
+        if any(d.call is idempotency_key for d in _walk(route.dependant)):
+            route.responses.setdefault(409, {"description": "refused by the line state, or a request with the same "
+                                             "Idempotency-Key is still being processed"})
+            success = route.responses.setdefault(route.status_code or 200, {})
+            success.setdefault("headers", {})[REPLAYED_HEADER] = header(
+                "`true` when this is the kept first answer to an earlier request with the same Idempotency-Key")
         for code in codes:
             route.responses.setdefault(code, {"description": _DEFAULTS[code]})
         for code, response in list(route.responses.items()):

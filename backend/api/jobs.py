@@ -18,7 +18,7 @@ from backend.db.models import Job
 from backend.deps import AuditDep, Ctx, Engineer, LineDep, SessionDep, Viewer
 from backend.errors import ConflictError, NotFoundError
 from backend.schemas.catalog import CompareJob, JobKind, JobPublic, JobState, SysidJob, TrainJob
-from backend.schemas.common import IdPath, Offset
+from backend.schemas.common import TOTAL_COUNT, IdPath, Offset
 from backend.services.jobs import requests
 from backend.services.jobs.runner import JobRunner
 
@@ -40,7 +40,7 @@ def _job(session: SessionDep, job_id: IdPath) -> Job:
     return job
 
 
-@router.get("", summary="Jobs, newest first (total count in X-Total-Count)")
+@router.get("", summary="Jobs, newest first (total count in X-Total-Count)", responses={200: {"headers": TOTAL_COUNT}})
 def list_jobs(_: Viewer, session: SessionDep, response: Response, kind: JobKind | None = None,
               state: JobState | None = None, limit: Annotated[int, Query(ge=1, le=1000)] = 100,
               offset: Offset = 0) -> list[JobPublic]:

@@ -24,7 +24,7 @@ from backend.db.models import Model
 from backend.deps import AuditDep, Ctx, Engineer, LineDep, SessionDep, Viewer
 from backend.errors import ConflictError, FieldError
 from backend.schemas.catalog import Activated, Comparison, ModelPublic, ModelStage, ModelSummary
-from backend.schemas.common import IdPath, Offset
+from backend.schemas.common import TOTAL_COUNT, IdPath, Offset
 from backend.services import model_files, models
 from backend.services.jobs.requests import code_version
 from control_core.errors import ArtifactError, InterlockError
@@ -34,7 +34,8 @@ NOT_FOUND: dict[int | str, dict[str, Any]] = {404: {"description": "no such mode
 MAX_UPLOAD_BYTES: Final = 64 * 1024 * 1024
 
 
-@router.get("", summary="Model versions, newest first (total count in X-Total-Count)")
+@router.get("", summary="Model versions, newest first (total count in X-Total-Count)",
+            responses={200: {"headers": TOTAL_COUNT}})
 def list_models(_: Viewer, session: SessionDep, response: Response, stage: ModelStage | None = None,
                 limit: Annotated[int, Query(ge=1, le=1000)] = 100,
                 offset: Offset = 0) -> list[ModelSummary]:
