@@ -19,14 +19,15 @@ from backend.api import (
     machine,
     metrics,
     models,
+    production,
     recipes,
     runs,
     stream,
     users,
 )
 
-MODULES = (health, auth, users, api_keys, recipes, line, runs, history, alarms, audit, models, jobs, machine, metrics,
-           stream)
+MODULES = (health, auth, users, api_keys, recipes, line, runs, production, history, alarms, audit, models, jobs,
+           machine, metrics, stream)
 
 
 def include_routers(app: FastAPI) -> None:

@@ -249,3 +249,17 @@ async def test_after_id_gives_each_record_exactly_once_while_new_ones_arrive(
         model = Run if add == "runs" else AuditEntry
         everything = [row.id for row in s.query(model).order_by(model.id)]
     assert len(seen) == len(set(seen)) and seen == everything, (seen, everything)
+
+
+async def test_production_totals_per_order(client: httpx.AsyncClient, ctx: AppContext, headers: Headers) -> None:
+    _add_runs(ctx, 2, "PO-1")
+    _add_runs(ctx, 1, "PO-2")
+    r = await client.get("/api/v1/production", headers=headers[Role.VIEWER])
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["runs"] == 3 and {"from", "to", "length_m", "mass_g"} <= set(body)
+    assert [(o["order_id"], o["runs"]) for o in body["orders"]] == [("PO-1", 2), ("PO-2", 1)]
+    assert body["length_m"] == 0.0  # no telemetry recorded for these runs
+    bad = await client.get("/api/v1/production", params={"from": "2026-01-02T00:00:00Z", "to": "2026-01-01T00:00:00Z"},
+                           headers=headers[Role.VIEWER])
+    assert bad.status_code == 422 and bad.json()["errors"][0]["field"] == "to"
