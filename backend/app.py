@@ -45,6 +45,7 @@ from backend.middleware.idempotency import IdempotencyMiddleware
 from backend.middleware.metrics import MetricsMiddleware
 from backend.services import bootstrap, datadir, machine
 from backend.services import models as model_registry
+from backend.services import runs as runs_service
 from backend.services.alarming import AlarmManager
 from backend.services.alarming.conditions import ConditionSettings
 from backend.services.alarming.sources import AlarmSources, HealthSettings
@@ -368,7 +369,8 @@ def create_app(settings: Settings, *, line: LineService | None = None,
                   generate_unique_id_function=contract.operation_id,
                   dependencies=[Depends(contract.strict_query)])
     app.state.ctx = ctx
-    app.state.line_values = LineValuesReader(line, lambda: getattr(app.state, "stream_hub", None))
+    app.state.line_values = LineValuesReader(line, lambda: getattr(app.state, "stream_hub", None),
+                                             run_origin=lambda run_id: runs_service.origin_tick(sessions, run_id))
     include_routers(app)
     app.check_access_declared()
     app.check_contract()

@@ -185,10 +185,10 @@ def declare_errors(routes: Iterable[APIRoute]) -> None:
                 "`true` when this is the kept first answer to an earlier request with the same Idempotency-Key")
         for code in codes:
             route.responses.setdefault(code, {"description": _DEFAULTS[code]})
-        for code, response in list(route.responses.items()):
-            if str(code)[:1] in "45" and "model" not in response and "content" not in response:
+        for status, response in list(route.responses.items()):
+            if str(status)[:1] in "45" and "model" not in response and "content" not in response:
                 response["model"] = Problem
-            if code == 429:
+            if status in (429, "429"):
                 response.setdefault("headers", {}).setdefault(
                     "Retry-After", header("seconds until a new attempt may succeed", "integer"))
 

@@ -53,6 +53,7 @@ def get_line_values(_: Viewer, request: Request) -> LineValuesOut:
     return LineValuesOut(state=v.state, run_id=v.run_id, recipe=v.recipe, recipe_version=v.recipe_version,
                          trip_cause=v.trip_cause, model_id=v.model_id, tick=v.tick, t_s=v.t_s,
                          fault_bits=v.fault_bits, source_timestamp=v.source_timestamp, live=v.live, age_s=v.age_s,
+                         worker_t_s=v.worker_t_s,
                          **v.values)
 
 

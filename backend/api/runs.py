@@ -90,7 +90,7 @@ def run_public(session: SessionDep, run: Run) -> RunPublic:
     outcome: Outcome | None = None
     if run.state != "running":
         text = OUTCOME_TEXT[run.state] + (f": {run.trip_cause}" if run.trip_cause else "")
-        outcome = Outcome(state=run.state, cause=run.trip_cause, text=text)  # type: ignore[arg-type]
+        outcome = Outcome(state=run.state, cause=run.trip_cause, text=text)
     return RunPublic.model_validate({**out.model_dump(), "production": measured["production"],
                                      "segments": measured["segments"], "outcome": outcome})
 

@@ -128,7 +128,10 @@ class LineValuesOut(Public):
     tau_u_n_m: float | None = Field(description="unwinder torque command [N·m]")
     tau_r_n_m: float | None = Field(description="rewinder torque command [N·m]")
     tick: int | None = Field(description="the worker's tick of these values")
-    t_s: float | None = Field(description="the worker's clock at that tick [s since the worker started]")
+    t_s: float | None = Field(description="run time of that tick [s since the run's first recorded tick], as in "
+                              "run telemetry (None: no run, or its first block not stored yet)")
+    worker_t_s: float | None = Field(None, description="the worker's clock at that tick [s since the worker "
+                                     "started]")
     fault_bits: int | None = Field(description="the fault monitor's bit set at that tick")
     source_timestamp: dt.datetime | None = Field(description="when the service read the tick from the worker "
                                                  "(UTC; at most 1 ms after the tick)")

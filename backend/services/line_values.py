@@ -7,7 +7,10 @@ Two sources, read without touching shared memory or the database:
 * the live-stream hub's newest telemetry record (:attr:`backend.services.stream.StreamHub.latest`) and
   the worker status it read with it (``model_id``) — the measured values of one control tick.
 
-``source_timestamp`` is when the hub read that record from the ring (UTC); the worker published it
+``t_s`` is **run time**, as everywhere in the API: seconds since the run's first recorded tick (None when
+the tick belongs to no run, or before the recorder has stored the run's first block, ~0.1 s); the
+worker's own clock is ``worker_t_s``. ``source_timestamp`` is when the hub read that record from the ring
+(UTC); the worker published it
 at most one drain period (1 ms) earlier. ``live`` is False when the hub is not attached to a
 worker's ring or its newest record is older than :data:`STALE_AFTER_S`: the values are then the
 last ones known, not the line's present state.
@@ -25,6 +28,8 @@ from typing import Final
 from backend.services.line import LineService, LineStateName
 from backend.services.stream import StreamHub
 
+TICK_S: Final = 1e-3
+"""The control tick [s]."""
 STALE_AFTER_S: Final = 0.5
 """A record older than this [s] is not live (the worker publishes one every 1 ms)."""
 
@@ -51,11 +56,13 @@ class LineValues:
     values: dict[str, float | None]
     tick: int | None
     t_s: float | None
-    """The worker's clock at that tick [s since the worker started]."""
+    """Run time of that tick [s since the run's first recorded tick] (None: no run, or not yet known)."""
     fault_bits: int | None
     source_timestamp: dt.datetime | None
     live: bool
     age_s: float | None
+    worker_t_s: float | None = None
+    """The worker's clock at that tick [s since the worker started]."""
     """How old the record is [s] at the time of the snapshot."""
 
 
@@ -67,8 +74,21 @@ class LineValuesReader:
     """Builds :class:`LineValues` from the line service and the stream hub (``hub()`` may be None
     before the hub exists or in an app without one). ``clock`` gives Unix time [s]."""
 
-    def __init__(self, line: LineService, hub: HubFn, clock: Callable[[], float] = time.time) -> None:
+    def __init__(self, line: LineService, hub: HubFn, clock: Callable[[], float] = time.time,
+                 run_origin: Callable[[int], int | None] | None = None) -> None:
+        """``run_origin(run_id)``: the run's first recorded tick (run time 0), None while unknown."""
         self._line, self._hub, self._clock = line, hub, clock
+        self._run_origin = run_origin
+        self._origins: dict[int, int] = {}
+
+    def _run_t_s(self, run_id: int, tick: int) -> float | None:
+        origin = self._origins.get(run_id)
+        if origin is None and run_id and self._run_origin is not None:
+            found = self._run_origin(run_id)
+            if found is not None:
+                self._origins = {run_id: found}  # one run at a time: the cache holds the current one
+                origin = found
+        return None if origin is None else round((tick - origin) * TICK_S, 6)
 
     def read(self) -> LineValues:
         snap = self._line.state()
@@ -76,13 +96,14 @@ class LineValuesReader:
         latest = hub.latest if hub is not None else None
         status = hub.status if hub is not None else None
         values: dict[str, float | None] = dict.fromkeys(VALUE_FIELDS)
-        tick = t_s = fault_bits = None
+        tick = t_s = worker_t_s = fault_bits = None
         stamp = age = None
         live = False
         if latest is not None:
             rec = latest.record
             values = {name: _finite(float(rec[name])) for name in VALUE_FIELDS}
-            tick, t_s, fault_bits = int(rec["tick"]), float(rec["t_s"]), int(rec["fault_bits"])
+            tick, worker_t_s, fault_bits = int(rec["tick"]), float(rec["t_s"]), int(rec["fault_bits"])
+            t_s = self._run_t_s(int(rec["run_id"]), tick)
             stamp = dt.datetime.fromtimestamp(latest.read_at_unix_s, dt.UTC)
             age = max(0.0, self._clock() - latest.read_at_unix_s)
             live = bool(hub is not None and hub.live and age <= STALE_AFTER_S)
@@ -90,4 +111,4 @@ class LineValuesReader:
                           recipe_version=snap.recipe_version, trip_cause=snap.trip_cause,
                           model_id=(status.model_id or None) if status is not None else None,
                           values=values, tick=tick, t_s=t_s, fault_bits=fault_bits, source_timestamp=stamp,
-                          live=live, age_s=None if age is None else round(age, 4))
+                          live=live, age_s=None if age is None else round(age, 4), worker_t_s=worker_t_s)

@@ -6,7 +6,7 @@ import datetime as dt
 from dataclasses import dataclass
 
 from sqlalchemy import func, select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
 from backend.db.base import utcnow
 from backend.db.models import DEFAULT_LINE_ID, RecipeVersion, Run, TelemetryBlock
@@ -61,6 +61,13 @@ def origin_ms(session: Session, run_id: int) -> int | None:
          .order_by(TelemetryBlock.first_tick).limit(1))
     first = session.execute(q).first()
     return None if first is None or first.t0_ms is None else int(first.t0_ms)
+
+
+def origin_tick(sessions: sessionmaker[Session], run_id: int) -> int | None:
+    """The run's first recorded tick (its run time 0), None before the recorder stored any."""
+    with sessions() as session:
+        first = session.scalar(select(func.min(TelemetryBlock.first_tick)).where(TelemetryBlock.run_id == run_id))
+    return None if first is None else int(first)
 
 
 def get_run(session: Session, run_id: int) -> Run:

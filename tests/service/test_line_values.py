@@ -31,7 +31,8 @@ async def test_values_need_a_viewer_and_say_when_nothing_is_live(
     assert body["run_id"] is None and body["recipe"] is None and body["tick"] is None
     assert all(body[name] is None for name in VALUE_FIELDS)
     assert set(VALUE_FIELDS) | {"state", "run_id", "recipe", "recipe_version", "model_id", "tick", "t_s",
-                                "source_timestamp", "live", "age_s", "trip_cause", "fault_bits"} == set(body)
+                                "source_timestamp", "live", "age_s", "trip_cause", "fault_bits",
+                                "worker_t_s"} == set(body)
 
 
 async def test_values_schema_is_declared(client: httpx.AsyncClient) -> None:
@@ -54,7 +55,8 @@ def test_reader_takes_the_hubs_newest_record_and_marks_old_ones_not_live() -> No
     record["radius_u_m"], record["omega_r_rad_s"] = 0.085, -12.5
     hub.latest, hub.live = LatestRecord(record, now[0] - 0.01), True
     v = reader.read()
-    assert v.live and v.tick == 4242 and v.t_s == pytest.approx(4.242)
+    assert v.live and v.tick == 4242 and v.worker_t_s == pytest.approx(4.242)
+    assert v.t_s is None  # the tick belongs to no run
     assert v.values["tension_est_n"] == 1.25 and v.values["tension_meas_n"] == pytest.approx(1.31)
     assert v.values["radius_u_m"] == pytest.approx(0.085) and v.values["omega_r_rad_s"] == -12.5
     assert v.source_timestamp == dt.datetime.fromtimestamp(now[0] - 0.01, dt.UTC)
@@ -66,3 +68,20 @@ def test_reader_takes_the_hubs_newest_record_and_marks_old_ones_not_live() -> No
     assert reader.read().live is False  # the hub is not attached to a ring
     record["tension_est_n"] = float("nan")
     assert reader.read().values["tension_est_n"] is None  # JSON has no NaN
+
+
+def test_values_t_s_is_run_time_as_in_run_telemetry() -> None:
+    hub = StreamHub(lambda: None, lambda: 0)
+    asked: list[int] = []
+
+    def origin(run_id: int) -> int | None:
+        asked.append(run_id)
+        return 4000 if len(asked) > 1 else None  # the run's first block is stored at the second read
+
+    reader = LineValuesReader(NoWorkerLineService(), lambda: hub, clock=lambda: 0.0, run_origin=origin)
+    record = empty_records(1)[0]
+    record["tick"], record["t_s"], record["run_id"] = 4242, 4.242, 7
+    hub.latest, hub.live = LatestRecord(record, 0.0), True
+    assert reader.read().t_s is None
+    assert reader.read().t_s == pytest.approx(0.242) and reader.read().worker_t_s == pytest.approx(4.242)
+    assert asked == [7, 7], "found once, then cached"
