@@ -1,22 +1,24 @@
 """``/api/v1/alarms``: the standing alarms, history, the ISA-18.2 lifecycle, the KPI (docs/ALARMS.md).
 
 Every change goes through the alarm manager (``backend.services.alarming``), which publishes it as an
-``alarm`` event; every one is audited. A filter the endpoint does not know, or a value it does not
-accept, is a 422 naming it — never silently ignored.
+``alarm`` event; every one is audited. A filter the endpoint does not know (the app-wide
+``backend.api.contract.strict_query``), or a value it does not accept, is a 422 naming it — never
+silently ignored.
 """
 
 from __future__ import annotations
 
 import datetime as dt
-from collections.abc import Callable
 from typing import Annotated, Any, Final
 
-from fastapi import APIRouter, Depends, Path, Query, Request, Response
+from fastapi import APIRouter, Path, Query, Response
 from fastapi.exceptions import RequestValidationError
 
 from backend.api import API_PREFIX
 from backend.deps import AuditDep, Ctx, Engineer, Operator, SessionDep, Viewer
+from backend.middleware.idempotency import IDEMPOTENT
 from backend.schemas.alarms import AckRequest, AlarmKpi, AlarmPublic, ShelveRequest, SuppressRequest
+from backend.schemas.common import TOTAL_COUNT, AfterId, Limit, Offset
 from backend.services.alarming import LimitError, kpi, records
 from backend.services.alarming.catalog import KINDS, Priority
 from backend.services.alarming.lifecycle import MAX_ALARM_ID
@@ -27,8 +29,6 @@ router = APIRouter(prefix=f"{API_PREFIX}/alarms", tags=["alarms"])
 AlarmId = Annotated[int, Path(ge=1, le=MAX_ALARM_ID, description="alarm id")]
 KPI_MAX_WINDOW: Final = dt.timedelta(days=366)
 KPI_DEFAULT_WINDOW: Final = dt.timedelta(hours=24)
-LIST_PARAMS: Final = frozenset({"state", "kind", "priority", "run_id", "from", "to", "limit", "offset"})
-KPI_PARAMS: Final = frozenset({"from", "to"})
 NOT_FOUND: dict[int | str, dict[str, Any]] = {404: {"description": "no such alarm"}}
 
 
@@ -37,18 +37,6 @@ def _invalid(field: str, message: str, value: object = None, limit: dict[str, An
     """FastAPI's own 422 shape, located at ``where`` (the error handler adds ``field`` and ``limit``)."""
     return RequestValidationError([{"loc": (where, field), "msg": message, "type": "value_error", "input": value,
                                     "ctx": limit or {}}])
-
-
-def only(allowed: frozenset[str]) -> Callable[[Request], None]:
-    """A dependency refusing query parameters outside ``allowed`` (422 naming each)."""
-    def check(request: Request) -> None:
-        unknown = sorted(set(request.query_params) - allowed)
-        if unknown:
-            raise RequestValidationError([
-                {"loc": ("query", name), "msg": f"unknown parameter; the parameters are {', '.join(sorted(allowed))}",
-                 "type": "extra_forbidden", "input": request.query_params.get(name)} for name in unknown])
-
-    return check
 
 
 def _aware(t: dt.datetime | None) -> dt.datetime | None:
@@ -60,16 +48,16 @@ def _public(alarm: Any) -> AlarmPublic:
     return records.to_public(alarm)
 
 
-@router.get("", summary="Alarms, newest first (total in X-Total-Count); state=active: the standing alarms",
-            dependencies=[Depends(only(LIST_PARAMS))])
+@router.get("", summary="Alarms, newest first (total in X-Total-Count); state=active: the standing alarms; with "
+            "after_id, the alarms raised after it oldest first (incremental sync)",
+            responses={200: {"headers": TOTAL_COUNT}})
 def list_alarms(_: Viewer, session: SessionDep, response: Response, state: StateFilter = "active",
                 kind: Annotated[str | None, Query(max_length=64, description="a kind of docs/ALARMS.md")] = None,
                 priority: Priority | None = None,
                 run_id: Annotated[int | None, Query(ge=1, le=MAX_ALARM_ID)] = None,
                 from_: Annotated[dt.datetime | None, Query(alias="from", description="raised at or after")] = None,
                 to: Annotated[dt.datetime | None, Query(description="raised before")] = None,
-                limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                offset: Annotated[int, Query(ge=0)] = 0) -> list[AlarmPublic]:
+                after_id: AfterId = None, limit: Limit = 100, offset: Offset = 0) -> list[AlarmPublic]:
     if kind is not None and kind not in KINDS:
         raise _invalid("kind", f"unknown alarm kind; the kinds are {', '.join(sorted(KINDS))}", kind,
                        {"expected": sorted(KINDS)})
@@ -77,14 +65,14 @@ def list_alarms(_: Viewer, session: SessionDep, response: Response, state: State
     if start is not None and end is not None and end <= start:
         raise _invalid("to", f"must be after from = {start.isoformat()}", to, {"gt": start.isoformat()})
     rows, total = records.list_alarms(session, AlarmFilter(state, kind, priority, run_id, start, end), limit=limit,
-                                      offset=offset)
+                                      offset=offset, after_id=after_id)
     response.headers["X-Total-Count"] = str(total)
     return [_public(a) for a in rows]
 
 
-@router.get("/kpi", response_model_by_alias=True, dependencies=[Depends(only(KPI_PARAMS))],
+@router.get("/kpi", response_model_by_alias=True,
             summary="EEMUA 191 / ISA-18.2 figures over [from, to) (default: the last 24 h)")
-def alarm_kpi(_: Viewer, session: SessionDep,
+def get_alarm_kpi(_: Viewer, session: SessionDep,
               from_: Annotated[dt.datetime | None, Query(alias="from")] = None,
               to: dt.datetime | None = None) -> AlarmKpi:
     end = _aware(to) or dt.datetime.now(dt.UTC)
@@ -102,9 +90,10 @@ def get_alarm(alarm_id: AlarmId, _: Viewer, ctx: Ctx) -> AlarmPublic:
     return _public(ctx.alarms.get(alarm_id))
 
 
-@router.post("/{alarm_id}/ack", responses={**NOT_FOUND, 409: {"description": "already acknowledged"}},
+@router.post("/{alarm_id}/ack", dependencies=[IDEMPOTENT],
+             responses={**NOT_FOUND, 409: {"description": "already acknowledged"}},
              summary="Acknowledge (while active, or after it cleared), with an optional comment")
-def acknowledge(alarm_id: AlarmId, who: Operator, ctx: Ctx, audit: AuditDep,
+def acknowledge_alarm(alarm_id: AlarmId, who: Operator, ctx: Ctx, audit: AuditDep,
                 body: AckRequest | None = None) -> AlarmPublic:
     comment = body.comment if body else None
     audit.changed("alarm.ack", {"id": alarm_id, "acknowledged": False},
@@ -115,7 +104,7 @@ def acknowledge(alarm_id: AlarmId, who: Operator, ctx: Ctx, audit: AuditDep,
 @router.post("/{alarm_id}/shelve", responses={**NOT_FOUND, 409: {"description": "cleared, a trip alarm, or out of "
                                                                               "service"}},
              summary="Shelve an active alarm for minutes (≤ R2R_ALARM_SHELVE_MAX_MINUTES), with a reason")
-def shelve(alarm_id: AlarmId, body: ShelveRequest, who: Operator, ctx: Ctx, audit: AuditDep) -> AlarmPublic:
+def shelve_alarm(alarm_id: AlarmId, body: ShelveRequest, who: Operator, ctx: Ctx, audit: AuditDep) -> AlarmPublic:
     audit.changed("alarm.shelve", {"id": alarm_id}, {"id": alarm_id, "minutes": body.minutes, "reason": body.reason})
     try:
         alarm = ctx.alarms.shelve(alarm_id, who.name, body.minutes, body.reason)
@@ -126,7 +115,7 @@ def shelve(alarm_id: AlarmId, body: ShelveRequest, who: Operator, ctx: Ctx, audi
 
 @router.post("/{alarm_id}/unshelve", responses={**NOT_FOUND, 409: {"description": "not shelved"}},
              summary="End a shelving; an alarm still active is announced again")
-def unshelve(alarm_id: AlarmId, who: Operator, ctx: Ctx, audit: AuditDep) -> AlarmPublic:
+def unshelve_alarm(alarm_id: AlarmId, who: Operator, ctx: Ctx, audit: AuditDep) -> AlarmPublic:
     audit.changed("alarm.unshelve", {"id": alarm_id, "shelved": True}, {"id": alarm_id, "shelved": False})
     return _public(ctx.alarms.unshelve(alarm_id, who.name))
 
@@ -134,7 +123,7 @@ def unshelve(alarm_id: AlarmId, who: Operator, ctx: Ctx, audit: AuditDep) -> Ala
 @router.post("/{alarm_id}/suppress", responses={**NOT_FOUND, 409: {"description": "a trip alarm, or already out of "
                                                                                 "service"}},
              summary="Take this alarm's kind out of service (engineer; audited)")
-def suppress(alarm_id: AlarmId, who: Engineer, ctx: Ctx, audit: AuditDep,
+def suppress_alarm(alarm_id: AlarmId, who: Engineer, ctx: Ctx, audit: AuditDep,
              body: SuppressRequest | None = None) -> AlarmPublic:
     reason = body.reason if body else None
     audit.changed("alarm.suppress", {"id": alarm_id, "suppressed": False},
@@ -146,7 +135,7 @@ def suppress(alarm_id: AlarmId, who: Engineer, ctx: Ctx, audit: AuditDep,
 
 @router.post("/{alarm_id}/unsuppress", responses={**NOT_FOUND, 409: {"description": "not out of service"}},
              summary="Return this alarm's kind to service (engineer; audited); active ones are announced again")
-def unsuppress(alarm_id: AlarmId, who: Engineer, ctx: Ctx, audit: AuditDep) -> AlarmPublic:
+def unsuppress_alarm(alarm_id: AlarmId, who: Engineer, ctx: Ctx, audit: AuditDep) -> AlarmPublic:
     audit.changed("alarm.unsuppress", {"id": alarm_id, "suppressed": True}, {"id": alarm_id, "suppressed": False})
     alarm = ctx.alarms.unsuppress(alarm_id, who.name)
     audit.new = {**(audit.new or {}), "kind": alarm.kind}

@@ -60,18 +60,12 @@ def field_error(loc: Sequence[str | int], msg: str, err_type: str, value: Any = 
     field = field_name(loc)
     msg = msg.removeprefix("Value error, ")
     shown = "" if isinstance(value, dict | list) or value is None else f" = {excerpt(value)}"
-    limit = {k: _short(v) for k, v in (ctx or {}).items() if k in _LIMIT_KEYS}
+    limit = {k: v for k, v in (ctx or {}).items() if k in _LIMIT_KEYS}  # the service's own: never cut
     item: dict[str, Any] = {"field": field, "message": f"{field}{shown}: {msg}", "loc": list(loc),
                             "msg": msg, "type": err_type}
     if limit:
         item["limit"] = jsonable_encoder(limit)
     return item
-
-
-def _short(value: Any) -> Any:
-    """A limit as JSON; a long one (e.g. a list of every allowed value) cut like a value."""
-    value = jsonable_encoder(value)
-    return value if len(repr(value)) <= 4 * EXCERPT_CHARS else excerpt(value)
 
 
 def problem_422(items: list[dict[str, Any]]) -> JSONResponse:

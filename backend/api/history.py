@@ -6,8 +6,7 @@ import datetime as dt
 import json
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request, Response
-from fastapi.exceptions import RequestValidationError
+from fastapi import APIRouter, Query, Response
 
 from backend.api import API_PREFIX
 from backend.api.runs import query_error
@@ -18,7 +17,6 @@ from backend.services.historian import timeline
 
 router = APIRouter(prefix=API_PREFIX, tags=["history"])
 
-PARAMS = frozenset({"from", "to", "columns", "max_points"})
 EXAMPLE = {"line_id": "line-1", "from": "2026-12-15T08:00:00Z", "to": "2026-12-15T16:00:00Z", "tier": "1s",
            "bucket_ms": 29000, "samples": 28800000, "points": 2, "runs": [
                {"run_id": 7, "recipe_name": "paper-fig9", "recipe_version": 1, "state": "completed",
@@ -39,7 +37,7 @@ def _iso(t: dt.datetime) -> str:
             summary="The line's telemetry by absolute time across runs and idle time, min/max-downsampled",
             responses={200: {"description": "JSON: window, tier read, run boundaries, column-major points",
                              "content": {"application/json": {"example": EXAMPLE}}}})
-def get_history(request: Request, _: Viewer, ctx: Ctx, session: SessionDep,
+def get_history(_: Viewer, ctx: Ctx, session: SessionDep,
                 from_: Annotated[dt.datetime | None, Query(alias="from", description="window start (ISO 8601, UTC "
                                                            "if no zone; default: an hour before `to`)")] = None,
                 to: Annotated[dt.datetime | None, Query(description="window end, excluded (default: now)")] = None,
@@ -47,11 +45,6 @@ def get_history(request: Request, _: Viewer, ctx: Ctx, session: SessionDep,
                                                      description="comma-separated columns (default: all)")] = None,
                 max_points: Annotated[int, Query(ge=run_history.MAX_POINTS_MIN,
                                                  le=run_history.MAX_POINTS_MAX)] = 2000) -> Response:
-    unknown = sorted(set(request.query_params) - PARAMS)
-    if unknown:
-        raise RequestValidationError([{"loc": ("query", name), "msg": f"unknown query parameter {name!r}; known: "
-                                       f"{', '.join(sorted(PARAMS))}", "type": "extra_forbidden",
-                                       "input": request.query_params[name]} for name in unknown])
     end = _utc(to) if to is not None else utcnow()
     start = _utc(from_) if from_ is not None else end - dt.timedelta(hours=1)
     span_ms = round((end - start).total_seconds() * 1000)

@@ -169,7 +169,7 @@ async def test_bad_requests_name_the_field_and_limit_and_change_nothing(
         return dict(r.json())
 
     def field(body: dict[str, Any]) -> tuple[str, Any]:
-        (item,) = body["detail"]
+        (item,) = body["errors"]
         return item["field"], item.get("limit")
 
     assert field(await refused(f"/api/v1/alarms/{a}/shelve", {"minutes": 10}, 422)) == ("reason", None)
@@ -177,7 +177,7 @@ async def test_bad_requests_name_the_field_and_limit_and_change_nothing(
     assert field(await refused(f"/api/v1/alarms/{a}/shelve", {"minutes": 0, "reason": "x"}, 422)) == (
         "minutes", {"ge": 1})
     past = await refused(f"/api/v1/alarms/{a}/shelve", {"minutes": 481, "reason": "all night"}, 422)
-    assert field(past) == ("minutes", {"le": 480}) and "R2R_ALARM_SHELVE_MAX_MINUTES" in past["detail"][0]["message"]
+    assert field(past) == ("minutes", {"le": 480}) and "R2R_ALARM_SHELVE_MAX_MINUTES" in past["errors"][0]["message"]
     assert field(await refused(f"/api/v1/alarms/{a}/shelve", {"minutes": 5, "reason": "x", "why": 1}, 422))[0] == "why"
     detail = (await refused(f"/api/v1/alarms/{cleared}/shelve", {"minutes": 5, "reason": "x"}, 409))["detail"]
     assert detail.startswith(f"alarm {cleared} (speed_deviation_unwinder) cleared at ") and "only an active" in detail
@@ -189,7 +189,7 @@ async def test_bad_requests_name_the_field_and_limit_and_change_nothing(
         assert field(await refused(f"/api/v1/alarms/{2**70}/{path}", body, 422)) == ("alarm_id", {"le": MAX_ID})
         assert field(await refused(f"/api/v1/alarms/0/{path}", body, 422)) == ("alarm_id", {"ge": 1})
     r = await client.get(f"/api/v1/alarms/{2**70}", headers=v)
-    assert r.status_code == 422 and r.json()["detail"][0]["field"] == "alarm_id"
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "alarm_id"
     assert (await client.get("/api/v1/alarms/99999", headers=v)).status_code == 404
     assert every_alarm(ctx) == before and len(alarm_events) == n_events, "a rejected request changes nothing"
 
@@ -281,9 +281,9 @@ async def test_filters_and_unknown_filters(client: httpx.AsyncClient, ctx: AppCo
                          ({"run_id": str(2**70)}, "run_id"), ({"from": "yesterday"}, "from"),
                          ({"from": t_mid.isoformat(), "to": t_mid.isoformat()}, "to")):
         r = await client.get("/api/v1/alarms", params=params, headers=v)
-        assert r.status_code == 422 and r.json()["detail"][0]["field"] == name, (params, r.text)
+        assert r.status_code == 422 and r.json()["errors"][0]["field"] == name, (params, r.text)
     r = await client.get("/api/v1/alarms", params={"kind": "bogus"}, headers=v)
-    assert "tension_high" in r.json()["detail"][0]["limit"]["expected"]
+    assert "tension_high" in r.json()["errors"][0]["limit"]["expected"]
 
 
 T0 = dt.datetime(2026, 1, 10, tzinfo=dt.UTC)
@@ -362,7 +362,7 @@ async def test_kpi_window_is_checked(client: httpx.AsyncClient, headers: Headers
                          ({"from": at(0).isoformat(), "to": at(400 * 86400).isoformat()}, "from"),
                          ({"since": at(0).isoformat()}, "since")):
         r = await client.get("/api/v1/alarms/kpi", params=params, headers=v)
-        assert r.status_code == 422 and r.json()["detail"][0]["field"] == name, (params, r.text)
+        assert r.status_code == 422 and r.json()["errors"][0]["field"] == name, (params, r.text)
 
 
 async def test_a_chattering_tension_is_held_to_one_alarm_by_the_delays_and_deadband(

@@ -83,11 +83,16 @@ class AlarmFilter:
         return q
 
 
-def list_alarms(session: Session, where: AlarmFilter, *, limit: int, offset: int) -> tuple[list[Alarm], int]:
-    """Matching alarms, newest first, and how many match in all."""
+def list_alarms(session: Session, where: AlarmFilter, *, limit: int, offset: int,
+                after_id: int | None = None) -> tuple[list[Alarm], int]:
+    """Matching alarms, newest first, and how many match in all; with ``after_id`` only alarms with a
+    greater id, oldest first (incremental sync: each alarm once, in the order they were raised)."""
     q = where.query()
+    if after_id is not None:
+        q = q.where(Alarm.id > after_id)
     total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
-    rows = session.scalars(q.order_by(Alarm.raised_at.desc(), Alarm.id.desc()).limit(limit).offset(offset))
+    order = (Alarm.id.asc(),) if after_id is not None else (Alarm.raised_at.desc(), Alarm.id.desc())
+    rows = session.scalars(q.order_by(*order).limit(limit).offset(offset))
     return list(rows), total
 
 
