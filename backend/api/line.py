@@ -6,6 +6,7 @@ lowest role: anyone who can see the line can stop it.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 from fastapi import APIRouter, Request, status
@@ -22,7 +23,7 @@ from backend.schemas.line import (
     StartAccepted,
     StartRequest,
 )
-from backend.services import recipes, runs
+from backend.services import recipes
 from backend.services.line import Setpoint
 from backend.services.line_values import LineValuesReader
 
@@ -65,12 +66,11 @@ def start_line(body: StartRequest, who: Operator, line: LineDep, session: Sessio
     """Start a run of the recipe (its latest version unless `version` is given). `order_id`, `lot_id`,
     `material` and `operator` are stored on the run (GET /runs filters by them; the run report carries
     them). Answers when the worker has accepted the start; the run's state follows on GET /line."""
-    resolved = recipes.resolve(session, body.recipe, body.version)
     order = body.model_dump(include={"order_id", "lot_id", "material", "operator"}, exclude_none=True)
+    resolved = replace(recipes.resolve(session, body.recipe, body.version), order=order)
     audit.changed("line.start", {"state": line.state().state},
                   {"recipe": resolved.name, "version": resolved.version, **order})
-    run_id = line.start(resolved, who.name)
-    runs.set_order(session, run_id, **order)
+    run_id = line.start(resolved, who.name)  # the run is created with its order (runs.create_run)
     audit.new = {**(audit.new or {}), "run_id": run_id}
     return StartAccepted(run_id=run_id)
 

@@ -12,6 +12,7 @@ States (documented in docs/API.md): ``idle``, ``starting``, ``running``,
 from __future__ import annotations
 
 import datetime as dt
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Protocol
@@ -26,12 +27,14 @@ WORKER_NOT_RUNNING = "control worker not running"
 
 @dataclass(frozen=True)
 class ResolvedRecipe:
-    """The recipe version a start command names, as stored."""
+    """The recipe version a start command names, as stored; ``order``: the production order the run makes
+    (``order_id``, ``lot_id``, ``material``, ``operator``; stored on the run when it is created)."""
 
     name: str
     version: int
     version_id: int
     recipe: Recipe
+    order: Mapping[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from sqlalchemy import func, select
@@ -77,13 +78,18 @@ def get_run(session: Session, run_id: int) -> Run:
     return run
 
 
-def set_order(session: Session, run_id: int, *, order_id: str | None = None, lot_id: str | None = None,
-              material: str | None = None, operator: str | None = None) -> None:
-    """Store the production order a run makes (given with its start)."""
-    if not any((order_id, lot_id, material, operator)):
-        return
+ORDER_FIELDS = ("order_id", "lot_id", "material", "operator")
+
+
+def _order(order: Mapping[str, str]) -> dict[str, str]:
+    return {k: order[k] for k in ORDER_FIELDS if order.get(k) is not None}
+
+
+def set_order(session: Session, run_id: int, **order: str) -> None:
+    """Store the production order a run makes (``order_id``, ``lot_id``, ``material``, ``operator``)."""
     run = get_run(session, run_id)
-    run.order_id, run.lot_id, run.material, run.operator = order_id, lot_id, material, operator
+    for key, value in _order(order).items():
+        setattr(run, key, value)
     session.commit()
 
 
@@ -98,7 +104,7 @@ def create_run(session: Session, recipe: ResolvedRecipe, *, started_by: str, pla
     version.used = True
     run = Run(recipe_version_id=version.id, recipe_name=recipe.name, recipe_version=recipe.version,
               recipe_snapshot=recipe.recipe.model_dump(mode="json"), state="running", plant=plant,
-              started_by=started_by, model_id=model_id, line_id=line_id)
+              started_by=started_by, model_id=model_id, line_id=line_id, **_order(recipe.order))
     session.add(run)
     session.commit()
     return run

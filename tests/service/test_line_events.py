@@ -42,4 +42,5 @@ def test_state_and_run_event_data() -> None:
         "action": "ended", "id": 4, "line_id": "line-1", "recipe_name": "paper-fig8", "recipe_version": 2,
         "state": "tripped",
         "plant": "sim", "started_at": "2026-01-02T03:04:05Z", "ended_at": "2026-01-02T03:04:05Z", "started_by": "op",
-        "trip_cause": "estop", "model_id": None, "summary": {"records_stored": 10}}
+        "trip_cause": "estop", "model_id": None, "summary": {"records_stored": 10}, "order_id": None, "lot_id": None,
+        "material": None, "operator": None, "production": None}
