@@ -53,7 +53,9 @@ export async function request(method, path, body = undefined, { headers = {}, ra
   const type = res.headers.get("content-type") || "";
   const data = res.status === 204 ? null : type.includes("json") ? await res.json() : await res.text();
   if (!res.ok) {
-    const err = new ApiError(res.status, data && typeof data === "object" ? data.detail : data, path);
+    // every error is a Problem: `detail` text, and for a 422 the bad fields in `errors`
+    const problem = data && typeof data === "object" ? (Array.isArray(data.errors) && data.errors.length ? data.errors : data.detail) : data;
+    const err = new ApiError(res.status, problem, path);
     if (res.status === 401) for (const fn of listeners) fn(err);
     throw err;
   }
