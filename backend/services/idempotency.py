@@ -5,7 +5,9 @@ fingerprint of the request (method, path, body). Its answer (status and body) is
 the same caller, key and request gets that stored answer back — nothing runs a second time — so a client
 that lost the answer to ``POST /line/start`` may simply send it again. Stored in the database, so a retry
 after a service restart works too; kept ``R2R_IDEMPOTENCY_TTL_S`` (expired keys are removed as new ones
-come). The same key with a different request → 422; a retry while the first is still running → 409.
+come). The same key with a different request → 422; a retry while the first is still running → 409
+(a claim left without an answer for :data:`ABANDONED_AFTER_S`, by a service that stopped mid-request,
+is taken over by the retry).
 An answer ≥ 500 is not kept (the claim is released: the retry runs the command).
 """
 
@@ -27,6 +29,9 @@ from backend.errors import ConflictError, FieldError
 HEADER: Final = "Idempotency-Key"
 REPLAYED_HEADER: Final = "Idempotent-Replayed"
 MAX_KEY_LENGTH: Final = 255
+ABANDONED_AFTER_S: Final = 120.0
+"""A claim still without an answer after this long was left by a request that never finished (the service
+stopped mid-request): a retry takes it over instead of getting 409 until the key expires."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,11 @@ def claim(session: Session, principal: str, key: str, request_sha256: str, ttl_s
         except IntegrityError:  # the same key, at the same moment, from a concurrent request
             session.rollback()
             raise ConflictError(f"a request with {HEADER} {key!r} is being processed: retry later") from None
+        return row.id
+    if row.status_code is None and row.created_at < now - dt.timedelta(seconds=ABANDONED_AFTER_S):
+        row.request_sha256, row.created_at = request_sha256, now
+        row.expires_at = now + dt.timedelta(seconds=ttl_s)
+        session.commit()
         return row.id
     session.commit()
     if row.request_sha256 != request_sha256:

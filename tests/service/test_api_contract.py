@@ -263,3 +263,18 @@ async def test_production_totals_per_order(client: httpx.AsyncClient, ctx: AppCo
     bad = await client.get("/api/v1/production", params={"from": "2026-01-02T00:00:00Z", "to": "2026-01-01T00:00:00Z"},
                            headers=headers[Role.VIEWER])
     assert bad.status_code == 422 and bad.json()["errors"][0]["field"] == "to"
+
+
+async def test_an_idempotency_claim_left_by_a_stopped_request_is_taken_over(ctx: AppContext) -> None:
+    import datetime as dt
+
+    from backend.errors import ConflictError
+    from backend.services import idempotency
+
+    t0 = dt.datetime(2026, 12, 15, 12, 0, tzinfo=dt.UTC)
+    with ctx.sessions() as s:
+        first = idempotency.claim(s, "user:op", "k", "sha", 3600.0, now=t0)
+        with pytest.raises(ConflictError, match="still being processed"):
+            idempotency.claim(s, "user:op", "k", "sha", 3600.0, now=t0 + dt.timedelta(seconds=5))
+        later = t0 + dt.timedelta(seconds=idempotency.ABANDONED_AFTER_S + 1)
+        assert idempotency.claim(s, "user:op", "k", "sha", 3600.0, now=later) == first
