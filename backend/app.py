@@ -369,8 +369,12 @@ def create_app(settings: Settings, *, line: LineService | None = None,
                   generate_unique_id_function=contract.operation_id,
                   dependencies=[Depends(contract.strict_query)])
     app.state.ctx = ctx
+    def run_origin(run_id: int) -> int | None:  # run time 0 of GET /line/values: the recorder knows it first
+        known = recorder.run_origin_tick(run_id) if recorder is not None else None
+        return known if known is not None else runs_service.origin_tick(sessions, run_id)
+
     app.state.line_values = LineValuesReader(line, lambda: getattr(app.state, "stream_hub", None),
-                                             run_origin=lambda run_id: runs_service.origin_tick(sessions, run_id))
+                                             run_origin=run_origin)
     include_routers(app)
     app.check_access_declared()
     app.check_contract()

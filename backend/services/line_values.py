@@ -8,7 +8,8 @@ Two sources, read without touching shared memory or the database:
   the worker status it read with it (``model_id``) — the measured values of one control tick.
 
 ``t_s`` is **run time**, as everywhere in the API: seconds since the run's first recorded tick (None when
-the tick belongs to no run, or before the recorder has stored the run's first block, ~0.1 s); the
+the tick belongs to no run, or in the few milliseconds before the recorder has read the run's first
+tick); the
 worker's own clock is ``worker_t_s``. ``source_timestamp`` is when the hub read that record from the ring
 (UTC); the worker published it
 at most one drain period (1 ms) earlier. ``live`` is False when the hub is not attached to a

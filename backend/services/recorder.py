@@ -145,6 +145,7 @@ class Recorder:
         self._finished_gen = 0
         self._buffers: dict[int, _RunBuffer] = {}
         self._origins: dict[int, int] = {}
+        self._first_ticks: dict[int, int] = {}  # run id → the first tick read of it (the newest few runs)
         self._streams: dict[int, StreamTiers] = {}
         self._dirty: set[int] = set()
         self._stream_seen: dict[int, float] = {}
@@ -303,6 +304,10 @@ class Recorder:
         now = time.monotonic()
         for rid in np.unique(run_ids):
             part = records[run_ids == rid]
+            if rid and int(rid) not in self._first_ticks:
+                self._first_ticks[int(rid)] = int(part["tick"][0])
+                while len(self._first_ticks) > 8:
+                    del self._first_ticks[next(iter(self._first_ticks))]
             buf = self._buffers.setdefault(int(rid), _RunBuffer(since=now))
             if buf.n == 0:
                 buf.since = now
@@ -368,6 +373,12 @@ class Recorder:
         self._last_ms = max(self._last_ms, stream.last_ms)
         self._dirty.add(rid)
         self._stream_seen[rid] = time.monotonic()
+
+    def run_origin_tick(self, run_id: int) -> int | None:
+        """The run's time 0 (its first recorded tick) as soon as the recorder has read it — before its first
+        block is written — or None (``GET /line/values`` reads it from any thread)."""
+        origin = self._origins.get(run_id)
+        return origin if origin is not None else self._first_ticks.get(run_id)
 
     def _origin(self, run_id: int, first_seen: int) -> int:
         origin = self._origins.get(run_id)

@@ -263,6 +263,9 @@ def test_line_values_move_while_running(idle: Server) -> None:
         assert v["age_s"] < 0.5
         stamp = dt.datetime.fromisoformat(v["source_timestamp"])
         assert stamp.tzinfo is not None and abs((dt.datetime.now(dt.UTC) - stamp).total_seconds()) < 2.0
-    assert b["t_s"] > a["t_s"]
+    assert b["worker_t_s"] > a["worker_t_s"]
+    assert b["t_s"] is not None and 0 < b["t_s"] < b["worker_t_s"], b  # run time, from the run's first tick
+    if a["t_s"] is not None:
+        assert b["t_s"] - a["t_s"] == pytest.approx(b["worker_t_s"] - a["worker_t_s"], abs=1e-6)
     assert b["tension_meas_n"] != a["tension_meas_n"]
     assert dt.datetime.fromisoformat(b["source_timestamp"]) > dt.datetime.fromisoformat(a["source_timestamp"])
