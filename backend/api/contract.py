@@ -206,6 +206,13 @@ def finish_document(app: FastAPI, schema: dict[str, Any], routes: Iterable[APIRo
             op = schema["paths"].get(route.path_format, {}).get(method.lower())
             if op is not None and not route.operation_id:
                 op["operationId"] = operation_id(route)
+    # errors are JSON even on routes whose own answer is not (e.g. /metrics, text/plain)
+    for ops in schema["paths"].values():
+        for op in ops.values():
+            for status, response in op.get("responses", {}).items():
+                content = response.get("content", {})
+                if str(status)[:1] in "45" and PROBLEM_CONTENT not in content and content:
+                    response["content"] = {PROBLEM_CONTENT: next(iter(content.values()))}
     # FastAPI names its own 422 schema HTTPValidationError; every route here declares Problem instead
     components = schema.get("components", {}).get("schemas", {})
     for unused in ("HTTPValidationError", "ValidationError"):

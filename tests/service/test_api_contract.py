@@ -278,3 +278,51 @@ async def test_an_idempotency_claim_left_by_a_stopped_request_is_taken_over(ctx:
             idempotency.claim(s, "user:op", "k", "sha", 3600.0, now=t0 + dt.timedelta(seconds=5))
         later = t0 + dt.timedelta(seconds=idempotency.ABANDONED_AFTER_S + 1)
         assert idempotency.claim(s, "user:op", "k", "sha", 3600.0, now=later) == first
+
+
+async def test_the_document_declares_what_a_generated_client_needs(client: httpx.AsyncClient) -> None:
+    doc = (await client.get("/api/v1/openapi.json")).json()
+    assert doc["servers"] and all(t.get("description") for t in doc["tags"])
+    assert "HTTPValidationError" not in doc["components"]["schemas"]
+    ids = []
+    for path, ops in doc["paths"].items():
+        for method, op in ops.items():
+            ids.append(op["operationId"])
+            assert op["operationId"][:1].islower() and "_" not in op["operationId"], op["operationId"]
+            responses = op["responses"]
+            for code, response in responses.items():
+                if code[:1] in "45":
+                    assert response["content"]["application/json"]["schema"]["$ref"].endswith("/Problem"), (
+                        method, path, code)
+            if op["x-min-role"] != "public":
+                assert {"401", "403"} <= set(responses), (method, path)
+            if "{" in path:
+                assert "404" in responses, (method, path)
+            if "requestBody" in op:
+                assert "413" in responses, (method, path)
+    assert len(ids) == len(set(ids))
+    assert {"startLine", "listRuns", "getRunReport", "acknowledgeAlarm", "updateRecipe"} <= set(ids)
+    start = doc["paths"]["/api/v1/line/start"]["post"]
+    assert any(p["name"] == "Idempotency-Key" and p["in"] == "header" for p in start["parameters"])
+    assert "Idempotent-Replayed" in start["responses"]["202"]["headers"]
+    assert "ETag" in doc["paths"]["/api/v1/recipes/{name}"]["put"]["responses"]["200"]["headers"]
+    assert "412" in doc["paths"]["/api/v1/recipes/{name}"]["put"]["responses"]
+    assert "Retry-After" in doc["paths"]["/api/v1/auth/token"]["post"]["responses"]["429"]["headers"]
+    assert "X-Total-Count" in doc["paths"]["/api/v1/runs"]["get"]["responses"]["200"]["headers"]
+    assert doc["components"]["schemas"]["RunState"]["enum"] == ["running", "completed", "stopped", "tripped",
+                                                                "aborted"]
+
+
+async def test_the_html_report_escapes_what_the_mes_sent(client: httpx.AsyncClient, ctx: AppContext,
+                                                         headers: Headers) -> None:
+    _add_runs(ctx, 1, "<script>alert(1)</script>")
+    with ctx.sessions() as s:
+        run_id = max(r.id for r in s.query(Run))
+    page = await client.get(f"/api/v1/runs/{run_id}/report", params={"format": "html"},
+                            headers=headers[Role.VIEWER])
+    assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
+    assert "<script>" not in page.text and "&lt;script&gt;alert(1)&lt;/script&gt;" in page.text
+    body = (await client.get(f"/api/v1/runs/{run_id}/report", headers=headers[Role.VIEWER])).json()
+    assert body["report_version"] == 1 and body["run"]["order_id"] == "<script>alert(1)</script>"
+    assert body["run"]["outcome"] == {"state": "completed", "cause": None, "text": "completed its profile"}
+    assert len(body["run"]["segments"]) == 2 and body["run"]["production"]["length_m"] == 0.0  # paper-fig8
