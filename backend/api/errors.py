@@ -1,11 +1,12 @@
 """Errors → HTTP, in one place: every error body is ``backend.schemas.common.Problem`` — a stable
-``detail`` string; a 422 also lists every bad field in ``errors``, named as the client wrote it
-(``profile[0].tension_n``), with the limit it broke::
+``detail``: a string, or for a 422 the list of every bad field, named as the client wrote it
+(``profile[0].tension_n``), with the limit it broke; the same list is in ``errors``, and ``message``
+joins the messages::
 
-    {"detail": "profile[0].tension_n = 60.0: Input should be less than or equal to 50",
-     "errors": [{"field": "profile[0].tension_n", "message": "profile[0].tension_n = 60.0: Input should
+    {"detail": [{"field": "profile[0].tension_n", "message": "profile[0].tension_n = 60.0: Input should
       be less than or equal to 50", "limit": {"le": 50.0}, "loc": ["body", "profile", 0, "tension_n"],
-      "msg": "...", "type": "less_than_equal"}]}
+      "msg": "...", "type": "less_than_equal"}],
+     "errors": [...the same...], "message": "profile[0].tension_n = 60.0: Input should be less than ..."}
 
 (``loc``/``msg``/``type`` keep FastAPI's item shape for generic clients.) A bad value is quoted as a
 short excerpt only (:data:`EXCERPT_CHARS`): a 1 MB field is never echoed back.
@@ -69,9 +70,12 @@ def field_error(loc: Sequence[str | int], msg: str, err_type: str, value: Any = 
 
 
 def problem_422(items: list[dict[str, Any]]) -> JSONResponse:
-    """The 422 body: ``detail`` joins the messages, ``errors`` lists them."""
-    detail = "; ".join(i["message"] for i in items) or "invalid request"
-    return JSONResponse({"detail": detail, "errors": items}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+    """The 422 body: ``detail`` lists the bad fields as it always has (DESIGN §3.3: a stable ``detail``;
+    clients read ``detail[i].field``), ``errors`` is the same list under the name every other error
+    answer leaves empty, and ``message`` joins their messages for a log line."""
+    message = "; ".join(i["message"] for i in items) or "invalid request"
+    return JSONResponse({"detail": items, "errors": items, "message": message},
+                        status.HTTP_422_UNPROCESSABLE_CONTENT)
 
 
 async def _validation(request: Request, exc: Exception) -> JSONResponse:

@@ -1,57 +1,60 @@
-"""``/api/v1/production``: what the line produced over a time window, in total and per production order."""
+"""``/api/v1/production`` (the production report of a window), ``/api/v1/rolls`` (roll records) and
+``POST /api/v1/runs/{id}/scrap`` (OEE quality) — ``backend.services.production``."""
 
 from __future__ import annotations
 
 import datetime as dt
-from typing import Annotated, Final
+from typing import Annotated
 
 from fastapi import APIRouter, Query
-from fastapi.exceptions import RequestValidationError
 
 from backend.api import API_PREFIX
 from backend.db.base import utcnow
-from backend.deps import Ctx, SessionDep, Viewer
-from backend.schemas.production import OrderTotal, ProductionTotals
-from backend.services import production, runs
+from backend.db.models import Roll, Run
+from backend.deps import AuditDep, Operator, SessionDep, SettingsDep, Viewer
+from backend.errors import FieldError, NotFoundError
+from backend.schemas.common import IdPath
+from backend.schemas.production import ProductionOut, RollOut, ScrapRequest
+from backend.services import production
 
-router = APIRouter(prefix=f"{API_PREFIX}/production", tags=["runs"])
-MAX_WINDOW: Final = dt.timedelta(days=366)
-MAX_RUNS: Final = 10_000
+router = APIRouter(prefix=API_PREFIX, tags=["production"])
 
 
 def _utc(t: dt.datetime) -> dt.datetime:
+    """Aware UTC (a time without a zone is UTC)."""
     return t.replace(tzinfo=dt.UTC) if t.tzinfo is None else t.astimezone(dt.UTC)
 
 
-@router.get("", summary="Wound length and yarn mass of the runs started in [from, to), in total and per order")
-def get_production(_: Viewer, ctx: Ctx, session: SessionDep,
-                   from_: Annotated[dt.datetime | None, Query(alias="from", description="runs started at or after "
-                                                              "(UTC if no zone; default: 24 h before `to`)")] = None,
-                   to: Annotated[dt.datetime | None, Query(description="runs started before (default: now)")] = None,
-                   ) -> ProductionTotals:
-    """Each run's production as on its record (GET /runs/{id}); runs still running count with what they have
-    wound so far. At most 10 000 runs and 366 days per answer."""
+@router.get("/production", summary="Length, mass, runs, trips by cause, running/idle/tripped time and OEE "
+                                    "of a window (a shift)")
+def get_production(_: Viewer, session: SessionDep, settings: SettingsDep,
+                   from_: Annotated[dt.datetime | None, Query(alias="from", description="window start (ISO 8601, "
+                                                              "UTC if no zone; default: 8 h before `to`)")] = None,
+                   to: Annotated[dt.datetime | None, Query(description="window end, excluded (default: now)")] = None,
+                   ) -> ProductionOut:
     end = _utc(to) if to is not None else utcnow()
-    start = _utc(from_) if from_ is not None else end - dt.timedelta(hours=24)
-    problem = ("to", f"must be after from = {start.isoformat()}") if end <= start else \
-        ("from", f"the window may be at most {MAX_WINDOW.days} days") if end - start > MAX_WINDOW else None
-    if problem is not None:
-        raise RequestValidationError([{"loc": ("query", problem[0]), "msg": problem[1], "type": "value_error",
-                                       "input": (to if problem[0] == "to" else from_)}])
-    rows, total = runs.list_runs(session, limit=MAX_RUNS, line_id=ctx.settings.line_id,
-                                 where=runs.RunFilter(started_from=start, started_to=end), after_id=0)
-    if total > MAX_RUNS:
-        raise RequestValidationError([{"loc": ("query", "from"), "msg": f"{total} runs in the window; at most "
-                                       f"{MAX_RUNS}: ask for a shorter one", "type": "value_error", "input": from_}])
-    orders: dict[tuple[str | None, str | None], OrderTotal] = {}
-    length = mass = 0.0
-    for run in rows:
-        made = production.of_run(session, run)["production"]
-        length, mass = length + made["length_m"], mass + made["mass_g"]
-        key = (run.order_id, run.lot_id)
-        o = orders.setdefault(key, OrderTotal(order_id=run.order_id, lot_id=run.lot_id, runs=0, length_m=0.0,
-                                              mass_g=0.0))
-        o.runs, o.length_m, o.mass_g = o.runs + 1, round(o.length_m + made["length_m"], 4), \
-            round(o.mass_g + made["mass_g"], 4)
-    return ProductionTotals(from_=start, to=end, runs=len(rows), length_m=round(length, 4), mass_g=round(mass, 4),
-                            orders=list(orders.values()))
+    start = _utc(from_) if from_ is not None else end - dt.timedelta(hours=8)
+    if end <= start:
+        raise FieldError("to", f"{end.isoformat()} must be after from = {start.isoformat()}", str(to))
+    if (end - start) > dt.timedelta(days=366):
+        raise FieldError("from", "the window is longer than 366 days", str(from_))
+    return ProductionOut.model_validate(production.report(session, settings.line_id, start, end))
+
+
+@router.get("/rolls", summary="Roll records, newest first (start/end radius, length, mass, runs)")
+def list_rolls(_: Viewer, session: SessionDep, settings: SettingsDep,
+               limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[RollOut]:
+    rows = session.query(Roll).filter(Roll.line_id == settings.line_id).order_by(Roll.id.desc()).limit(limit)
+    return [RollOut.model_validate(r) for r in rows]
+
+
+@router.post("/runs/{run_id}/scrap", summary="Mark a run scrap (or not): the OEE quality factor")
+def mark_scrap(run_id: IdPath, body: ScrapRequest, _: Operator, session: SessionDep,
+               audit: AuditDep) -> dict[str, object]:
+    run = session.get(Run, run_id)
+    if run is None:
+        raise NotFoundError(f"no run with id {run_id}")
+    audit.changed("run.scrap", {"run_id": run_id, "scrap": run.scrap}, {"run_id": run_id, "scrap": body.scrap})
+    run.scrap = body.scrap
+    session.commit()
+    return {"run_id": run_id, "scrap": run.scrap}

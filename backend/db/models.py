@@ -39,6 +39,7 @@ JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
 JOB_KINDS = ("train", "sysid", "compare")
 MODEL_STAGES = ("candidate", "active", "previous", "archived")
 MODEL_SOURCES = ("shipped", "trained", "uploaded")
+ROLL_POSITIONS = ("unwinder", "rewinder")
 
 
 def _in(column: str, values: tuple[str, ...]) -> str:
@@ -141,6 +142,9 @@ class Run(Base):
         doc="what the ended run produced and its per-segment results (``{\"production\": …, \"segments\": […]}``, "
         "backend.services.production), computed once from the telemetry after the run ended")
 
+    scrap: Mapped[bool] = mapped_column(Boolean, default=False, server_default="0",
+                                        doc="marked scrap by an operator (OEE quality)")
+
     @property
     def production(self) -> dict[str, Any] | None:
         return self.results.get("production") if self.results else None
@@ -148,6 +152,27 @@ class Run(Base):
     @property
     def segments(self) -> list[dict[str, Any]]:
         return list(self.results.get("segments") or []) if self.results else []
+
+
+class Roll(Base):
+    """A roll on the machine (a supply roll on the unwinder, a package on the rewinder), from its roll
+    change (``POST /line/roll-change``) to the next one: start and end radius, length and runs."""
+
+    __tablename__ = "rolls"
+    __table_args__ = (CheckConstraint(_in("position", ROLL_POSITIONS), name="position"),
+                      Index("ix_rolls_line_id_position_mounted_at", "line_id", "position", "mounted_at"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    line_id: Mapped[str] = mapped_column(String(64), default=DEFAULT_LINE_ID)
+    position: Mapped[str] = mapped_column(String(16))
+    radius_start_m: Mapped[float] = mapped_column(Float, doc="measured radius at the roll change [m]")
+    radius_end_m: Mapped[float | None] = mapped_column(Float, doc="radius estimate at the end of its last run [m]")
+    length_m: Mapped[float] = mapped_column(Float, default=0.0, doc="yarn wound onto / off it in its runs [m]")
+    mass_g: Mapped[float] = mapped_column(Float, default=0.0, doc="yarn mass of that length [g]")
+    runs: Mapped[int] = mapped_column(Integer, default=0)
+    mounted_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    removed_at: Mapped[dt.datetime | None]
+    mounted_by: Mapped[str | None] = mapped_column(String(80))
 
 
 class IdempotencyKey(Base):

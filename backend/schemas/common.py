@@ -47,8 +47,10 @@ class FieldProblem(BaseModel):
 class Problem(BaseModel):
     """Every error answer (4xx and 5xx): a stable `detail`; a 422 also lists each bad field in `errors`."""
 
-    detail: str = Field(description="what went wrong, in words")
+    detail: str | list[FieldProblem] = Field(description="what went wrong, in words; for a 422 the list of "
+                                             "every bad field with its limit (as in `errors`)")
     errors: list[FieldProblem] | None = Field(None, description="422 only: every bad field with its limit")
+    message: str | None = Field(None, description="422 only: the bad fields' messages joined")
 
 
 def header(description: str, schema_type: str = "string") -> dict[str, Any]:

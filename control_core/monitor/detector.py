@@ -11,6 +11,16 @@ Rules beside the model, each with its own persistence (ticks):
 * **web break** — load cell below ``max(limits.web_break_tension_n, 0.35·T_ref)`` for
   ``web_break_delay_s`` while the set point is at least ``WEB_BREAK_MIN_REF_N`` = 0.3 N (≈ 5.5σ of
   the load-cell noise: two healthy readings in a row that far down have probability ≈ 5e-8);
+  below 0.3 N (down to the load cell's 0.1 N minimum) single readings cannot tell a break from noise,
+  so the evidence is accumulated: Page's CUSUM of the log-likelihood ratio of "broken" (reading ~
+  N(0, σ²)) against "healthy" (~ N(μ₀, σ²)), σ = ``LOADCELL_SIGMA_N``::
+
+      S[k] = max(0, S[k−1] + μ₀·(μ₀/2 − y[k])/σ²),   break when S ≥ WEB_BREAK_CUSUM_H
+
+  with ``μ₀ = T_ref`` once the set points have been steady for ``WEB_BREAK_STEADY_S`` and
+  ``μ₀ = 0.5·T_ref`` right after a change (a fast ramp down can undershoot for a moment); its healthy
+  run length is ≥ e^h ≈ 10¹⁰ ticks and its expected delay after a break ``h·2σ²/μ₀²`` ticks (steady:
+  ≈ 3 at 0.25 N, ≈ 14 at 0.1 N — the time the noisy load cell needs to show it; 4× that in a transient);
 * **encoder stopped** — the counts of a roll do not change for ``ENCODER_STOP_TICKS`` ticks while that
   roll was turning faster than ``ENCODER_MIN_SPEED_RAD_S`` (3+ counts a tick: a zero increment is
   impossible from a healthy encoder);
@@ -39,6 +49,10 @@ Rules beside the model, each with its own persistence (ticks):
   than the yarn). A drive that has lost power leaves the roll deaf to its command, and the command
   grows as soon as the position loop sees the first count of error — which is what bounds how fast
   any detector can see a power loss (the evidence tick).
+
+``DET_CONFIG.taut`` = 0 (thread and jog: a new or slack yarn) switches off the rules that assume a taut
+web — web break, load-cell drift, torque plausibility, and wrong way (taking up slack may turn a roll
+against the line direction); the encoder and frozen-load-cell rules stay.
 
 The first detector to fire latches the trip (first-out); on a tie the order of ``Cause`` decides.
 Isolation maps the cause — for a GPR channel, the signs of the three residuals — to a fault kind of
@@ -89,6 +103,15 @@ CHANNEL = {
 
 WEB_BREAK_FRACTION = 0.35
 WEB_BREAK_MIN_REF_N = 0.3
+LOADCELL_SIGMA_N = 0.055
+"""Healthy load-cell spread the low-tension break test assumes [N] (noise 0.05 N, vibration, hum)."""
+WEB_BREAK_CUSUM_H = 23.0
+"""Decision threshold of the low-tension break CUSUM (log-likelihood units)."""
+WEB_BREAK_STEADY_S = 1.0
+"""Set points steady this long: the healthy tension is the set point (tracking within ±0.02 N)."""
+WEB_BREAK_TRANSIENT_SHARE = 0.5
+"""Within ``WEB_BREAK_STEADY_S`` of a set-point change the healthy hypothesis is this share of the set
+point: a fast ramp down to the machine minimum can undershoot to ≈ 40 % of it for a moment."""
 ENCODER_STOP_TICKS = 2
 ENCODER_MIN_SPEED_RAD_S = 2.0
 FROZEN_TICKS = 10
@@ -149,7 +172,8 @@ def isolate(cause: int, e_t: float, e_u: float, e_r: float, y_n: float, web_brea
 
 _f8 = np.float64
 DET_STATE = np.dtype(
-    [(n, _f8) for n in ("n_web", "n_enc_u", "n_enc_r", "n_frozen", "n_drift", "n_wrong_u", "n_wrong_r", "steady_s",
+    [(n, _f8) for n in ("n_web", "web_cusum", "n_enc_u", "n_enc_r", "n_frozen", "n_drift", "n_wrong_u", "n_wrong_r",
+                        "steady_s",
                         "s_dx", "s_xx", "learn_s", "prev_counts_u", "prev_counts_r", "prev_y", "prev_ref_t",
                         "prev_ref_v", "tripped", "cause", "trip_tick", "at_trip_y", "have_w")]
     + [(n, _f8, (3,)) for n in ("n_gpr", "residual", "threshold", "at_trip_residual")]
@@ -159,8 +183,8 @@ previous inputs, the first-out latch (``tripped``, ``cause``, ``trip_tick``), th
 thresholds of the last tick and at the trip, and the torque-plausibility observer per axis."""
 
 DET_CONFIG = np.dtype(
-    [(n, _f8) for n in ("z", "consecutive", "web_n", "web_ticks", "gpr", "rules", "nominal", "dt", "lam", "kb",
-                        "material", "core4")]
+    [(n, _f8) for n in ("z", "consecutive", "web_n", "web_ticks", "gpr", "rules", "taut", "nominal", "dt", "lam",
+                        "kb", "material", "core4")]
     + [("floors", _f8, (3,)), ("j_core", _f8, (2,)), ("b", _f8, (2,)), ("coulomb", _f8, (2,))], align=True)
 """Settings: band ``z``, persistence ``N``, floors, web-break level and ticks, switches, ``dt``, the drive
 observer's window factor ``λ`` and baseline gain, and the nominal axes (unwinder, rewinder)."""
@@ -170,7 +194,7 @@ def init_detector(cfg: Record, st: Record, s: DetectorSettings, dt_s: float) -> 
     """Fill a ``DET_CONFIG`` and a fresh ``DET_STATE`` record."""
     cfg["z"], cfg["consecutive"], cfg["floors"] = s.z, s.consecutive, s.floors
     cfg["web_n"], cfg["web_ticks"] = s.web_break_tension_n, s.web_break_ticks
-    cfg["gpr"], cfg["rules"] = float(s.gpr_enabled), float(s.rules)
+    cfg["gpr"], cfg["rules"], cfg["taut"] = float(s.gpr_enabled), float(s.rules), 1.0
     cfg["dt"], cfg["lam"], cfg["kb"] = dt_s, float(np.exp(-dt_s / TORQUE_WINDOW_S)), dt_s / TORQUE_BASELINE_S
     n = s.nominal
     cfg["nominal"] = 0.0 if n is None else 1.0
@@ -193,7 +217,7 @@ def reset(st: Record) -> None:
     st.tripped, st.cause, st.trip_tick = 0.0, 0.0, -1.0
     for i in range(3):
         st.n_gpr[i] = 0.0
-    st.n_web = st.n_enc_u = st.n_enc_r = st.n_frozen = st.n_drift = st.n_wrong_u = st.n_wrong_r = 0.0
+    st.n_web = st.web_cusum = st.n_enc_u = st.n_enc_r = st.n_frozen = st.n_drift = st.n_wrong_u = st.n_wrong_r = 0.0
     for i in range(2):
         st.tq_r[i] = st.tq_p[i] = st.tq_n[i] = st.tq_b[i] = 0.0
     st.have_w = 0.0
@@ -233,7 +257,14 @@ def detect(k: int, st: Record, cfg: Record, y_n: float, counts_u: float, counts_
     if cfg.rules > 0.5:
         level = pymax(cfg.web_n, WEB_BREAK_FRACTION * t_ref)
         st.n_web = st.n_web + 1.0 if (y_n < level and t_ref >= WEB_BREAK_MIN_REF_N) else 0.0
-        first = _fire(first, Cause.WEB_BREAK, st.n_web >= cfg.web_ticks)
+        if t_ref < WEB_BREAK_MIN_REF_N:
+            inv_var = 1.0 / (LOADCELL_SIGMA_N * LOADCELL_SIGMA_N)
+            mu0 = t_ref if st.steady_s >= WEB_BREAK_STEADY_S else WEB_BREAK_TRANSIENT_SHARE * t_ref
+            st.web_cusum = pymax(0.0, st.web_cusum + mu0 * (0.5 * mu0 - y_n) * inv_var)
+        else:
+            st.web_cusum = 0.0
+        taut = cfg.taut > 0.5  # the web is taut (a run); 0 in thread/jog: a new or slack yarn
+        first = _fire(first, Cause.WEB_BREAK, taut and (st.n_web >= cfg.web_ticks or st.web_cusum >= WEB_BREAK_CUSUM_H))
         if counts_u == st.prev_counts_u and (st.n_enc_u > 0 or abs(omega_u) > ENCODER_MIN_SPEED_RAD_S):
             st.n_enc_u += 1.0
         else:
@@ -251,16 +282,16 @@ def detect(k: int, st: Record, cfg: Record, y_n: float, counts_u: float, counts_
         same = t_ref == st.prev_ref_t and v_ref == st.prev_ref_v
         st.steady_s = st.steady_s + cfg.dt if same else 0.0
         st.prev_ref_t, st.prev_ref_v = t_ref, v_ref
-        if has_rate:
+        if has_rate and taut:
             first = _fire(first, Cause.LOADCELL_DRIFT, _drift(st, cfg, rate_est_n_s, transport_a * t_ref))
         w_min = WRONG_WAY_MIN_RAD_S
         wrong_u = omega_u * omega_ref_u < 0 and abs(omega_u) > w_min and abs(omega_ref_u) > w_min
         wrong_r = omega_r * omega_ref_r < 0 and abs(omega_r) > w_min and abs(omega_ref_r) > w_min
         st.n_wrong_u = st.n_wrong_u + 1.0 if wrong_u else 0.0
         st.n_wrong_r = st.n_wrong_r + 1.0 if wrong_r else 0.0
-        first = _fire(first, Cause.WRONG_WAY_U, st.n_wrong_u >= WRONG_WAY_TICKS)
-        first = _fire(first, Cause.WRONG_WAY_R, st.n_wrong_r >= WRONG_WAY_TICKS)
-        if cfg.nominal > 0.5:
+        first = _fire(first, Cause.WRONG_WAY_U, taut and st.n_wrong_u >= WRONG_WAY_TICKS)
+        first = _fire(first, Cause.WRONG_WAY_R, taut and st.n_wrong_r >= WRONG_WAY_TICKS)
+        if cfg.nominal > 0.5 and taut:
             first = _torque_rule(st, cfg, omega_u, omega_r, tau_u, tau_r, r_u, r_r, t_hat, first)
     if st.tripped != 0.0 or first == 0 or k * cfg.dt < ARM_AFTER_S:
         return st.tripped

@@ -96,7 +96,7 @@ async def test_an_unknown_query_parameter_is_a_422_naming_it(client: httpx.Async
     assert r.status_code == 422, (path, r.text)
     name = path.split("?")[1].split("=")[0]
     (err,) = r.json()["errors"]
-    assert err["field"] == name and err["type"] == "extra_forbidden" and name in r.json()["detail"], r.text
+    assert err["field"] == name and err["type"] == "extra_forbidden" and name in r.json()["message"], r.text
 
 
 async def test_a_repeated_query_parameter_is_a_422(client: httpx.AsyncClient, headers: Headers) -> None:
