@@ -24,14 +24,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import anyio.to_thread
-from fastapi import FastAPI
+from fastapi import APIRouter, Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend import __version__
-from backend.api import API_PREFIX
+from backend.api import API_PREFIX, contract
 from backend.api.errors import install_error_handlers
 from backend.api.router import api_routes, include_routers
 from backend.api.stream import start_stream_hub
@@ -40,11 +41,13 @@ from backend.db.migrate import head_revision, upgrade_head
 from backend.db.session import make_engine, make_sessionmaker, url_kind
 from backend.deps import declared_access
 from backend.middleware.audit import AuditMiddleware
+from backend.middleware.idempotency import IdempotencyMiddleware
 from backend.middleware.limits import BodyLimitMiddleware
 from backend.middleware.metrics import MetricsMiddleware
 from backend.middleware.security import SecurityHeadersMiddleware
 from backend.services import bootstrap, datadir, machine
 from backend.services import models as model_registry
+from backend.services import runs as runs_service
 from backend.services.alarming import AlarmManager
 from backend.services.alarming.conditions import ConditionSettings
 from backend.services.alarming.sources import AlarmSources, HealthSettings
@@ -103,15 +106,6 @@ def startup(ctx: AppContext) -> None:
         log.warning("jobs left running by an earlier stop, now failed: %s", failed_jobs)
 
 
-ERROR = "ErrorDetail"
-ERROR_SCHEMA: dict[str, Any] = {
-    "title": ERROR, "type": "object", "required": ["detail"],
-    "properties": {"detail": {"title": "Detail", "type": "string", "description": "what was wrong, in words"}}}
-AUTH_RESPONSES = {"401": "no valid credential (bearer token, X-API-Key or session cookie)",
-                  "403": "the caller's role is too low, or a cookie session's CSRF check failed"}
-"""Declared on every operation that needs credentials: the service answers them before any handler."""
-
-
 class R2RApp(FastAPI):
     """FastAPI whose OpenAPI document states each operation's minimum role (``x-min-role``)."""
 
@@ -121,9 +115,21 @@ class R2RApp(FastAPI):
         if missing:
             raise RuntimeError(f"routes without a declared minimum role: {', '.join(missing)}")
 
+    def include_router(self, router: APIRouter, *args: Any, **kwargs: Any) -> None:
+        """Every included router's routes declare the error answers they can give (``backend.api.contract``)."""
+        contract.declare_errors(r for r in router.routes if isinstance(r, APIRoute))
+        super().include_router(router, *args, **kwargs)
+
+    def check_contract(self) -> None:
+        """Refuse unbounded integer parameters and clashing operationIds (``backend.api.contract``)."""
+        routes = list(api_routes(self))
+        contract.check_bounded_ints(routes)
+        contract.check_operation_ids(routes)
+
     def openapi(self) -> dict[str, Any]:
         if self.openapi_schema is None:
             schema = super().openapi()
+            contract.finish_document(self, schema, api_routes(self))
             for route in api_routes(self):
                 access = declared_access(route)
                 for method in route.methods or ():
@@ -133,14 +139,37 @@ class R2RApp(FastAPI):
                     op["x-min-role"] = str(access)
                     who = "no authentication" if access == "public" else f"role `{access}` or higher"
                     op["description"] = f"{op.get('description', '')}\n\nRequires {who}.".strip()
-                    if access != "public":
-                        for code, text in AUTH_RESPONSES.items():
-                            op.setdefault("responses", {}).setdefault(code, {
-                                "description": text,
-                                "content": {"application/json": {"schema": {"$ref": f"#/components/schemas/{ERROR}"}}}})
-            schema.setdefault("components", {}).setdefault("schemas", {})[ERROR] = ERROR_SCHEMA
             self.openapi_schema = schema
         return self.openapi_schema
+
+
+API_DESCRIPTION = (
+    "Supervisory control and HMI service for a roll-to-roll yarn line. See docs/API.md.\n\n"
+    "Every error answer is a `Problem` (`detail`; a 422 also `errors`, one item per bad field with its "
+    "`limit`). Commands accept an `Idempotency-Key` header; recipes carry an `ETag` and honour `If-Match`; "
+    "runs, alarms and audit can be read incrementally with `after_id`. Unknown query parameters are a 422.")
+TAGS = [
+    {"name": "health", "description": "Liveness and the state of every part of the service (public)."},
+    {"name": "auth", "description": "Bearer tokens, browser sessions, who am I."},
+    {"name": "users", "description": "User accounts and roles (admin)."},
+    {"name": "api-keys", "description": "API keys for machine clients such as an MES (admin)."},
+    {"name": "recipes", "description": "Master recipes and their immutable versions; `ETag` / `If-Match` for "
+     "optimistic concurrency."},
+    {"name": "line", "description": "The line's state, latest values and commands (start with a production order, "
+     "stop, e-stop, reset, set points, simulated faults); commands accept `Idempotency-Key`."},
+    {"name": "runs", "description": "Stored runs with their order, production and per-segment results, the run "
+     "report, telemetry windows and CSV; incremental sync with `after_id`."},
+    {"name": "history", "description": "The line's telemetry over wall-clock time, across runs."},
+    {"name": "alarms", "description": "Standing alarms, history and acknowledgement; incremental sync with "
+     "`after_id`."},
+    {"name": "audit", "description": "The append-only record of state-changing requests (engineer); incremental "
+     "sync with `after_id`."},
+    {"name": "models", "description": "Fault-monitor models: registry, activation, comparison, upload."},
+    {"name": "jobs", "description": "Engineering jobs (training, identification) run off the control loop."},
+    {"name": "machine settings", "description": "Identified machine parameters, versioned."},
+    {"name": "metrics", "description": "Prometheus metrics."},
+    {"name": "stream", "description": "The live-data WebSocket (frames and events)."},
+]
 
 
 def register_recorder_gauges(registry: Registry, recorder: Recorder) -> None:
@@ -353,13 +382,23 @@ def create_app(settings: Settings, *, line: LineService | None = None,
 
     app = R2RApp(title="R2R Supervisor", version=__version__, lifespan=lifespan,
                   openapi_url=f"{API_PREFIX}/openapi.json", docs_url="/docs", redoc_url=None,
-                  description="Supervisory control and HMI service for a roll-to-roll yarn line. "
-                              "See docs/API.md.")
+                  description=API_DESCRIPTION, openapi_tags=TAGS,
+                  servers=[{"url": f"http://{settings.host}:{settings.port}",
+                            "description": "this service as configured (R2R_HOST, R2R_PORT); paths start /api/v1"}],
+                  generate_unique_id_function=contract.operation_id,
+                  dependencies=[Depends(contract.strict_query)])
     app.state.ctx = ctx
-    app.state.line_values = LineValuesReader(line, lambda: getattr(app.state, "stream_hub", None))
+    def run_origin(run_id: int) -> int | None:  # run time 0 of GET /line/values: the recorder knows it first
+        known = recorder.run_origin_tick(run_id) if recorder is not None else None
+        return known if known is not None else runs_service.origin_tick(sessions, run_id)
+
+    app.state.line_values = LineValuesReader(line, lambda: getattr(app.state, "stream_hub", None),
+                                             run_origin=run_origin)
     include_routers(app)
     app.check_access_declared()
+    app.check_contract()
     install_error_handlers(app)
+    app.add_middleware(IdempotencyMiddleware, sessions=ctx.sessions)
     app.add_middleware(AuditMiddleware, sessions=ctx.sessions,
                        on_failure=lambda: ctx.http_metrics.audit_failures.inc())
     app.add_middleware(MetricsMiddleware, metrics=ctx.http_metrics)
@@ -368,12 +407,12 @@ def create_app(settings: Settings, *, line: LineService | None = None,
                            allow_methods=["GET", "POST", "PUT", "PATCH", "DELETE"],
                            allow_headers=["Authorization", "X-API-Key", "Content-Type", "If-Match",
                                           "Idempotency-Key"],
-                           expose_headers=["ETag", "X-Total-Count", "X-Samples", "X-Resolution"])
+                           expose_headers=["ETag", "X-Total-Count", "X-Samples", "X-Resolution", "Idempotent-Replayed",
+                                          "X-Run-Started-At", "X-Run-Origin-Ms", "Retry-After"])
     app.add_middleware(SecurityHeadersMiddleware, frame_origins=twin_frame_origins(ctx))
-    from backend.api.models import MAX_UPLOAD_BYTES
-
+    limits = contract.body_limits(api_routes(app))
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes, timeout_s=settings.body_timeout_s,
-                       overrides={f"{API_PREFIX}/models": MAX_UPLOAD_BYTES})
+                       route_limits=lambda: limits)
     if (FRONTEND_DIR / "index.html").is_file():
         app.mount("/", StaticFiles(directory=FRONTEND_DIR, html=True), name="frontend")
     return app

@@ -48,6 +48,9 @@ class Settings(BaseSettings):
     session_ttl_s: int = Field(8 * 3600, ge=60, le=30 * 86400, description="browser session lifetime [s]")
     cookie_secure: bool = Field(False, description="mark session cookies Secure (needs HTTPS)")
 
+    idempotency_ttl_s: float = Field(24 * 3600.0, ge=60.0, le=30 * 86400.0,
+                                     description="how long an Idempotency-Key's first answer is kept [s]")
+
     login_rate_limit: int = Field(5, ge=1, le=1000, description="failed logins allowed per window")
     login_rate_window_s: float = Field(60.0, gt=0, le=86400)
     login_rate_limit_user: int = Field(20, ge=1, le=100_000, description="failed logins allowed per window for one "
@@ -55,8 +58,9 @@ class Settings(BaseSettings):
     login_rate_limit_address: int = Field(50, ge=1, le=100_000, description="failed logins allowed per window from "
                                           "one client address, for any username")
 
-    max_body_bytes: int = Field(1_048_576, ge=1024, le=1 << 30, description="largest request body accepted [bytes] "
-                                "(a model upload has its own limit); larger is 413")
+    max_body_bytes: int = Field(1_048_576, ge=1024, le=64 * 1024 * 1024,
+                                description="largest request body [bytes]; larger ones are a 413 before parsing (a "
+                                "route may declare its own, e.g. the model upload)")
     body_timeout_s: float = Field(10.0, ge=0.5, le=600.0, description="a request body must arrive within this long "
                                   "of its first byte [s]; slower is 408 (slow-loris bodies)")
     header_timeout_s: float = Field(10.0, ge=0.5, le=600.0, description="a connection's request line and headers "

@@ -8,9 +8,10 @@ from fastapi import APIRouter, status
 
 from backend.api import API_PREFIX
 from backend.db.base import utcnow
-from backend.deps import Admin, AuditDep, RowId, SessionDep
+from backend.deps import Admin, AuditDep, SessionDep
 from backend.roles import Role
 from backend.schemas.api_keys import ApiKeyCreate, ApiKeyCreated, ApiKeyPublic, ApiKeyRotate
+from backend.schemas.common import IdPath
 from backend.services import api_keys
 
 router = APIRouter(prefix=f"{API_PREFIX}/api-keys", tags=["api-keys"])
@@ -33,7 +34,7 @@ def create_key(body: ApiKeyCreate, admin: Admin, session: SessionDep, audit: Aud
 
 @router.delete("/{key_id}", responses={404: {"description": "no such key"}, 409: {"description": "already revoked"}},
                 summary="Revoke a key (kept, marked revoked, for the audit trail)")
-def revoke_key(key_id: RowId, _: Admin, session: SessionDep, audit: AuditDep) -> ApiKeyPublic:
+def revoke_key(key_id: IdPath, _: Admin, session: SessionDep, audit: AuditDep) -> ApiKeyPublic:
     row = api_keys.revoke_key(session, key_id)
     audit.changed("api_key.revoke", {"id": row.id, "revoked": False}, {"id": row.id, "revoked": True})
     return ApiKeyPublic.model_validate(row)
@@ -42,7 +43,7 @@ def revoke_key(key_id: RowId, _: Admin, session: SessionDep, audit: AuditDep) ->
 @router.post("/{key_id}/rotate", status_code=status.HTTP_201_CREATED,
              responses={404: {"description": "no such key"}, 409: {"description": "revoked, expired or rotated"}},
              summary="A new secret for the same name and role; the old key stops after grace_s")
-def rotate_key(key_id: RowId, body: ApiKeyRotate, admin: Admin, session: SessionDep,
+def rotate_key(key_id: IdPath, body: ApiKeyRotate, admin: Admin, session: SessionDep,
                audit: AuditDep) -> ApiKeyCreated:
     creator = admin.id if admin.kind == "user" else None
     expires = utcnow() + dt.timedelta(days=body.expires_in_days) if body.expires_in_days is not None else None

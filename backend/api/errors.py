@@ -1,13 +1,15 @@
-"""Errors → HTTP, in one place: ``{"detail": ...}`` bodies with stable wording.
-
-422 bodies list every bad field, named as the client wrote it (``profile[0].tension_n``), with
-the limit it broke::
+"""Errors → HTTP, in one place: every error body is ``backend.schemas.common.Problem`` — a stable
+``detail``: a string, or for a 422 the list of every bad field, named as the client wrote it
+(``profile[0].tension_n``), with the limit it broke; the same list is in ``errors``, and ``message``
+joins the messages::
 
     {"detail": [{"field": "profile[0].tension_n", "message": "profile[0].tension_n = 60.0: Input should
       be less than or equal to 50", "limit": {"le": 50.0}, "loc": ["body", "profile", 0, "tension_n"],
-      "msg": "...", "type": "less_than_equal"}]}
+      "msg": "...", "type": "less_than_equal"}],
+     "errors": [...the same...], "message": "profile[0].tension_n = 60.0: Input should be less than ..."}
 
-(``loc``/``msg``/``type`` keep FastAPI's documented shape for generic clients.)
+(``loc``/``msg``/``type`` keep FastAPI's item shape for generic clients.) A bad value is quoted as a
+short excerpt only (:data:`EXCERPT_CHARS`): a 1 MB field is never echoed back.
 """
 
 from __future__ import annotations
@@ -18,18 +20,20 @@ from typing import Any
 
 from fastapi import FastAPI, Request, status
 from fastapi.encoders import jsonable_encoder
-from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.db.models import ImmutableRowError
-from backend.errors import ConflictError, FieldError, NotFoundError
+from backend.errors import ConflictError, FieldError, NotFoundError, PreconditionFailedError
+from backend.services.idempotency import REPLAYED_HEADER, Replay
 from control_core.errors import InterlockError
 
 log = logging.getLogger(__name__)
 
 _LOCATIONS = frozenset({"body", "query", "path", "header", "cookie"})
+EXCERPT_CHARS = 40
+"""Longest quoted value in a 422 message (longer ones are cut, with their length)."""
 _LIMIT_KEYS = frozenset({"gt", "ge", "lt", "le", "min_length", "max_length", "pattern", "expected",
                          "multiple_of", "max_digits", "decimal_places"})
 
@@ -44,12 +48,20 @@ def field_name(loc: Sequence[str | int]) -> str:
     return name or where
 
 
+def excerpt(value: Any) -> str:
+    """``repr(value)``, cut to :data:`EXCERPT_CHARS` characters (saying how long it was)."""
+    text = repr(value)
+    if len(text) <= EXCERPT_CHARS:
+        return text
+    return f"{text[:EXCERPT_CHARS]}… ({len(text)} characters)"
+
+
 def field_error(loc: Sequence[str | int], msg: str, err_type: str, value: Any = None,
                 ctx: Mapping[str, Any] | None = None) -> dict[str, Any]:
     field = field_name(loc)
     msg = msg.removeprefix("Value error, ")
-    shown = "" if isinstance(value, dict | list) or value is None else f" = {value!r}"
-    limit = {k: v for k, v in (ctx or {}).items() if k in _LIMIT_KEYS}
+    shown = "" if isinstance(value, dict | list) or value is None else f" = {excerpt(value)}"
+    limit = {k: v for k, v in (ctx or {}).items() if k in _LIMIT_KEYS}  # the service's own: never cut
     item: dict[str, Any] = {"field": field, "message": f"{field}{shown}: {msg}", "loc": list(loc),
                             "msg": msg, "type": err_type}
     if limit:
@@ -57,35 +69,44 @@ def field_error(loc: Sequence[str | int], msg: str, err_type: str, value: Any = 
     return item
 
 
+def problem_422(items: list[dict[str, Any]]) -> JSONResponse:
+    """The 422 body: ``detail`` lists the bad fields as it always has (DESIGN §3.3: a stable ``detail``;
+    clients read ``detail[i].field``), ``errors`` is the same list under the name every other error
+    answer leaves empty, and ``message`` joins their messages for a log line."""
+    message = "; ".join(i["message"] for i in items) or "invalid request"
+    return JSONResponse({"detail": items, "errors": items, "message": message},
+                        status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+
 async def _validation(request: Request, exc: Exception) -> JSONResponse:
     errors = exc.errors() if isinstance(exc, RequestValidationError) else []
-    detail = [field_error(e["loc"], e["msg"], e["type"], e.get("input"), e.get("ctx")) for e in errors]
-    return JSONResponse({"detail": detail}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+    return problem_422([field_error(e["loc"], e["msg"], e["type"], e.get("input"), e.get("ctx")) for e in errors])
 
 
 async def _field(request: Request, exc: Exception) -> JSONResponse:
     field, message, value = (exc.field, exc.message, exc.value) if isinstance(exc, FieldError) \
         else ("body", str(exc), None)
-    item = field_error(("body", *field.split(".")), message, "value_error", value)
-    return JSONResponse({"detail": [item]}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+    return problem_422([field_error(("body", *field.split(".")), message, "value_error", value)])
 
 
 BODY_PARSE_ERROR = "There was an error parsing the body"
 """FastAPI's 400 for a body it cannot decode at all (not UTF-8, or a form it cannot parse)."""
 
 
-async def _http(request: Request, exc: Exception) -> Any:
-    """FastAPI's own handler, except that an undecodable body is invalid input like any other: 422
-    naming the body (found by schemathesis: bytes that are not UTF-8 under ``application/json``)."""
-    if isinstance(exc, StarletteHTTPException) and exc.status_code == 400 and exc.detail == BODY_PARSE_ERROR:
-        item = field_error(("body",), "the request body could not be decoded: send UTF-8 JSON (or the form "
-                           "the operation documents)", "body_undecodable")
-        return JSONResponse({"detail": [item]}, status.HTTP_422_UNPROCESSABLE_CONTENT)
-    assert isinstance(exc, StarletteHTTPException)
-    return await http_exception_handler(request, exc)
+async def _http(request: Request, exc: Exception) -> JSONResponse:
+    """HTTPException (401, 403, 404, 412, 413, 428, 429...): ``{"detail": str}`` with its headers — except
+    that an undecodable body is invalid input like any other: 422 naming the body (found by schemathesis:
+    bytes that are not UTF-8 under ``application/json``)."""
+    if not isinstance(exc, StarletteHTTPException):
+        return await _internal(request, exc)
+    if exc.status_code == 400 and exc.detail == BODY_PARSE_ERROR:
+        return problem_422([field_error(("body",), "the request body could not be decoded: send UTF-8 JSON (or "
+                                        "the form the operation documents)", "body_undecodable")])
+    detail = exc.detail if isinstance(exc.detail, str) else str(jsonable_encoder(exc.detail))
+    return JSONResponse({"detail": detail}, exc.status_code, headers=exc.headers)
 
 
-Handler = Callable[[Request, Exception], Awaitable[JSONResponse]]
+Handler = Callable[[Request, Exception], Awaitable[Response]]
 
 
 def _plain(code: int) -> Handler:
@@ -93,6 +114,14 @@ def _plain(code: int) -> Handler:
         return JSONResponse({"detail": str(exc)}, code)
 
     return handler
+
+
+async def _replay(request: Request, exc: Exception) -> Response:
+    """A command retried with its Idempotency-Key: the first answer, as it was."""
+    if not isinstance(exc, Replay):
+        return await _internal(request, exc)
+    s = exc.stored
+    return Response(s.body, s.status_code, media_type=s.media_type, headers={REPLAYED_HEADER: "true"})
 
 
 async def _internal(request: Request, exc: Exception) -> JSONResponse:
@@ -103,9 +132,11 @@ async def _internal(request: Request, exc: Exception) -> JSONResponse:
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation)
     app.add_exception_handler(StarletteHTTPException, _http)
+    app.add_exception_handler(Replay, _replay)
     app.add_exception_handler(FieldError, _field)
     app.add_exception_handler(NotFoundError, _plain(status.HTTP_404_NOT_FOUND))
     app.add_exception_handler(ConflictError, _plain(status.HTTP_409_CONFLICT))
+    app.add_exception_handler(PreconditionFailedError, _plain(status.HTTP_412_PRECONDITION_FAILED))
     app.add_exception_handler(InterlockError, _plain(status.HTTP_409_CONFLICT))
     app.add_exception_handler(ImmutableRowError, _plain(status.HTTP_409_CONFLICT))
     app.add_exception_handler(Exception, _internal)

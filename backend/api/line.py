@@ -6,6 +6,7 @@ lowest role: anyone who can see the line can stop it.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 from fastapi import APIRouter, Request, status
@@ -13,6 +14,7 @@ from fastapi import APIRouter, Request, status
 from backend.api import API_PREFIX
 from backend.deps import AuditDep, Engineer, LineDep, Operator, SessionDep, SettingsDep, Viewer
 from backend.errors import FieldError
+from backend.middleware.idempotency import IDEMPOTENT
 from backend.schemas.line import (
     CommandAccepted,
     FaultRequest,
@@ -53,7 +55,7 @@ def get_line(_: Viewer, line: LineDep) -> LineStatus:
 
 
 @router.get("/values", summary="The line's current tags in one call (for systems that poll)")
-def get_values(_: Viewer, request: Request) -> LineValuesOut:
+def get_line_values(_: Viewer, request: Request) -> LineValuesOut:
     """Tension (estimated and measured), set points, speeds and references, radii, torques, state,
     the active run, recipe and monitor model, with the tick and source timestamp of the values."""
     reader: LineValuesReader = request.app.state.line_values
@@ -61,24 +63,30 @@ def get_values(_: Viewer, request: Request) -> LineValuesOut:
     return LineValuesOut(state=v.state, run_id=v.run_id, recipe=v.recipe, recipe_version=v.recipe_version,
                          trip_cause=v.trip_cause, model_id=v.model_id, tick=v.tick, t_s=v.t_s,
                          fault_bits=v.fault_bits, source_timestamp=v.source_timestamp, live=v.live, age_s=v.age_s,
+                         worker_t_s=v.worker_t_s,
                          **v.values)
 
 
-@router.post("/start", status_code=status.HTTP_202_ACCEPTED,
+@router.post("/start", status_code=status.HTTP_202_ACCEPTED, dependencies=[IDEMPOTENT],
+             summary="Start a run of a recipe, optionally for a production order",
              responses={**CONFLICT, 404: {"description": "no such recipe or version"}})
-def start(body: StartRequest, who: Operator, line: LineDep, session: SessionDep,
-          audit: AuditDep) -> StartAccepted:
-    resolved = recipes.resolve(session, body.recipe, body.version)
+def start_line(body: StartRequest, who: Operator, line: LineDep, session: SessionDep,
+               audit: AuditDep) -> StartAccepted:
+    """Start a run of the recipe (its latest version unless `version` is given). `order_id`, `lot_id`,
+    `material` and `operator` are stored on the run (GET /runs filters by them; the run report carries
+    them). Answers when the worker has accepted the start; the run's state follows on GET /line."""
+    order = body.model_dump(include={"order_id", "lot_id", "material", "operator"}, exclude_none=True)
+    resolved = replace(recipes.resolve(session, body.recipe, body.version), order=order)
     audit.changed("line.start", {"state": line.state().state},
-                  {"recipe": resolved.name, "version": resolved.version})
-    run_id = line.start(resolved, who.name)
+                  {"recipe": resolved.name, "version": resolved.version, **order})
+    run_id = line.start(resolved, who.name)  # the run is created with its order (runs.create_run)
     audit.new = {**(audit.new or {}), "run_id": run_id}
     return StartAccepted(run_id=run_id)
 
 
-@router.post("/stop", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
+@router.post("/stop", status_code=status.HTTP_202_ACCEPTED, dependencies=[IDEMPOTENT], responses=CONFLICT,
              summary="Controlled stop (optionally ending with tension held); on a held stop, release it")
-def stop(_: Operator, line: LineDep, audit: AuditDep, body: StopRequest | None = None) -> CommandAccepted:
+def stop_line(_: Operator, line: LineDep, audit: AuditDep, body: StopRequest | None = None) -> CommandAccepted:
     hold = body.hold if body is not None else None
     audit.changed("line.stop", {"state": line.state().state}, None if hold is None else {"hold": hold})
     line.stop(hold)
@@ -91,7 +99,8 @@ def _winder(line: LineDep, message: str) -> WinderCommandAccepted:
 
 @router.post("/thread", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
              summary="Thread a new yarn: crawl speed, low tension; repeat within the dead-man timeout to keep it")
-def thread(_: Operator, line: LineDep, audit: AuditDep, body: ThreadRequest | None = None) -> WinderCommandAccepted:
+def thread_yarn(_: Operator, line: LineDep, audit: AuditDep,
+                body: ThreadRequest | None = None) -> WinderCommandAccepted:
     direction = body.direction if body is not None else "forward"
     audit.changed("line.thread", {"state": line.state().state}, {"direction": direction})
     return _winder(line, line.thread(direction))
@@ -99,7 +108,8 @@ def thread(_: Operator, line: LineDep, audit: AuditDep, body: ThreadRequest | No
 
 @router.post("/jog", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
              summary="Jog at reduced speed and torque; repeat within the dead-man timeout to keep it moving")
-def jog(body: JogRequest, _: Operator, line: LineDep, audit: AuditDep, settings: SettingsDep) -> WinderCommandAccepted:
+def jog_line(body: JogRequest, _: Operator, line: LineDep, audit: AuditDep,
+             settings: SettingsDep) -> WinderCommandAccepted:
     limit = settings.winder_machine().jog_speed_max_m_s
     if body.speed_m_s > limit:
         raise FieldError("speed_m_s", f"{body.speed_m_s} m/s is above the machine's jog limit {limit} m/s "
@@ -110,7 +120,7 @@ def jog(body: JogRequest, _: Operator, line: LineDep, audit: AuditDep, settings:
 
 @router.post("/roll-change", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
              summary="Record a doff or a new supply roll (idle only); the radius estimate restarts from it")
-def roll_change(body: RollChangeRequest, who: Operator, line: LineDep, session: SessionDep, audit: AuditDep,
+def change_roll(body: RollChangeRequest, who: Operator, line: LineDep, session: SessionDep, audit: AuditDep,
                 settings: SettingsDep) -> RollOut:
     old = production.current_roll(session, settings.line_id, body.roll)
     audit.changed("line.roll_change", {"roll_id": old.id if old else None}, body.model_dump())
@@ -120,24 +130,24 @@ def roll_change(body: RollChangeRequest, who: Operator, line: LineDep, session: 
     return RollOut.model_validate(roll)
 
 
-@router.post("/estop", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
+@router.post("/estop", status_code=status.HTTP_202_ACCEPTED, dependencies=[IDEMPOTENT], responses=CONFLICT,
              summary="Emergency stop (any role)")
-def estop(_: Viewer, line: LineDep, audit: AuditDep) -> CommandAccepted:
+def estop_line(_: Viewer, line: LineDep, audit: AuditDep) -> CommandAccepted:
     audit.changed("line.estop", {"state": line.state().state})
     line.estop()
     return _accepted(line)
 
 
-@router.post("/reset", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT,
+@router.post("/reset", status_code=status.HTTP_202_ACCEPTED, dependencies=[IDEMPOTENT], responses=CONFLICT,
              summary="Clear a latched trip (its alarms must be acknowledged first)")
-def reset(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
+def reset_line(_: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
     audit.changed("line.reset", {"state": line.state().state})
     line.reset()
     return _accepted(line)
 
 
-@router.post("/setpoint", status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT)
-def setpoint(body: SetpointRequest, _: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
+@router.post("/setpoint", status_code=status.HTTP_202_ACCEPTED, dependencies=[IDEMPOTENT], responses=CONFLICT)
+def change_setpoints(body: SetpointRequest, _: Operator, line: LineDep, audit: AuditDep) -> CommandAccepted:
     audit.changed("line.setpoint", {"setpoints": line.state().setpoints},
                   {"setpoints": body.model_dump(exclude_none=True)})
     line.set_setpoint(Setpoint(tension_n=body.tension_n, line_speed_m_s=body.line_speed_m_s))

@@ -26,8 +26,8 @@ from backend.api import (
     users,
 )
 
-MODULES = (health, auth, users, api_keys, recipes, line, runs, history, alarms, audit, models, jobs, machine, metrics,
-           stream, production)
+MODULES = (health, auth, users, api_keys, recipes, line, runs, production, history, alarms, audit, models, jobs,
+           machine, metrics, stream)
 
 
 def include_routers(app: FastAPI) -> None:

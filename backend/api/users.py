@@ -5,7 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter, Response, status
 
 from backend.api import API_PREFIX
-from backend.deps import Admin, AuditDep, Ctx, RowId, SessionDep
+from backend.deps import Admin, AuditDep, Ctx, SessionDep
+from backend.schemas.common import IdPath
 from backend.schemas.users import UserCreate, UserPublic, UserUpdate
 from backend.services import users
 
@@ -27,13 +28,13 @@ def create_user(body: UserCreate, _: Admin, ctx: Ctx, session: SessionDep, audit
     return UserPublic.model_validate(user)
 
 
-@router.get("/{user_id}", responses={404: {"description": "no such user"}})
-def get_user(user_id: RowId, _: Admin, session: SessionDep) -> UserPublic:
+@router.get("/{user_id}")
+def get_user(user_id: IdPath, _: Admin, session: SessionDep) -> UserPublic:
     return UserPublic.model_validate(users.get_user(session, user_id))
 
 
-@router.patch("/{user_id}", responses=LAST_ADMIN)
-def update_user(user_id: RowId, body: UserUpdate, _: Admin, ctx: Ctx, session: SessionDep,
+@router.patch("/{user_id}")
+def update_user(user_id: IdPath, body: UserUpdate, _: Admin, ctx: Ctx, session: SessionDep,
                 audit: AuditDep) -> UserPublic:
     user = users.get_user(session, user_id)
     old = {"role": user.role, "active": user.active}
@@ -43,8 +44,8 @@ def update_user(user_id: RowId, body: UserUpdate, _: Admin, ctx: Ctx, session: S
     return UserPublic.model_validate(user)
 
 
-@router.delete("/{user_id}", status_code=status.HTTP_204_NO_CONTENT, responses=LAST_ADMIN)
-def delete_user(user_id: RowId, _: Admin, session: SessionDep, audit: AuditDep) -> Response:
+@router.delete("/{user_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_user(user_id: IdPath, _: Admin, session: SessionDep, audit: AuditDep) -> Response:
     user = users.get_user(session, user_id)
     old = {"id": user.id, "username": user.username, "role": user.role}
     users.delete_user(session, user)

@@ -5,14 +5,17 @@ request changes nothing.
 
 The body is read here, under the deadline, and handed to the app in one piece; afterwards the app's
 ``receive`` is the server's again (so a streaming response still sees the client disconnect).
-``overrides`` gives single paths their own limit (the model upload, ``POST /api/v1/models``).
+``Content-Length`` is checked first (a declared size over the limit is refused before anything is read).
+The limit is ``R2R_MAX_BODY_BYTES``; a route may declare its own with ``openapi_extra={"x-max-body-bytes":
+n}`` (the model upload; ``backend.api.contract.body_limits`` gives ``route_limits``).
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
-from collections.abc import Mapping
+import re
+from collections.abc import Callable, Sequence
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -27,15 +30,18 @@ async def _refuse(send: Send, status: int, detail: str) -> None:
 
 class BodyLimitMiddleware:
     def __init__(self, app: ASGIApp, *, max_bytes: int, timeout_s: float,
-                 overrides: Mapping[str, int] | None = None) -> None:
+                 route_limits: Callable[[], Sequence[tuple[re.Pattern[str], int]]] = list) -> None:
         self.app, self.max_bytes, self.timeout_s = app, max_bytes, timeout_s
-        self.overrides = dict(overrides or {})
+        self.route_limits = route_limits
+
+    def limit_for(self, path: str) -> int:
+        return next((limit for pattern, limit in self.route_limits() if pattern.match(path)), self.max_bytes)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        limit = self.overrides.get(scope["path"], self.max_bytes)
+        limit = self.limit_for(scope["path"])
         declared = next((v for k, v in scope["headers"] if k == b"content-length"), None)
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
             await _refuse(send, 413, f"request body of {declared.decode(errors='replace')[:20]} bytes: the limit "

@@ -1,13 +1,25 @@
 from __future__ import annotations
 
 import datetime as dt
+from enum import StrEnum
 from typing import Literal
 
 from pydantic import Field, model_validator
 
-from backend.schemas.common import INT64_MAX, Public, Strict
+from backend.schemas.common import Public, Strict
 from control_core import params as P
 from control_core.plant.faults import FaultKind
+
+
+class LineStateName(StrEnum):
+    """The line's state (docs/API.md): one enum in the OpenAPI document."""
+
+    IDLE = "idle"
+    STARTING = "starting"
+    RUNNING = "running"
+    STOPPING = "stopping"
+    TRIPPED = "tripped"
+    ESTOPPED = "estopped"
 
 
 class WorkerStatus(Public):
@@ -31,7 +43,7 @@ class TripStatus(Public):
 
 
 class LineStatus(Public):
-    state: Literal["idle", "starting", "running", "stopping", "tripped", "estopped"]
+    state: LineStateName
     run_id: int | None
     plant: Literal["sim", "quanser"]
     recipe: str | None
@@ -44,9 +56,28 @@ class LineStatus(Public):
     model_id: int | None = Field(None, description="the monitor model the worker has loaded (GET /api/v1/models/{id})")
 
 
-class StartRequest(Strict):
+ORDER_TEXT = r"^[^\x00-\x1f\x7f]+$"
+"""Order fields: printable text (no control characters)."""
+
+
+class OrderFields(Strict):
+    """The production order a run makes (ISA-95 flavoured; all optional), stored on the run and filterable
+    (``GET /runs?order_id=…&lot_id=…``)."""
+
+    order_id: str | None = Field(None, min_length=1, max_length=64, pattern=ORDER_TEXT,
+                                 description="the MES production (work) order")
+    lot_id: str | None = Field(None, min_length=1, max_length=64, pattern=ORDER_TEXT,
+                               description="the lot / batch the produced material belongs to")
+    material: str | None = Field(None, min_length=1, max_length=64, pattern=ORDER_TEXT,
+                                 description="the material or article code produced")
+    operator: str | None = Field(None, min_length=1, max_length=80, pattern=ORDER_TEXT,
+                                 description="the operator the MES names (the run's `started_by` is the "
+                                 "authenticated caller)")
+
+
+class StartRequest(OrderFields):
     recipe: str = Field(min_length=1, max_length=80, description="recipe name")
-    version: int | None = Field(None, ge=1, le=INT64_MAX, description="recipe version; default the latest")
+    version: int | None = Field(None, ge=1, le=2**31 - 1, description="recipe version; default the latest")
 
 
 class StartAccepted(Public):
@@ -71,13 +102,13 @@ class FaultRequest(Strict):
 
 class CommandAccepted(Public):
     accepted: bool = True
-    state: str
+    state: LineStateName = Field(description="the line state right after the command was queued")
 
 
 class LineValuesOut(Public):
     """``GET /line/values``: the line's current tags in one call (``backend.services.line_values``)."""
 
-    state: Literal["idle", "starting", "running", "stopping", "tripped", "estopped"]
+    state: LineStateName
     run_id: int | None = Field(description="the active run (None: no run)")
     recipe: str | None = Field(description="the active run's recipe name")
     recipe_version: int | None = Field(description="the active run's recipe version")
@@ -101,7 +132,10 @@ class LineValuesOut(Public):
     wound_length_m: float | None = Field(None, description="length wound onto the rewinder since the run's start "
                                          "or the roll change [m]")
     tick: int | None = Field(description="the worker's tick of these values")
-    t_s: float | None = Field(description="the worker's clock at that tick [s since the worker started]")
+    t_s: float | None = Field(description="run time of that tick [s since the run's first recorded tick], as in "
+                              "run telemetry (None: no run, or its first block not stored yet)")
+    worker_t_s: float | None = Field(None, description="the worker's clock at that tick [s since the worker "
+                                     "started]")
     fault_bits: int | None = Field(description="the fault monitor's bit set at that tick")
     source_timestamp: dt.datetime | None = Field(description="when the service read the tick from the worker "
                                                  "(UTC; at most 1 ms after the tick)")

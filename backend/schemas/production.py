@@ -30,6 +30,14 @@ class Oee(Public):
     oee: float | None
 
 
+class OrderTotal(Public):
+    order_id: str | None = Field(description="the production order (None: runs started without one)")
+    lot_id: str | None
+    runs: int
+    length_m: float | None = Field(description="wound length [m]")
+    mass_g: float | None = Field(description="yarn mass [g]")
+
+
 class ProductionOut(Public):
     model_config = ConfigDict(from_attributes=True, populate_by_name=True)
 
@@ -44,6 +52,8 @@ class ProductionOut(Public):
     trips: Trips
     time_s: TimeSplit
     oee: Oee
+    orders: list[OrderTotal] = Field(description="per (order, lot) of the runs started in the window, in the "
+                                     "order of their first run")
 
 
 class RollOut(Public):

@@ -473,6 +473,7 @@ class WorkerLineService(WinderLineCommands):
             counters = self.recorder.winder.production(run_id, production.grams_per_m(run.recipe_snapshot))
             if counters is not None:
                 production.record_run(session, run, counters)  # summary.production and the rolls, one commit
+            run.results = production.measure(session, run)  # per-segment results; production from the counter
             session.commit()
         self._publish_run(run_id, "ended")
 

@@ -3,7 +3,7 @@
 * ``api_keys.expires_at`` — after it the key is refused like a revoked one (NULL: never expires);
 * ``api_keys.replaced_by_id`` — the key that a rotation issued in its place (NULL: not rotated).
 
-Revision ID: 0017
+Revision ID: 0009
 Revises: 0008
 Create Date: 2026-12-15
 """
@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-revision: str = "0017"
+revision: str = "0009"
 down_revision: str | None = "0008"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
