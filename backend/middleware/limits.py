@@ -44,8 +44,8 @@ class BodyLimitMiddleware:
         limit = self.limit_for(scope["path"])
         declared = next((v for k, v in scope["headers"] if k == b"content-length"), None)
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
-            await _refuse(send, 413, f"request body of {declared.decode(errors='replace')[:20]} bytes: the limit "
-                                     f"is {limit} bytes (R2R_MAX_BODY_BYTES)")
+            await _refuse(send, 413, f"the request body is {declared.decode(errors='replace')[:20]} bytes; the "
+                                     f"limit is {limit} bytes (R2R_MAX_BODY_BYTES)")
             return
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.timeout_s
@@ -63,7 +63,8 @@ class BodyLimitMiddleware:
             chunk = message.get("body", b"")
             size += len(chunk)
             if size > limit:
-                await _refuse(send, 413, f"request body larger than the limit of {limit} bytes (R2R_MAX_BODY_BYTES)")
+                await _refuse(send, 413, f"the request body is over {size} bytes; the limit is {limit} bytes "
+                                         "(R2R_MAX_BODY_BYTES)")
                 return
             chunks.append(chunk)
             more = bool(message.get("more_body", False))
