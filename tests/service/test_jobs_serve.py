@@ -166,12 +166,18 @@ def test_train_from_recorded_runs_compare_activate_and_the_next_run_uses_it(data
 
 
 def test_a_service_restart_during_a_job_leaves_it_failed_with_a_reason(data_dir: Path) -> None:
+    """A job mid-work when the service is killed, then when it is stopped. An identification job runs
+    in about 2 s since the one fused tick, so the test freezes the job process (SIGSTOP) once it is in
+    its experiment: the service's end then always finds it mid-work, as a long training job would be.
+    A frozen process still dies of SIGKILL — the parent-death signal, and the runner's last resort."""
     def running_job(server: Server) -> tuple[int, int]:
         r = server.post("/api/v1/jobs", {"kind": "sysid", "axis": "all"})
         assert r.status_code == 202, r.text
         job_id = r.json()["id"]
         job = wait_for("job running", lambda: (j := _job(server, job_id))["state"] == "running"
-                       and j["stage"] == "experiment" and j, 60, 0.1)
+                       and j["stage"] == "experiment" and j, 60, 0.02)
+        os.kill(job["pid"], signal.SIGSTOP)
+        assert _job(server, job_id)["state"] == "running", "the job ended before it could be held mid-work"
         assert not _pid_gone(job["pid"])
         return job_id, job["pid"]
 
