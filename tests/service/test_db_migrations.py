@@ -137,21 +137,21 @@ def test_0004_renames_completed_jobs_and_keeps_recorded_telemetry(engine: Engine
     with engine.begin() as conn:
         conn.execute(text("INSERT INTO jobs (kind, state, progress, created_at) VALUES ('train', 'completed', 1, "
                           "'2026-01-01')"))
-        conn.execute(text("INSERT INTO models (name, version, kind, active, created_at) VALUES ('m', 1, 'gpr', 1, "
+        conn.execute(text("INSERT INTO models (name, version, kind, active, created_at) VALUES ('m', 1, 'gpr', true, "
                           "'2026-01-01')"))
         conn.execute(text("INSERT INTO runs (recipe_name, recipe_version, recipe_snapshot, state, plant, started_at) "
                           "VALUES ('r', 1, '{}', 'completed', 'sim', '2026-01-01')"))
         conn.execute(text("INSERT INTO telemetry_blocks (run_id, first_tick, n, t0_s, codec, columns, data) "
-                          "VALUES (1, 0, 1, 0.0, 'c', '[]', x'00')"))
+                          "VALUES (1, 0, 1, 0.0, 'c', '[]', :data)"), {"data": b"\x00"})
     _upgrade(engine, "head")
     with engine.connect() as conn:
         assert conn.execute(text("SELECT state FROM jobs")).scalar_one() == "succeeded"
         assert conn.execute(text("SELECT stage, source FROM models")).one() == ("active", "trained")
         assert conn.execute(text("SELECT count(*) FROM telemetry_blocks")).scalar_one() == 1  # runs not recreated
         assert conn.execute(text("SELECT model_id FROM runs")).scalar_one() is None
-    with engine.begin() as conn, pytest.raises(IntegrityError, match="CHECK"):
+    with engine.begin() as conn, pytest.raises(IntegrityError, match=r"(?i)check"):
         conn.execute(text("UPDATE jobs SET state = 'completed'"))
-    with engine.begin() as conn, pytest.raises(IntegrityError, match="CHECK"):
+    with engine.begin() as conn, pytest.raises(IntegrityError, match=r"(?i)check"):
         conn.execute(text("UPDATE models SET stage = 'champion'"))
 
 
@@ -161,12 +161,15 @@ def test_0006_moves_critical_alarms_to_urgent_and_back(engine: Engine) -> None:
     _upgrade(engine, "0001")
     with engine.begin() as conn:
         conn.execute(text("INSERT INTO alarms (kind, message, priority, active, acknowledged, raised_at, suppressed) "
-                          "VALUES ('worker_lost', 'lost', 'critical', 1, 0, '2026-01-01 10:00:00', 0)"))
+                          "VALUES ('worker_lost', 'lost', 'critical', true, false, '2026-01-01 10:00:00', false)"))
     _upgrade(engine, "0006")
     with engine.connect() as conn:
-        assert conn.execute(text("SELECT priority, announced_at, first_out, first_out_id FROM alarms")).one() == (
-            "urgent", "2026-01-01 10:00:00", 0, None)
-    with engine.begin() as conn, pytest.raises(IntegrityError, match="CHECK"):
+        priority, announced_at, first_out, first_out_id = conn.execute(
+            text("SELECT priority, announced_at, first_out, first_out_id FROM alarms")).one()
+        # SQLite returns the text as stored, PostgreSQL a datetime; both are that instant
+        assert (priority, str(announced_at)[:19], bool(first_out), first_out_id) == (
+            "urgent", "2026-01-01 10:00:00", False, None)
+    with engine.begin() as conn, pytest.raises(IntegrityError, match=r"(?i)check"):
         conn.execute(text("UPDATE alarms SET priority = 'critical'"))
     cfg = alembic_config()
     with engine.begin() as conn:
