@@ -22,6 +22,7 @@ from fastapi import FastAPI, Request, status
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from sqlalchemy.exc import DataError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.db.models import ImmutableRowError
@@ -124,6 +125,21 @@ async def _replay(request: Request, exc: Exception) -> Response:
     return Response(s.body, s.status_code, media_type=s.media_type, headers={REPLAYED_HEADER: "true"})
 
 
+NUMERIC_OUT_OF_RANGE = "22003"
+"""SQLSTATE numeric_value_out_of_range: PostgreSQL's ``integer`` id columns hold 1 … 2³¹−1, SQLite's 2⁶³−1."""
+
+
+async def _data(request: Request, exc: Exception) -> JSONResponse:
+    """A number the database cannot hold. Looking a record up by an id past the column's range (on
+    PostgreSQL an id above 2³¹−1 passes the API's 2⁶³−1 bound) finds nothing: 404, as for any id that
+    is not stored. Anything else is a bug: 500."""
+    if isinstance(exc, DataError) and getattr(exc.orig, "sqlstate", None) == NUMERIC_OUT_OF_RANGE \
+            and request.method in ("GET", "HEAD"):
+        return JSONResponse({"detail": "no such record: the id is beyond what this database stores "
+                                       "(PostgreSQL ids are at most 2147483647)"}, status.HTTP_404_NOT_FOUND)
+    return await _internal(request, exc)
+
+
 async def _internal(request: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
     return JSONResponse({"detail": "internal error: see the service log"}, 500)
@@ -139,4 +155,5 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(PreconditionFailedError, _plain(status.HTTP_412_PRECONDITION_FAILED))
     app.add_exception_handler(InterlockError, _plain(status.HTTP_409_CONFLICT))
     app.add_exception_handler(ImmutableRowError, _plain(status.HTTP_409_CONFLICT))
+    app.add_exception_handler(DataError, _data)
     app.add_exception_handler(Exception, _internal)
