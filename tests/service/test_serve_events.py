@@ -13,14 +13,13 @@ from __future__ import annotations
 import asyncio
 import datetime as dt
 import json
-import signal
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
 from websockets.asyncio.client import ClientConnection, connect
-from worker_helpers import Server, short_recipe, wait_for
+from worker_helpers import Server, serving, short_recipe, wait_for
 
 from backend.services.historian.columns import COLUMNS, error_bound
 
@@ -29,13 +28,8 @@ Message = dict[str, Any]
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = Server(tmp_path_factory.mktemp("events") / "data")
-    try:
-        s.wait_ready()
+    with serving(tmp_path_factory.mktemp("events") / "data") as s:
         yield s
-    finally:
-        code = s.stop()
-        assert code in (0, -signal.SIGTERM), s.output()
 
 
 class Client:

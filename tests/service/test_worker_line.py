@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from worker_helpers import Server, short_recipe, wait_for
+from worker_helpers import Server, serving, short_recipe, wait_for
 
 from control_core.runtime.telemetry import TELEMETRY_DTYPE
 
@@ -22,14 +22,9 @@ RUNNING, STOPPING = 2, 3
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = Server(tmp_path_factory.mktemp("worker") / "data")
-    try:
-        s.wait_ready()
+    with serving(tmp_path_factory.mktemp("worker") / "data") as s:
         yield s
-    finally:
-        code = s.stop()
-        assert code in (0, -signal.SIGTERM), s.output()
-        assert s.shm_segments() == [], "a clean shutdown leaves no shared memory behind"
+    assert s.shm_segments() == [], "a clean shutdown leaves no shared memory behind"
 
 
 def samples(s: Server, run_id: int) -> int:

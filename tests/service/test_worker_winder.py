@@ -5,27 +5,21 @@ block and the production report of the runs."""
 from __future__ import annotations
 
 import json
-import signal
 import time
 from collections.abc import Iterator
 
 import pytest
-from worker_helpers import Server, short_recipe, wait_for
+from worker_helpers import Server, serving, short_recipe, wait_for
 
 WINDER = {"deadman_timeout_s": 1.0, "jog_speed_max_m_s": 0.2}
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = Server(tmp_path_factory.mktemp("winder") / "data", env={"R2R_WINDER": json.dumps(WINDER)})
-    try:
-        s.wait_ready()
+    with serving(tmp_path_factory.mktemp("winder") / "data", env={"R2R_WINDER": json.dumps(WINDER)}) as s:
         r = s.post("/api/v1/recipes", short_recipe("winder-4s", duration_s=4.0, speed_m_s=0.5))
         assert r.status_code == 201, r.text
         yield s
-    finally:
-        code = s.stop()
-        assert code in (0, -signal.SIGTERM), s.output()
 
 
 def test_jog_and_thread_are_refused_during_a_run_and_the_run_counts_its_length(server: Server) -> None:

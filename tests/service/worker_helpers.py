@@ -3,13 +3,14 @@ integration tests (a unique module name: ``conftest`` is taken several times).""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -167,3 +168,16 @@ def short_recipe(name: str, duration_s: float = 3.0, speed_m_s: float = 0.3) -> 
     body["profile"] = [{"duration_s": duration_s, "tension_n": 1.0, "line_speed_m_s": speed_m_s, "ramp_s": 1.0,
                         "rewind_taper_pct": 0.0}]
     return body
+
+
+@contextlib.contextmanager
+def serving(data_dir: Path, env: dict[str, str] | None = None) -> Iterator[Server]:
+    """A ready ``r2r serve`` on ``data_dir`` for a test module; stopped with SIGTERM at the end, which
+    must be a clean exit (the service's output is the message otherwise)."""
+    s = Server(data_dir, env=env)
+    try:
+        s.wait_ready()
+        yield s
+    finally:
+        code = s.stop()
+        assert code in (0, -signal.SIGTERM), s.output()
