@@ -17,11 +17,14 @@ from control_core.errors import R2RError
 COMMANDS = ("simulate", "recipe", "sysid", "train", "evaluate", "bench", "worker", "serve", "backup", "restore")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """Every command's parser, or with ``only`` (a name of :data:`COMMANDS`) that one command's: a command's
+    module imports what it needs (``train`` scikit-learn, ``simulate`` the plots), so ``r2r serve`` does not
+    pay ~1.5 s of CPU importing what another command uses."""
     parser = argparse.ArgumentParser(prog="r2r", description="R2R Supervisor: control, monitoring and HMI "
                                      "for a roll-to-roll yarn line.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in COMMANDS:
+    for name in (only,) if only in COMMANDS else COMMANDS:
         try:
             module = importlib.import_module(f"backend.commands.{name}")
         except ModuleNotFoundError as exc:
@@ -33,8 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(words[0] if words else None)
+    args = parser.parse_args(words)
     try:
         code: int = args.func(args)
     except R2RError as exc:
