@@ -51,18 +51,24 @@ chromium:
 mosquitto:
 	test -x /usr/sbin/mosquitto || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends mosquitto)
 
+# The suite runs on TEST_WORKERS pytest-xdist processes, a test module per process at a time (--dist loadfile:
+# a module's services and fixtures are set up once); the longest modules are handed out first (tests/conftest.py).
+TEST_WORKERS ?= 2
+PYTEST_PARALLEL = -n $(TEST_WORKERS) --dist loadfile
+
 # `make test` also runs the database tests on a real PostgreSQL when its server binaries are installed
 # (Debian's postgresql package; tests/helpers/pg_server.py starts a throw-away cluster), else says it skipped them.
 test: $(STAMP) lint typecheck audit chromium mosquitto compose-check nginx
 	@if ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || command -v pg_ctl >/dev/null; then \
-		R2R_TEST_PG_PASS_FOLLOWS=1 $(BIN)/pytest -m "not slow" && $(MAKE) --no-print-directory test-postgres; \
-	else $(BIN)/pytest -m "not slow" && \
+		R2R_TEST_PG_PASS_FOLLOWS=1 $(BIN)/pytest -m "not slow" $(PYTEST_PARALLEL) && \
+		$(MAKE) --no-print-directory test-postgres; \
+	else $(BIN)/pytest -m "not slow" $(PYTEST_PARALLEL) && \
 		echo "make test: PostgreSQL is not installed: skipped test-postgres (apt-get install postgresql)"; fi
 
 # The database tests again, against a real PostgreSQL server (R2R_TEST_DB=postgres): the modules whose subject is
 # what the database stores and answers (tests/backend/conftest.py POSTGRES_PASS); the rest runs on SQLite only.
 test-postgres: $(STAMP)
-	R2R_TEST_DB=postgres $(BIN)/pytest -m "not slow" tests/backend
+	R2R_TEST_DB=postgres $(BIN)/pytest -m "not slow" $(PYTEST_PARALLEL) tests/backend
 
 # The TLS proxy's config is checked by a real `nginx -t` (tests/deploy/test_deployment.py): Debian's nginx, installed
 # here if missing (not started).

@@ -1,7 +1,12 @@
 """Fixtures for the HMI browser tests (tests/e2e): one real ``r2r serve`` (real worker, real SQLite file)
 shared by every module that needs no settings of its own — each test leaves the line idle —, Debian's
 Chromium driven by Playwright, one watched page per test with the HMI's Content-Security-Policy
-enforced (any violation is a console error the watch records)."""
+enforced (any violation is a console error the watch records).
+
+The browser and the shared service are *package*-scoped (this folder is a package): they end when a
+pytest-xdist worker leaves tests/e2e for another folder. Playwright's sync API keeps its event loop
+marked as running in the main thread while it is open, and an ``asyncio.run`` there (every anyio test)
+would fail."""
 
 from __future__ import annotations
 
@@ -20,7 +25,7 @@ from playwright.sync_api import Browser, Page, sync_playwright
 from worker_helpers import Server
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def twin_blocker() -> Iterator[int]:
     """A port held open, asked of the twin: viser must move to another one and health must say which."""
     with socket.socket() as s:
@@ -29,7 +34,7 @@ def twin_blocker() -> Iterator[int]:
         yield s.getsockname()[1]
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser() -> Iterator[Browser]:
     """Started before the service: Chromium's start-up burst on two shared cores must not starve the
     service's heartbeat thread while a run is on (docs/BENCHMARKS.md)."""
@@ -43,7 +48,7 @@ def browser() -> Iterator[Browser]:
             b.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def server(tmp_path_factory: pytest.TempPathFactory, twin_blocker: int, browser: Browser) -> Iterator[Server]:
     env = {"R2R_TWIN_PORT": str(twin_blocker), "R2R_WINDER": json.dumps({"deadman_timeout_s": DEADMAN_S})}
     s = Server(tmp_path_factory.mktemp("e2e") / "data", env=env)

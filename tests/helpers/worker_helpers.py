@@ -53,14 +53,15 @@ def wait_for(what: str, fn: Callable[[], T | None], deadline_s: float, every_s: 
 class Server:
     """``r2r serve`` on a free port in its own session; ``stop()`` is SIGTERM, ``crash()`` SIGKILL.
 
-    Its OPC UA server listens on any free port too (``R2R_OPCUA_PORT=0``; health says which); ``env``
-    adds or overrides ``R2R_*`` settings; ``db_url`` is the database (default: the data dir's SQLite
-    file, or — on PostgreSQL test runs — one database per data dir); ``plant`` is ``--plant``. A new data
-    dir's database starts as a migrated copy (``db_template``); ``migrated=False``: the service migrates it
-    from nothing, as on a site's first start."""
+    Its OPC UA server is off unless ``opcua=True`` (building the address space and importing asyncua cost
+    ~4 s of CPU at each start; tests/backend/opcua and the commissioning tests ask for it); then it listens
+    on any free port (``R2R_OPCUA_PORT=0``; health says which). ``env`` adds or overrides ``R2R_*``
+    settings; ``db_url`` is the database (default: the data dir's SQLite file, or — on PostgreSQL test runs —
+    one database per data dir); ``plant`` is ``--plant``. A new data dir's database starts as a migrated copy
+    (``db_template``); ``migrated=False``: the service migrates it from nothing, as on a site's first start."""
 
     def __init__(self, data_dir: Path, env: dict[str, str] | None = None, db_url: str | None = None,
-                 plant: str = "sim", migrated: bool = True) -> None:
+                 plant: str = "sim", migrated: bool = True, opcua: bool = False) -> None:
         self.data_dir, self.port = data_dir, free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.db = data_dir / "r2r.db"
@@ -71,7 +72,8 @@ class Server:
         db_url = db_url or f"sqlite:///{self.db}"
         self.db_url = db_url
         environ = {k: v for k, v in os.environ.items() if not k.startswith("R2R_")}
-        environ.update(R2R_DATA_DIR=str(data_dir), R2R_ADMIN_PASSWORD=ADMIN_PW, R2R_OPCUA_PORT="0", **(env or {}))
+        environ.update(R2R_DATA_DIR=str(data_dir), R2R_ADMIN_PASSWORD=ADMIN_PW, R2R_OPCUA_PORT="0",
+                       R2R_OPCUA_ENABLED=str(opcua).lower(), **(env or {}))
         data_dir.mkdir(parents=True, exist_ok=True)
         self.log = (data_dir.parent / f"serve-{self.port}.log").open("w")
         self.proc = subprocess.Popen([*r2r_command(), "serve", "--plant", plant, "--port", str(self.port),

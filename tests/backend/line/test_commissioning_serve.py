@@ -24,7 +24,7 @@ VIEWER = ("view1", "viewer-password-1")
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = Server(tmp_path_factory.mktemp("commission") / "data", plant="quanser",
+    s = Server(tmp_path_factory.mktemp("commission") / "data", plant="quanser", opcua=True,
                env={"R2R_QUANSER_SDK": "virtual", "R2R_TWIN_ENABLED": "false", "R2R_VIRTUAL_RIG": json.dumps(RIG)})
     try:
         s.wait_ready(120)

@@ -26,7 +26,7 @@ DESIGN_NAMES = ("Tension_N", "TensionSetpoint_N", "OmegaUnwinder_rad_s", "OmegaR
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = Server(tmp_path_factory.mktemp("opcua") / "data")
+    s = Server(tmp_path_factory.mktemp("opcua") / "data", opcua=True)
     try:
         s.wait_ready()
         for (name, password), role in ((OPERATOR, "operator"), (VIEWER, "viewer")):
