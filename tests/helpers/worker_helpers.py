@@ -72,8 +72,8 @@ class Server:
         db_url = db_url or f"sqlite:///{self.db}"
         self.db_url = db_url
         environ = {k: v for k, v in os.environ.items() if not k.startswith("R2R_")}
-        environ.update(R2R_DATA_DIR=str(data_dir), R2R_ADMIN_PASSWORD=ADMIN_PW, R2R_OPCUA_PORT="0",
-                       R2R_OPCUA_ENABLED=str(opcua).lower(), **(env or {}))
+        environ.update({"R2R_DATA_DIR": str(data_dir), "R2R_ADMIN_PASSWORD": ADMIN_PW, "R2R_OPCUA_PORT": "0",
+                        "R2R_OPCUA_ENABLED": str(opcua).lower()} | (env or {}))
         data_dir.mkdir(parents=True, exist_ok=True)
         self.log = (data_dir.parent / f"serve-{self.port}.log").open("w")
         self.proc = subprocess.Popen([*r2r_command(), "serve", "--plant", plant, "--port", str(self.port),
