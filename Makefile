@@ -51,20 +51,20 @@ chromium:
 mosquitto:
 	test -x /usr/sbin/mosquitto || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends mosquitto)
 
-# The suite runs on pytest-xdist processes, a test module per process at a time (--dist loadfile: a module's
-# services and fixtures are set up once), the longest modules handed out first (tests/conftest.py FIRST; xdist's
-# own reordering by test count is off). With PostgreSQL installed, its pass runs beside the SQLite pass, on
-# PG_TEST_WORKERS more processes (make -j2, each pass's output printed whole when it ends).
+# The suite runs on TEST_WORKERS pytest-xdist processes, a test module per process at a time (--dist loadfile: a
+# module's services and fixtures are set up once), the longest modules handed out first (tests/conftest.py FIRST;
+# xdist's own reordering by test count is off). The PostgreSQL pass follows the SQLite pass: beside it, on the
+# same two cores, both passes took longer than one after the other (18.9 min against 17.7, docs/BENCHMARKS.md).
 TEST_WORKERS ?= 2
-PG_TEST_WORKERS ?= 1
-XDIST = --dist loadfile --no-loadscope-reorder
+XDIST = -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 PG_INSTALLED = $(shell ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || command -v pg_ctl >/dev/null && echo yes)
 
 # `make test` also runs the database tests on a real PostgreSQL when its server binaries are installed
 # (Debian's postgresql package; tests/helpers/pg_server.py starts a throw-away cluster), else says it skipped them.
 test: $(STAMP) lint typecheck audit chromium mosquitto compose-check nginx
 ifeq ($(PG_INSTALLED),yes)
-	@$(MAKE) --no-print-directory -j2 --output-sync=target test-sqlite test-postgres R2R_TEST_PG_PASS_FOLLOWS=1
+	@$(MAKE) --no-print-directory test-sqlite R2R_TEST_PG_PASS_FOLLOWS=1
+	@$(MAKE) --no-print-directory test-postgres
 else
 	@$(MAKE) --no-print-directory test-sqlite
 	@echo "make test: PostgreSQL is not installed: skipped test-postgres (apt-get install postgresql)"
@@ -73,12 +73,12 @@ endif
 # Every test but the slow ones, each database a SQLite file (the tests of what only PostgreSQL does are left to
 # test-postgres when R2R_TEST_PG_PASS_FOLLOWS=1).
 test-sqlite: $(STAMP)
-	R2R_TEST_PG_PASS_FOLLOWS=$(R2R_TEST_PG_PASS_FOLLOWS) $(BIN)/pytest -m "not slow" -n $(TEST_WORKERS) $(XDIST)
+	R2R_TEST_PG_PASS_FOLLOWS=$(R2R_TEST_PG_PASS_FOLLOWS) $(BIN)/pytest -m "not slow" $(XDIST)
 
 # The database tests again, against a real PostgreSQL server (R2R_TEST_DB=postgres): the modules whose subject is
 # what the database stores and answers (tests/backend/conftest.py POSTGRES_PASS); the rest runs on SQLite only.
 test-postgres: $(STAMP)
-	R2R_TEST_DB=postgres $(BIN)/pytest -m "not slow" -n $(PG_TEST_WORKERS) $(XDIST) tests/backend
+	R2R_TEST_DB=postgres $(BIN)/pytest -m "not slow" $(XDIST) tests/backend
 
 # The TLS proxy's config is checked by a real `nginx -t` (tests/deploy/test_deployment.py): Debian's nginx, installed
 # here if missing (not started).

@@ -156,3 +156,35 @@ def test_every_trip_cause_has_a_stable_alarm_kind() -> None:
     assert trip_alarm_kind(snap.fault_kind) == "yarn_break"
     assert trip_alarm_kind("") == "monitor_trip"  # a worker that named none
     assert trip_alarm_kind("bogus") == "monitor_trip"
+
+
+def test_a_paper_fig9_run_decodes_within_every_columns_bound() -> None:
+    """The whole of paper-fig9 (55 s: ramps, tension steps, the winder's radii and lengths growing) as the
+    production tick publishes it, cut into blocks as the recorder cuts them and decoded: every column within
+    its stated bound (``error_bound``; on top, the rounding of the float the value is stored back into: float32's
+    ``|x|·2⁻²⁴`` for ``compute_us``, float64's ``|x|·2⁻⁵²`` for the rest), every lossless column bit for bit."""
+    from control_core.recipe import builtin_recipe
+    from control_core.simulate import run_simulation
+
+    r = run_simulation(builtin_recipe("paper-fig9"), seed=5, mismatch=0.1).records
+    assert r is not None and len(r) >= 54_000
+    r["run_id"] = 9
+    blocks = make_blocks(9, r, origin_tick=int(r["tick"][0]))
+    back = {spec.name: np.concatenate([decode_block(CODEC, b.data, b.n, COLUMNS_JSON)[spec.name] for b in blocks])
+            for spec in COLUMNS}
+    assert sum(b.n for b in blocks) == len(r)
+    for spec in COLUMNS:
+        x, y = r[spec.name], back[spec.name]
+        assert y.dtype == x.dtype and len(y) == len(x), spec.name
+        if error_bound(spec) == 0.0 or spec.name == "tension_meas_n":  # the load cell's ADC grid: exact
+            assert x.tobytes() == y.tobytes(), f"{spec.name} is lossless"
+            continue
+        with np.errstate(invalid="ignore"):
+            finite = np.isfinite(x)
+        assert x[~finite].tobytes() == y[~finite].tobytes(), f"{spec.name}: NaN and inf come back as they were"
+        err = np.abs(x[finite].astype(np.float64) - y[finite])
+        ulp = np.abs(x[finite]).astype(np.float64) * (2.0**-24 if x.dtype == np.float32 else 2.0**-52)
+        worst = float(np.max(err - error_bound(spec) - ulp, initial=-1.0))
+        assert worst <= 0.0, f"{spec.name}: {worst:.3g} beyond its bound {error_bound(spec):g}"
+        if len(set(x[finite][:: max(1, len(x) // 1000)].tolist())) > 1:
+            assert np.any(y[finite] != y[finite][0]), f"{spec.name}: a varying column came back constant"

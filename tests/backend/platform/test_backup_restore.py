@@ -19,6 +19,8 @@ from backend.platform.datadir import DataDirBusyError, DataDirLock
 
 pytestmark = [pytest.mark.timeout(240),
               pytest.mark.skipif(pg_server.wanted(), reason="SQLite's backup API; PostgreSQL sites use pg_dump")]
+RUN_S = 15.0
+"""The recorded run's length: the backup and the refused restore (~5 s on two loaded cores) happen while it runs."""
 TABLES = {"runs": "id", "telemetry_blocks": "id", "telemetry_tiers": "id", "audit": "id", "users": "id",
           "recipe_versions": "id"}
 
@@ -42,7 +44,7 @@ def test_a_backup_taken_during_a_run_restores_to_the_same_data(tmp_path: Path) -
     srv = Server(live)
     try:
         srv.wait_ready()
-        assert srv.post("/api/v1/recipes", short_recipe("backup-run", 30.0)).status_code == 201
+        assert srv.post("/api/v1/recipes", short_recipe("backup-run", RUN_S)).status_code == 201
         run_id = srv.post("/api/v1/line/start", {"recipe": "backup-run"}).json()["run_id"]
         wait_for("2 s of the run stored", lambda: (srv.health()["recorder"]["stored_records"] or 0) >= 2000, 30)
         took = r2r("backup", str(backup), data_dir=live)
@@ -62,7 +64,7 @@ def test_a_backup_taken_during_a_run_restores_to_the_same_data(tmp_path: Path) -
     assert hist.status_code == 200, hist.text
     h = hist.json()
     (marked,) = [r for r in h["runs"] if r["run_id"] == run_id]
-    assert marked["state"] == "completed" and marked["to_ms"] - marked["from_ms"] >= 30_000
+    assert marked["state"] == "completed" and marked["to_ms"] - marked["from_ms"] >= RUN_S * 1000
     points = list(zip(h["columns"]["time_ms"], h["columns"]["run_id"], h["columns"]["state"], strict=True))
     assert {p[1] for p in points} == {0, run_id}, "idle time and the run, on one time axis"
     assert all(p[2] == 0 for p in points if p[0] > marked["to_ms"]), "idle after the run"
