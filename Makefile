@@ -61,7 +61,9 @@ PG_INSTALLED = $(shell ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || co
 
 # `make test` also runs the database tests on a real PostgreSQL when its server binaries are installed
 # (Debian's postgresql package; tests/helpers/pg_server.py starts a throw-away cluster), else says it skipped them.
-test: $(STAMP) lint typecheck audit chromium mosquitto compose-check nginx
+# The static checks run side by side first (each one's output printed whole when it ends).
+test: $(STAMP) chromium mosquitto nginx
+	@$(MAKE) --no-print-directory -j4 --output-sync=target lint typecheck audit compose-check
 ifeq ($(PG_INSTALLED),yes)
 	@$(MAKE) --no-print-directory test-sqlite R2R_TEST_PG_PASS_FOLLOWS=1
 	@$(MAKE) --no-print-directory test-postgres
