@@ -268,6 +268,9 @@ class Notifier:
             channel = store.get_channel(session, row.channel_id) if row.channel_id else None
             if row.status in ("sent", "dead"):
                 return row.status
+            if row.next_attempt_at is not None and row.next_attempt_at > self.clock():
+                # not due: a poll read it as due just before its last attempt ended and set the backoff
+                return row.status
             config, kind = (dict(channel.config), channel.kind) if channel else ({}, "")
             try:
                 secret = store.channel_secret(channel, self._box()) if channel else None

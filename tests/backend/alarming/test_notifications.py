@@ -149,6 +149,31 @@ async def test_the_webhook_checks_the_signature_and_sees_the_retries(
     assert [a["ok"] for a in d.attempts] == [False, False, True] and "HTTP 500" in d.attempts[0]["detail"]
 
 
+async def test_an_attempt_of_a_delivery_not_yet_due_sends_nothing(
+        client: httpx.AsyncClient, ctx: AppContext, headers: Headers) -> None:
+    """A poll reads the due deliveries, then submits them: when a delivery's attempt ended in between (and set
+    its backoff), the submitted attempt must not send at once (seen: two requests 11 ms apart under load)."""
+    with webhook_server(WEBHOOK_KEY, fail_first=1) as hook:
+        await post(client, headers[Role.ADMIN], "channels", {"name": "scada-hook", "kind": "webhook",
+                                                              "webhook": {"url": hook.url}, "secret": WEBHOOK_KEY})
+        await post(client, headers[Role.ENGINEER], "rules", {"name": "all to SCADA",
+                                                              "recipients": [{"channel": "scada-hook"}]})
+        assert ctx.alarms.raise_alarm("tension_high", "Tension high: 1.62 N, limit 1.50 N") is not None
+        assert wait_for(lambda: [d.status for d in deliveries(ctx)] == ["retrying"], 10.0)
+        (d,) = deliveries(ctx)
+        with ctx.sessions() as s:  # its backoff made long enough to look at (0.2 s in this module)
+            s.get(NotificationDelivery, d.id).next_attempt_at = dt.datetime.now(dt.UTC) + dt.timedelta(seconds=60)
+            s.commit()
+        assert ctx.notifier is not None and ctx.notifier.attempt(d.id) == "retrying"
+        assert len(hook.hooks) == 1, "the attempt sent before its backoff"
+        with ctx.sessions() as s:
+            s.get(NotificationDelivery, d.id).next_attempt_at = dt.datetime.now(dt.UTC)
+            s.commit()
+        hook.wait(2, 20.0)
+    assert wait_for(lambda: deliveries(ctx)[0].status == "sent", 5.0)
+    assert [a["ok"] for a in deliveries(ctx)[0].attempts] == [False, True]
+
+
 async def test_a_webhook_that_keeps_failing_ends_on_the_dead_letter_list(
         client: httpx.AsyncClient, ctx: AppContext, headers: Headers) -> None:
     with webhook_server(WEBHOOK_KEY, always_fail=True) as hook:
