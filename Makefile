@@ -52,8 +52,8 @@ mosquitto:
 	test -x /usr/sbin/mosquitto || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends mosquitto)
 
 # The suite runs on TEST_WORKERS pytest-xdist processes, a test module per process at a time (--dist loadfile: a
-# module's services and fixtures are set up once), in xdist's order (modules with the most tests first: handing
-# the longest modules out first was slower, docs/BENCHMARKS.md). The PostgreSQL pass follows the SQLite pass.
+# module's services and fixtures are set up once), in xdist's order (modules with the most tests first; the
+# figures: docs/BENCHMARKS.md). The PostgreSQL pass follows the SQLite pass.
 TEST_WORKERS ?= 2
 XDIST = -n $(TEST_WORKERS) --dist loadfile
 PG_INSTALLED = $(shell ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || command -v pg_ctl >/dev/null && echo yes)

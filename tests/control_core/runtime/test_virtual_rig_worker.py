@@ -96,7 +96,9 @@ def test_a_worker_stalled_past_the_card_watchdog_trips_the_line_and_stays_up(tmp
         os.kill(proc.pid, signal.SIGCONT)
         snap = _wait("the line tripped", lambda: (x := status.snapshot()).tripped and x, 10, status.beat_supervisor)
         assert snap.first_out_code == int(RuntimeCause.PLANT_IO), snap.cause_text
-        assert "card watchdog has expired" in snap.cause_text
+        # the stop lands anywhere in the tick: the expiry is seen by the reload (the adapter's "the card watchdog
+        # has expired") or, stopped between the reload and the write, by the card's write (HIL error -2)
+        assert "watchdog has expired" in snap.cause_text, snap.cause_text
         assert proc.poll() is None  # the worker stays up, the trip latched, the outputs safe
         assert safety.safety_summary(snap.io_present, snap.io_state)["drives_enabled"] is False
         res = commands.wait_result(commands.send(CommandKind.RESET, {}), 10)
