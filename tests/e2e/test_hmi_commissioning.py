@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import pytest
 from e2e_helpers import PageWatch, login
 from playwright.sync_api import Browser, Page, expect
-from worker_helpers import ADMIN_PW, Server, wait_for
+from worker_helpers import ADMIN_PW, Server, adopt_card_settings, wait_for
 
 pytestmark = pytest.mark.e2e
 
@@ -24,6 +24,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
                     "R2R_VIRTUAL_RIG": json.dumps({"encoder_sign_u": -1, "amp_span_error": 0.02})})
     try:
         s.wait_ready(120)
+        adopt_card_settings(s)
         wait_for("the worker 2 s old", lambda: (s.health()["worker"]["tick"] or 0) > 2000, 60, 0.2)
         yield s
     finally:

@@ -50,6 +50,24 @@ def wait_for(what: str, fn: Callable[[], T | None], deadline_s: float, every_s: 
     raise AssertionError(f"{what}: not within {deadline_s} s (last: {last!r})")
 
 
+TEST_HOST_CARD: dict[str, Any] = {"watchdog_timeout_s": 1.0}
+"""The card settings of a virtual rig under test (:func:`adopt_card_settings`): its watchdog at the longest the card
+allows. On a shared two-core test host the worker may not get SCHED_FIFO (a container without CAP_SYS_NICE), and
+a stall past the default 0.1 s trips the line (plant_io) in the middle of a test about something else (ci21: an
+output force refused, the line tripped). The stall itself is tested on purpose, with its own timeout, in
+tests/control_core/runtime/test_virtual_rig_worker.py."""
+
+
+def adopt_card_settings(s: Server, fix: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A new version of the card's settings — :data:`TEST_HOST_CARD` and ``fix`` (a commissioning check's) — over
+    PUT /machine-settings/quanser; the idle worker restarts with it within the request."""
+    r = s.client.put("/api/v1/machine-settings/quanser", headers=s.headers, timeout=120,
+                     json={"quanser": TEST_HOST_CARD | (fix or {}), "note": "a test host is not a real-time host"})
+    assert r.status_code == 200, r.text
+    out: dict[str, Any] = r.json()
+    return out
+
+
 class Server:
     """``r2r serve`` on a free port in its own session; ``stop()`` is SIGTERM, ``crash()`` SIGKILL.
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 from opcua_helpers import client_certificate, line_node, read, session, wait_value
-from worker_helpers import Server, short_recipe, wait_for
+from worker_helpers import Server, adopt_card_settings, short_recipe, wait_for
 
 RIG = {"encoder_sign_u": -1, "amp_span_error": 0.02}
 TRUE_GAIN_N_PER_V = 5.0 / 1.02  # the amplifier's 50 N at 10 V, reading 2 % high
@@ -28,6 +28,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
                env={"R2R_QUANSER_SDK": "virtual", "R2R_TWIN_ENABLED": "false", "R2R_VIRTUAL_RIG": json.dumps(RIG)})
     try:
         s.wait_ready(120)
+        adopt_card_settings(s)  # version 1
         assert s.post("/api/v1/recipes", short_recipe(RECIPE, 2.0, 0.3)).status_code == 201
         r = s.client.post("/api/v1/users", json={"username": VIEWER[0], "password": VIEWER[1], "role": "viewer"},
                           headers=s.headers)
@@ -154,14 +155,14 @@ def test_a_wrong_sign_encoder_is_caught_and_a_start_refused_until_verified_or_wa
     assert s.post("/api/v1/line/start", {"recipe": RECIPE}).status_code == 409
 
     generation = s.health()["worker"]["generation"]
-    fixed = put(s, "/api/v1/machine-settings/quanser", {"quanser": wrong["fix"], "note": "the check's fix"})
+    fixed = adopt_card_settings(s, wrong["fix"])
     assert fixed["applied"] == "the control worker was restarted with it"
     assert s.health()["worker"]["generation"] == generation + 1
     settled(s)
     states = {i["item"]: i["state"] for i in s.get("/api/v1/commissioning/checklist").json()["items"]}
     assert states["encoder_direction.rewinder"] == "stale", "checked with the card's earlier settings"
     right = direction(s, "unwinder")
-    assert right["passed"] and right["result"]["jog"]["moved_counts"] > 100 and right["quanser_version"] == 1
+    assert right["passed"] and right["result"]["jog"]["moved_counts"] > 100 and right["quanser_version"] == 2
     assert direction(s, "rewinder")["passed"]
     checklist = s.get("/api/v1/commissioning/checklist").json()
     assert checklist["start_allowed"] and checklist["waiver"] is None

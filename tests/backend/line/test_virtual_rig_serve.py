@@ -7,7 +7,7 @@ import signal
 from pathlib import Path
 
 import numpy as np
-from worker_helpers import Server, wait_for
+from worker_helpers import Server, adopt_card_settings, wait_for
 
 
 def test_paper_fig9_runs_on_the_virtual_rig_with_sane_tension(tmp_path: Path) -> None:
@@ -19,6 +19,7 @@ def test_paper_fig9_runs_on_the_virtual_rig_with_sane_tension(tmp_path: Path) ->
         log = (s.data_dir / "worker.log").read_text()
         assert "card watchdog armed" in log and "drops the drive enables" in log
         assert "safety I/O: every signal of the I/O map is wired" in log
+        adopt_card_settings(s)
 
         # the direction checks are test_commissioning_serve's subject: here an audited waiver lets the run start
         r = s.client.put("/api/v1/machine-settings/commissioning-waiver", headers=s.headers, timeout=120,
