@@ -17,7 +17,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -218,6 +218,23 @@ async def collect(ws: ClientConnection, duration_s: float) -> list[dict[str, Any
         except TimeoutError:
             break
         msg = json.loads(raw)
+        msg["_t"] = time.monotonic()
+        out.append(msg)
+    return out
+
+
+async def collect_until(ws: ClientConnection, done: Callable[[dict[str, Any]], bool],
+                        deadline_s: float = 15.0) -> list[dict[str, Any]]:
+    """Every message received until one satisfies ``done`` (included); AssertionError after ``deadline_s``."""
+    out: list[dict[str, Any]] = []
+    end = time.monotonic() + deadline_s
+    while not (out and done(out[-1])):
+        if (left := end - time.monotonic()) <= 0:
+            raise AssertionError(f"no such message within {deadline_s} s: {len(out)} others, {out[-3:]!r}")
+        try:
+            msg = json.loads(await asyncio.wait_for(ws.recv(), left))
+        except TimeoutError:
+            continue
         msg["_t"] = time.monotonic()
         out.append(msg)
     return out

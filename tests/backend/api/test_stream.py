@@ -25,6 +25,7 @@ from stream_helpers import (
     ServerThread,
     Source,
     collect,
+    collect_until,
     events_of,
     fake_record,
     frames_of,
@@ -68,12 +69,13 @@ def test_first_message_token_authenticates_a_viewer(live: ServerThread) -> None:
     async def scenario() -> tuple[dict[str, Any], list[dict[str, Any]]]:
         ws, hello = await open_client(live, "viewer")
         async with ws:
-            return hello, await collect(ws, 0.5)
+            # the first frame with records: the worker of the module's first test may still be starting
+            return hello, await collect_until(ws, lambda m: m["type"] == "frame" and m["n"] > 0 and m["live"])
 
     hello, messages = asyncio.run(scenario())
     assert (hello["user"], hello["role"], hello["protocol"]) == ("viewer1", "viewer", 2)
     assert hello["frame_hz"] == 25.0 and "tension_meas_n" in hello["signals"]
-    assert any(f["n"] > 0 and f["live"] for f in frames_of(messages))
+    assert messages[-1]["n"] > 0 and messages[-1]["live"]  # the stream after a first-message token: live frames
 
 
 def test_session_cookie_with_own_origin_authenticates(live: ServerThread) -> None:

@@ -3,6 +3,7 @@ runs, telemetry and audit; files in the data dir are private. Real ``r2r serve``
 
 from __future__ import annotations
 
+import datetime as dt
 import os
 import sqlite3
 import stat
@@ -57,7 +58,12 @@ def test_a_backup_taken_during_a_run_restores_to_the_same_data(tmp_path: Path) -
         srv.wait_run(run_id, "completed", 60)
         time.sleep(1.5)  # idle after the run, recorded too
         health = srv.health()
-        hist = srv.get("/api/v1/history", params={"columns": "tension_meas_n,state", "max_points": 400})
+        # the window from 10 s before the run: its 200 pairs of points 0.2 s apart, so the run has points of its own
+        # (a point is labelled with the last bucket it merges: the default hour is 19 s a pair, and a 15 s run could
+        # lie in one pair that ends idle)
+        started = dt.datetime.fromisoformat(srv.run(run_id)["started_at"].replace("Z", "+00:00"))
+        hist = srv.get("/api/v1/history", params={"columns": "tension_meas_n,state", "max_points": 400,
+                                                  "from": (started - dt.timedelta(seconds=10)).isoformat()})
     finally:
         srv.stop()
     assert health["recorder"]["skipped_records"] == 0 and health["recorder"]["db_errors"] == 0
