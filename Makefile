@@ -52,10 +52,11 @@ mosquitto:
 	test -x /usr/sbin/mosquitto || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends mosquitto)
 
 # The suite runs on TEST_WORKERS pytest-xdist processes, a test module per process at a time (--dist loadfile: a
-# module's services and fixtures are set up once), in xdist's order (modules with the most tests first; the
-# figures: docs/BENCHMARKS.md). The PostgreSQL pass follows the SQLite pass.
+# module's services and fixtures are set up once), the longest modules handed out first (tests/conftest.py FIRST;
+# xdist's own order, the modules with the most tests first, left the longest to the end: docs/BENCHMARKS.md).
+# The PostgreSQL pass follows the SQLite pass.
 TEST_WORKERS ?= 2
-XDIST = -n $(TEST_WORKERS) --dist loadfile
+XDIST = -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 PG_INSTALLED = $(shell ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || command -v pg_ctl >/dev/null && echo yes)
 
 # `make test` also runs the database tests on a real PostgreSQL when its server binaries are installed
