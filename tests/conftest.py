@@ -22,10 +22,10 @@ FIRST: tuple[str, ...] = (
 )
 """The modules that take longest (``--durations`` of a fresh clone's ``make test``: half a minute or more on two
 loaded cores), handed out first in this order, the browser tests after the others; then every other browser test,
-then the rest in the order they are collected. Under
-pytest-xdist's ``--dist loadfile`` (``make test``) a long module handed out last keeps one worker busy while the
-other has nothing left to do — xdist's own order (the modules with the most tests first) left the single-test
-fuzzer and kill-cycle modules to the end (docs/BENCHMARKS.md)."""
+then the rest in the order they are collected. Under pytest-xdist's ``--dist loadfile`` (``make test``) a long
+module handed out last keeps one worker busy while the other has nothing left to do: xdist's own order (the
+modules with the most tests first) left the single-test fuzzer and kill-cycle modules to the end
+(docs/BENCHMARKS.md)."""
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

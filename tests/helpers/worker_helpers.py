@@ -53,9 +53,9 @@ def wait_for(what: str, fn: Callable[[], T | None], deadline_s: float, every_s: 
 TEST_HOST_CARD: dict[str, Any] = {"watchdog_timeout_s": 1.0}
 """The card settings of a virtual rig under test (:func:`adopt_card_settings`): its watchdog at the longest the card
 allows. On a shared two-core test host the worker may not get SCHED_FIFO (a container without CAP_SYS_NICE), and
-a stall past the default 0.1 s trips the line (plant_io) in the middle of a test about something else (ci21: an
-output force refused, the line tripped). The stall itself is tested on purpose, with its own timeout, in
-tests/control_core/runtime/test_virtual_rig_worker.py."""
+a stall past the default 0.1 s trips the line (plant_io) in the middle of a test about something else (the CI
+of stop 30: the HMI's output force refused, the line tripped). The stall itself is tested on purpose, with its
+own timeout, in tests/control_core/runtime/test_virtual_rig_worker.py."""
 
 
 def adopt_card_settings(s: Server, fix: dict[str, Any] | None = None) -> dict[str, Any]:
