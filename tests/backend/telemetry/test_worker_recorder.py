@@ -114,13 +114,14 @@ def test_an_overrun_is_counted_and_raises_recorder_lag(sessions: sessionmaker[Se
 
     try:
         publish(ring, 0, 100, 1)
-        assert in_write.wait(5.0)
-        publish(ring, 100, 10_000, 1)  # 2.4 × the ring's capacity while the recorder cannot take any
-        # the reader may have read that in one go (its first batch into the empty inbox is let in whole):
-        # once the inbox holds records, the next batch makes the reader wait
+        assert in_write.wait(5.0)  # the recorder holds the first records, stalled in its write
+        publish(ring, 100, 300, 1)  # into the empty inbox (a first batch is let in whole)
         until("the reader put a batch", lambda: lane().queued_records > 0)
-        publish(ring, 10_100, 600, 1)
+        publish(ring, 400, 300, 1)  # 600 records for an inbox of 500: the reader waits with them
         until("the reader waits for the stalled consumer", lambda: lane().waiting)
+        # 2.4 × the ring's capacity while the reader waits: the ring overruns, however fast the reader was before
+        # (when the overrun came while the reader still read, a quiet machine's reader kept up: ci26)
+        publish(ring, 700, 10_000, 1)
         release.set()
         assert reader.flush(5.0)
         stats = rec.stats()
