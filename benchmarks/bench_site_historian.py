@@ -7,7 +7,7 @@ Run from the project root (PostgreSQL's binaries installed, e.g. Debian's ``post
 What each line is: one process, as one ``r2r serve`` per line is on a site — the real
 ``backend.telemetry.recorder.Recorder`` (``line_id`` ``line-<i>``, its own run) on its own lossless
 ``backend.telemetry.reader.Lane``, fed as the telemetry reader feeds it: every
-``READ_PERIOD_S`` (5 ms) a batch of the records published since the last one, at 1 kHz of wall time.
+``READ_PERIOD_S`` (10 ms) a batch of the records published since the last one, at 1 kHz of wall time.
 The records are the paper's Figure 9 run (``paper-fig9``: eleven segments with steps and a reversal,
 57,100 ticks, from the simulator with the shipped monitor model), tiled with the ticks running on, so
 every line records what a plant's runs look like, not a steady segment.

@@ -320,8 +320,22 @@ class ConditionMonitor:
         return mean
 
     def _keep_ratios(self, kind: str, r: np.ndarray) -> None:
-        if kind.startswith("prewarning_"):
-            self._ratio_window(_CHANNEL_COLUMN[kind.removeprefix("prewarning_")], r)
+        """Carry a prewarning source's window through records it does not evaluate (no run, or its limits
+        unknown), so that the window is full when they come."""
+        if not kind.startswith("prewarning_"):
+            return
+        channel = _CHANNEL_COLUMN[kind.removeprefix("prewarning_")]
+        if np.any(r["state"] == RUNNING):
+            self._ratio_window(channel, r)
+            return
+        # Nothing running: every ratio is 0 (``_ratio_window``), so the kept last ``window − 1`` ratios only
+        # shift zeros in — the same result without the cumulative sums (what an idle line costs at 50 Hz).
+        keep, n = self.window - 1, len(r)
+        if keep <= 0 or n >= keep:
+            self._ratios[channel] = np.zeros(max(keep, 0))
+        else:
+            prev = self._ratios.get(channel, np.zeros(0))
+            self._ratios[channel] = np.concatenate((prev[-(keep - n):], np.zeros(n)))
 
     def _fraction(self, t: Tuning) -> float:
         return t.limit if t.limit is not None else self.settings.prewarning_fraction

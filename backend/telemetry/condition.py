@@ -51,7 +51,7 @@ from control_core import params as P
 from control_core.condition.alarms import PREFIX, AlarmChanges, MaintenanceAlarm, MaintenanceAlarms
 from control_core.condition.identify import RUNNING
 from control_core.condition.monitor import ConditionMonitor, ConditionSettings, Indicator
-from control_core.runtime.telemetry import TELEMETRY_DTYPE
+from control_core.runtime.telemetry import TELEMETRY_DTYPE, concat_records
 
 log = logging.getLogger(__name__)
 
@@ -170,7 +170,7 @@ class ConditionWatch:
 
     # --- internals ----------------------------------------------------------------------------------
     def _feed(self) -> None:
-        records = self._buffer[0] if len(self._buffer) == 1 else np.concatenate(self._buffer)
+        records = concat_records(self._buffer)
         self._buffer, self._buffered, self._buffered_since = [], 0, None
         ticks = records["tick"].astype(np.int64)
         cuts = np.flatnonzero(np.diff(ticks) != 1) + 1

@@ -53,12 +53,13 @@ import numpy as np
 
 from control_core.errors import SharedMemoryError
 from control_core.runtime.shm import RingReader, SegmentNames
-from control_core.runtime.telemetry import TELEMETRY_DTYPE
+from control_core.runtime.telemetry import TELEMETRY_DTYPE, concat_records
 
 log = logging.getLogger(__name__)
 
-READ_PERIOD_S: Final = 0.005
-"""How often the reader drains the ring (5 records a read at 1 kHz)."""
+READ_PERIOD_S: Final = 0.01
+"""How often the reader drains the ring (10 records a read at 1 kHz; the latest-value consumers' 20–50 Hz and
+the lanes' 50 Hz are slower still)."""
 READ_MAX: Final = 8192
 """Records taken out of the ring in one read."""
 LANE_PERIOD_S: Final = 0.02
@@ -172,7 +173,7 @@ class _FlushMarker:
 def _coalesced(inbox: Collection[Batch | _FlushMarker]) -> list[Batch | _FlushMarker]:
     """The inbox with each run of batches that continue one another (one generation, none final, no records
     skipped before the later) joined into one batch: a consumer's per-batch work is paid once a period, not
-    once a 5-ms read. The order of records and markers is kept."""
+    once a 10-ms read. The order of records and markers is kept."""
     out: list[Batch | _FlushMarker] = []
     run: list[Batch] = []
 
@@ -180,7 +181,7 @@ def _coalesced(inbox: Collection[Batch | _FlushMarker]) -> list[Batch | _FlushMa
         if len(run) == 1:
             out.append(run[0])
         elif run:
-            out.append(Batch(run[0].generation, np.concatenate([b.records for b in run]), run[0].skipped,
+            out.append(Batch(run[0].generation, concat_records([b.records for b in run]), run[0].skipped,
                              run[-1].read_at_unix_s, final=run[-1].final))
         run.clear()
 

@@ -123,14 +123,19 @@ def empty_records(n: int) -> np.ndarray:
 
 
 def concat_records(chunks: Sequence[np.ndarray]) -> np.ndarray:
-    """Telemetry record arrays (``TELEMETRY_DTYPE``) joined in order, as one new array.
+    """Telemetry record arrays (``TELEMETRY_DTYPE``, or any one structured dtype) joined in order, as one new
+    array.
 
     Equal to ``np.concatenate(chunks)``, without its per-field dtype promotion of structured arrays (tens of
     microseconds a chunk, the recorder's main cost when it joins hundreds of small reads): the records are
-    joined as opaque ``V<itemsize>`` items and viewed back."""
+    joined as opaque ``V<itemsize>`` items and viewed back. Chunks of different dtypes are left to
+    ``np.concatenate``."""
     if not chunks:
         return np.zeros(0, TELEMETRY_DTYPE)
     if len(chunks) == 1:
         return np.ascontiguousarray(chunks[0])
-    void = np.dtype((np.void, TELEMETRY_DTYPE.itemsize))
-    return np.concatenate([np.ascontiguousarray(c).view(void) for c in chunks]).view(TELEMETRY_DTYPE)
+    dtype = chunks[0].dtype
+    if any(c.dtype != dtype for c in chunks):
+        return np.concatenate(chunks)
+    void = np.dtype((np.void, dtype.itemsize))
+    return np.concatenate([np.ascontiguousarray(c).view(void) for c in chunks]).view(dtype)

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from backend.alarming.conditions import (
+    _CHANNEL_COLUMN,
     ConditionMonitor,
     ConditionSettings,
     Debounce,
@@ -152,6 +153,43 @@ def test_speed_deviation_per_roll() -> None:
     out = mon.feed(rec, limits_of)
     assert kinds(out) == [("speed_deviation_rewinder", True), ("speed_deviation_rewinder", False)]
     assert out[0].message == "Rewinder speed deviation: +3.0 rad/s from its reference 10.0 rad/s, limit 2.0 rad/s"
+
+
+class _EveryRatioComputed(ConditionMonitor):
+    """The reference: the pre-warning windows carried through records of no run by computing every ratio."""
+
+    def _keep_ratios(self, kind: str, r: np.ndarray) -> None:
+        if kind.startswith("prewarning_"):
+            self._ratio_window(_CHANNEL_COLUMN[kind.removeprefix("prewarning_")], r)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["run", "idle", "unknown"]), st.integers(1, 250)), min_size=1, max_size=12),
+       st.integers(1, 400), st.integers(0, 2**31))
+def test_the_prewarning_window_carried_through_idle_records_is_the_computed_one(
+        segments: list[tuple[str, int]], batch: int, seed: int) -> None:
+    """Records of no run (run 0) or of a run with unknown limits (run 9) only carry each pre-warning window on;
+    while none of them is running, that is shifting zeros in (the idle fast path). Against computing every ratio:
+    the same transitions and the same kept windows, whatever the batch size."""
+    rng = np.random.default_rng(seed)
+    parts, tick = [], 0
+    for what, n in segments:
+        state = LineState.IDLE if what == "idle" else LineState(rng.choice([int(LineState.RUNNING),
+                                                                             int(LineState.STOPPING)]))
+        rec = records(n, start_tick=tick, state=state, run_id={"run": 7, "idle": 0, "unknown": 9}[what])
+        rec["residual_tension_n"] = rng.normal(0.0, 0.15, n)
+        parts.append(rec)
+        tick += n
+    rec = np.concatenate(parts)
+    cfg = ConditionSettings(prewarning_fraction=0.5, prewarning_window_s=0.1, on_delay_s=0.01, off_delay_s=0.01)
+    fast, ref = ConditionMonitor(cfg), _EveryRatioComputed(cfg)
+    cuts = np.arange(batch, len(rec), batch)
+    out_fast = [t for part in np.split(rec, cuts) for t in fast.feed(part, limits_of)]
+    out_ref = [t for part in np.split(rec, cuts) for t in ref.feed(part, limits_of)]
+    assert out_fast == out_ref
+    assert fast._ratios.keys() == ref._ratios.keys()
+    for channel, kept in ref._ratios.items():
+        assert np.array_equal(fast._ratios[channel], kept), channel
 
 
 def test_monitor_prewarning_on_the_mean_residual_over_its_band() -> None:

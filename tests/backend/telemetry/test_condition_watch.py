@@ -43,7 +43,7 @@ DURATION_S = 1400.0
 RESTART_TICK = 600_000
 BASE = dt.datetime(2026, 12, 1, 6, 0, tzinfo=dt.UTC)
 SIZES = (5, 37, 1000, 3000, 5, 5, 211)
-"""Batch sizes the records are handed over in, in turn (the reader's 5-ms reads, and backlogs)."""
+"""Batch sizes the records are handed over in, in turn (the reader's 10-ms reads, and backlogs)."""
 DRIVE = "maintenance_drive_torque_loss_rewinder"
 
 

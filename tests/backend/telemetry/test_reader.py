@@ -83,9 +83,9 @@ def test_every_lossless_consumer_gets_every_record_in_order_and_a_flush_waits_fo
 
 def test_a_lane_takes_its_inbox_once_a_period_in_one_batch_per_run_of_continuing_batches(
         ring: TelemetryRing) -> None:
-    """The reader reads every 5 ms (5 records at 1 kHz); a lossless consumer is woken at most once a lane
-    period (20 ms) and is handed what came meanwhile as one batch: every record, in order, in a quarter of the
-    calls or fewer (never more, however loaded the machine)."""
+    """The ring is published to every 5 ms (5 records at 1 kHz) and the reader reads it every 10 ms; a lossless
+    consumer is woken at most once a lane period (20 ms) and is handed what came meanwhile as one batch: every
+    record, in order, in a quarter of the publications or fewer (never more, however loaded the machine)."""
     reader = TelemetryReader(source_for(ring))
     takes = Collector("takes")
     reader.add_lossless(takes)

@@ -26,3 +26,13 @@ def test_concat_records_equals_numpy_concatenate_field_for_field(parts: list[tup
         assert np.array_equal(joined[name], ref[name], equal_nan=True), name
     if len(chunks) > 1:
         assert not any(np.shares_memory(joined, c) for c in chunks), "a new array"
+
+
+def test_concat_records_joins_any_one_structured_dtype_and_leaves_mixed_ones_to_numpy() -> None:
+    small = np.dtype([("tick", "i8"), ("x", "f4")])
+    a, b = np.zeros(3, small), np.zeros(2, small)
+    a["tick"], b["tick"], a["x"], b["x"] = [1, 2, 3], [4, 5], [0.5, 1.5, 2.5], [3.5, 4.5]
+    joined = concat_records([a, b[::-1]])
+    assert joined.dtype == small and joined.tolist() == np.concatenate([a, b[::-1]]).tolist()
+    wider = np.zeros(1, [("tick", "i8"), ("x", "f8")])
+    assert concat_records([a, wider]).dtype == np.concatenate([a, wider]).dtype
