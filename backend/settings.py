@@ -43,6 +43,10 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535)
     db_url: str | None = Field(None, description="any SQLAlchemy URL; default sqlite:///<data_dir>/r2r.db")
     plant: Literal["sim", "quanser"] = "sim"
+    worker_spin_us: float = Field(
+        100.0, ge=0.0, le=1000.0, description="the 1 kHz worker sleeps until this long before each deadline and "
+        "spins the rest (its --spin-us) [µs]: 100 keeps the tick lateness p99 under 100 µs (docs/BENCHMARKS.md); "
+        "0 only sleeps, giving back the tenth of a core the spin takes, for a simulated line on a shared machine")
     quanser_sdk: Literal["hil", "virtual"] = Field(
         "hil", description="with plant quanser: the installed Quanser HIL SDK (hil) or the virtual rig (virtual: the "
         "real adapter on a virtual card with the plant simulator behind it; docs/COMMISSIONING.md)")

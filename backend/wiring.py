@@ -215,7 +215,7 @@ def build(settings: Settings, *, line: LineService | None = None, passwords: Pas
     if line is None:
         supervisor = Supervisor(WorkerConfig(plant=settings.plant, log_path=settings.data_dir / "worker.log",
                                              winder=settings.winder, quanser_sdk=settings.quanser_sdk,
-                                             virtual_rig=settings.virtual_rig,
+                                             virtual_rig=settings.virtual_rig, spin_us=settings.worker_spin_us,
                                              segments_file=settings.data_dir / "worker.segments"))
         telemetry_source = supervisor
     reader = TelemetryReader(telemetry_source) if telemetry_source is not None else None

@@ -146,6 +146,9 @@ class WorkerConfig:
     """``--quanser-config`` JSON with plant quanser: the card's configuration (``QuanserConfig`` fields)."""
     virtual_rig: str | None = None
     """``--virtual-rig`` JSON with the virtual rig: its hardware (``VirtualRigSpec``; ``R2R_VIRTUAL_RIG``)."""
+    spin_us: float | None = None
+    """``--spin-us``: the real-time pacing's spin before each deadline (``R2R_WORKER_SPIN_US``); None: the
+    worker's default."""
 
     @property
     def simulated(self) -> bool:
@@ -450,6 +453,8 @@ class Supervisor:
             args += ["--model", cfg.model]
         if cfg.misses() is not None:
             args += ["--max-misses", str(cfg.misses())]
+        if cfg.spin_us is not None:
+            args += ["--spin-us", f"{cfg.spin_us:g}"]
         if cfg.winder:
             args += ["--winder", cfg.winder]
         if cfg.plant == "quanser":

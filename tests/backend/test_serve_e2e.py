@@ -6,6 +6,7 @@ import shutil
 import signal
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from sqlalchemy import text
@@ -21,11 +22,18 @@ def data_dir(tmp_path: Path) -> Iterator[Path]:
     shutil.rmtree(d, ignore_errors=True)
 
 
+def _worker_spin_us(health: dict[str, Any]) -> str:
+    """The ``--spin-us`` the service started its worker with (the worker's command line)."""
+    argv = Path(f"/proc/{health['worker']['pid']}/cmdline").read_bytes().decode().split("\0")
+    return argv[argv.index("--spin-us") + 1]
+
+
 def test_serve_over_http_and_restart_aborts_a_run_left_running(data_dir: Path) -> None:
     server = Server(data_dir, migrated=False)  # a first start: the service migrates its database from nothing
     try:
         health = server.wait_ready()  # healthy with a live worker, then logged in as admin
         assert health["worker"]["alive"] is True and health["db"]["url_kind"] == url_kind(server.db_url)
+        assert _worker_spin_us(health) == "0"  # R2R_WORKER_SPIN_US (tests/helpers/worker_helpers.py)
         assert f"on http://127.0.0.1:{server.port}/" in server.output()
         assert server.client.get("/api/v1/recipes").status_code == 401
         assert {x["name"] for x in server.get("/api/v1/recipes").json()} == {"paper-fig8", "paper-fig9"}
@@ -44,9 +52,9 @@ def test_serve_over_http_and_restart_aborts_a_run_left_running(data_dir: Path) -
         conn.execute(text("INSERT INTO runs (recipe_name, recipe_version, recipe_snapshot, state, plant, started_at) "
                           "VALUES ('paper-fig9', 1, '{}', 'running', 'sim', '2026-01-01 00:00:00')"))
     engine.dispose()
-    again = Server(data_dir)
+    again = Server(data_dir, env={"R2R_WORKER_SPIN_US": "250"})
     try:
-        again.wait_ready()
+        assert _worker_spin_us(again.wait_ready()) == "250"
         (run,) = again.get("/api/v1/runs").json()
         assert run["state"] == "aborted" and run["trip_cause"] == "service_restart"
         (alarm,) = again.get("/api/v1/alarms").json()

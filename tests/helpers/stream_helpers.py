@@ -156,7 +156,7 @@ def worker_process(tag: str) -> Iterator[tuple[SegmentNames, subprocess.Popen[by
     names = segment_names(f"r2rst{os.getpid()}{tag}")
     cleanup(names.all())
     proc = subprocess.Popen([sys.executable, "-m", "control_core.worker", "--prefix", names.ring[:-5],
-                             "--pacing", "realtime", "--supervisor-timeout", "30"], cwd=REPO)
+                             "--pacing", "realtime", "--spin-us", "0", "--supervisor-timeout", "30"], cwd=REPO)
     try:
         deadline = time.monotonic() + 30
         while True:

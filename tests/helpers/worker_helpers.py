@@ -76,7 +76,9 @@ class Server:
     on any free port (``R2R_OPCUA_PORT=0``; health says which). ``env`` adds or overrides ``R2R_*``
     settings; ``db_url`` is the database (default: the data dir's SQLite file, or — on PostgreSQL test runs —
     one database per data dir); ``plant`` is ``--plant``. A new data dir's database starts as a migrated copy
-    (``db_template``); ``migrated=False``: the service migrates it from nothing, as on a site's first start."""
+    (``db_template``); ``migrated=False``: the service migrates it from nothing, as on a site's first start.
+    Its worker paces by sleeping only (``R2R_WORKER_SPIN_US=0``): the default 100 µs spin costs a tenth of a
+    core per live service, and no test of a service measures the tick's lateness."""
 
     def __init__(self, data_dir: Path, env: dict[str, str] | None = None, db_url: str | None = None,
                  plant: str = "sim", migrated: bool = True, opcua: bool = False) -> None:
@@ -91,7 +93,7 @@ class Server:
         self.db_url = db_url
         environ = {k: v for k, v in os.environ.items() if not k.startswith("R2R_")}
         environ.update({"R2R_DATA_DIR": str(data_dir), "R2R_ADMIN_PASSWORD": ADMIN_PW, "R2R_OPCUA_PORT": "0",
-                        "R2R_OPCUA_ENABLED": str(opcua).lower()} | (env or {}))
+                        "R2R_OPCUA_ENABLED": str(opcua).lower(), "R2R_WORKER_SPIN_US": "0"} | (env or {}))
         data_dir.mkdir(parents=True, exist_ok=True)
         self.log = (data_dir.parent / f"serve-{self.port}.log").open("w")
         self.proc = subprocess.Popen([*r2r_command(), "serve", "--plant", plant, "--port", str(self.port),
