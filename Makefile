@@ -8,11 +8,15 @@ STAMP   = $(VENV)/.installed
 .PHONY: run test test-sqlite test-slow test-e2e test-postgres compose-check lint typecheck install clean bench models chromium audit \
 	lock release-check nginx mosquitto
 
+# The installed modules' bytecode is compiled here, not left to their first import: where the environment sets
+# PYTHONDONTWRITEBYTECODE=1 (this machine does) Python never writes it, and every process would compile
+# every module it imports from source (docs/BENCHMARKS.md, ci28).
 $(STAMP): pyproject.toml requirements.lock
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet --require-hashes --no-deps -r requirements.lock  # what the image runs, hash-pinned
-	$(BIN)/pip install --quiet -e '.[test,plot,postgres]'
+	$(BIN)/pip install --quiet --no-compile --require-hashes --no-deps -r requirements.lock  # what the image runs, hash-pinned
+	$(BIN)/pip install --quiet --no-compile -e '.[test,plot,postgres]'
+	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib  # their bytecode on every core (pip compiles one file at a time)
 	$(BIN)/python -m control_core.runtime.compile  # compile the numba kernels into their on-disk cache (once)
 	touch $(STAMP)
 
@@ -61,14 +65,15 @@ PG_INSTALLED = $(shell ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || co
 
 # `make test` also runs the database tests on a real PostgreSQL when its server binaries are installed
 # (Debian's postgresql package; tests/helpers/pg_server.py starts a throw-away cluster), else says it skipped them.
-# The static checks run side by side first (each one's output printed whole when it ends).
+# The static checks run side by side with the SQLite pass (each one's output printed whole when it ends: the
+# SQLite pass's last).
 test: $(STAMP) chromium mosquitto nginx
-	@$(MAKE) --no-print-directory -j4 --output-sync=target lint typecheck audit compose-check
 ifeq ($(PG_INSTALLED),yes)
-	@$(MAKE) --no-print-directory test-sqlite R2R_TEST_PG_PASS_FOLLOWS=1
+	@$(MAKE) --no-print-directory -j5 --output-sync=target lint typecheck audit compose-check test-sqlite \
+		R2R_TEST_PG_PASS_FOLLOWS=1
 	@$(MAKE) --no-print-directory test-postgres
 else
-	@$(MAKE) --no-print-directory test-sqlite
+	@$(MAKE) --no-print-directory -j5 --output-sync=target lint typecheck audit compose-check test-sqlite
 	@echo "make test: PostgreSQL is not installed: skipped test-postgres (apt-get install postgresql)"
 endif
 
